@@ -1,0 +1,124 @@
+"""Command-line interface: ``lbcs simulate``.
+
+Run ``lbcs --help`` or ``lbcs simulate --help``.
+"""
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .params import STATE_NAMES, scenario
+from .simulate import OUTCOMES, SOLVERS, Settings, simulate
+
+_DEF = Settings()
+
+
+def _add_settings_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("numerics (see README: outcome labels)")
+    g.add_argument(
+        "--solver", choices=sorted(SOLVERS), default=_DEF.solver, help="diffrax solver (default %(default)s)"
+    )
+    g.add_argument("--rtol", type=float, default=_DEF.rtol, help="relative tolerance (default %(default)g)")
+    g.add_argument("--atol", type=float, default=_DEF.atol, help="absolute tolerance (default %(default)g)")
+    g.add_argument("--max-steps", type=int, default=_DEF.max_steps, help="solver step cap (default %(default)d)")
+    g.add_argument("--n-save", type=int, default=_DEF.n_save, help="number of saved times (default %(default)d)")
+
+
+def _settings_from(args) -> Settings:
+    return _DEF._replace(
+        solver=args.solver, rtol=args.rtol, atol=args.atol, max_steps=args.max_steps, n_save=args.n_save
+    )
+
+
+def cmd_simulate(args) -> int:
+    sc = scenario(args.scenario, t1=args.t1 if args.t1 is not None else 300.0)
+    settings = _settings_from(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"simulating {sc.name} over [0, {sc.t1:g}] s with {settings.solver} (rtol={settings.rtol:g}) ...")
+    t_start = time.perf_counter()
+    traj = simulate(sc.x0, sc.params, sc.t1, settings=settings)
+    traj.outcome.block_until_ready()
+    wall = time.perf_counter() - t_start
+    label = traj.label
+    np.savez(
+        out / "trajectory.npz",
+        ts=np.asarray(traj.ts),
+        xs=np.asarray(traj.xs),
+        L=np.asarray(traj.L),
+        valid=np.asarray(traj.valid),
+        outcome=np.asarray(label),
+        state_names=np.asarray(STATE_NAMES),
+    )
+    e_end = np.asarray(traj.x_end)[:3] - np.asarray(sc.params.target.tau)
+    summary = {
+        "scenario": args.scenario,
+        "outcome": label,
+        "outcome_labels": list(OUTCOMES),
+        "t1": sc.t1,
+        "t_end": float(traj.t_end),
+        "event_time": None if np.isnan(float(traj.event_time)) else float(traj.event_time),
+        "final_distance_m": float(np.linalg.norm(e_end)),
+        "x_end": [float(v) for v in np.asarray(traj.x_end)],
+        "max_L_rise": float(traj.max_L_rise),
+        "min_margin": float(traj.min_margin),
+        "num_steps": int(traj.num_steps),
+        "num_accepted": int(traj.num_accepted),
+        "num_rejected": int(traj.num_rejected),
+        "solver_result": int(traj.solver_result),
+        "wall_time_s_including_compile": wall,
+        "settings": settings._asdict(),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    from .plotting import plot_trajectory
+
+    fig = plot_trajectory(traj, sc.params, title=sc.name)
+    fig.savefig(out / "trajectory.png", dpi=110)
+    print(f"outcome: {label}  (t_end={float(traj.t_end):.6g} s, steps={int(traj.num_steps)}, wall={wall:.1f} s)")
+    print(f"wrote {out / 'trajectory.npz'}, {out / 'summary.json'}, {out / 'trajectory.png'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lbcs",
+        description=(
+            "Analyse the Lyapunov-based Control Scheme for quadrotors (Raj et al., IEEE Access 2020). "
+            "Every trajectory is labelled with an honest outcome: converged, not_converged, left_domain, "
+            "lyapunov_increase, max_steps, nonfinite or solver_failed (see README)."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = sub.add_parser(
+        "simulate",
+        help="simulate one of the paper's scenarios and write trajectory.npz, summary.json, trajectory.png",
+        description=(
+            "Integrate the closed loop (eq. 31, sign-corrected) for the paper's Table 1 or Table 2 scenario. "
+            "Writes DIR/trajectory.npz (ts, xs in the order x,y,z,phi,theta,psi,v,w,u,q,p,r, L, valid, "
+            "outcome), DIR/summary.json and DIR/trajectory.png."
+        ),
+    )
+    p.add_argument("--scenario", type=int, choices=(1, 2), required=True, help="paper scenario (Table 1 or 2)")
+    p.add_argument("--t1", type=float, default=None, help="horizon in s (default 300, as in the paper's figures)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
+    _add_settings_args(p)
+    p.set_defaults(func=cmd_simulate)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as exc:  # invalid user input: one clear line, no traceback
+        print(f"lbcs: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,126 @@
+"""Attractive and repulsive potentials, eqs. (7)–(19), and the Lyapunov-like function (20)–(21).
+
+All functions take a state ``x`` (12,) in the order of eq. (5) and :class:`~lbcs_jax.Params`
+and return scalars (or the stated shape). Units: m² for V1, V2, G; (m/s)² mixed with
+(rad/s)² for V3 — the paper adds quantities of different units, as printed.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from .params import Params
+
+
+def target_error(x: jax.Array, params: Params) -> jax.Array:
+    """Position error (x − τ1, y − τ2, z − τ3), shape (3,), m."""
+    return x[0:3] - params.target.tau
+
+
+def target_attraction(x: jax.Array, params: Params) -> jax.Array:
+    """V1 of eq. (7): half the squared distance to the target centre, m²."""
+    e = target_error(x, params)
+    return 0.5 * jnp.sum(e * e)
+
+
+def posture_arms(x: jax.Array, params: Params) -> jax.Array:
+    """The six bracketed terms of V2, eq. (8), shape (6,), m.
+
+    Endpoint 1 is ``(x, y, z) + l R_r e1`` compared with (τ4, τ5, τ6) = (τ1 + l, τ2, τ3);
+    endpoint 4 is ``(x, y, z) + l R_r e2`` compared with (τ7, τ8, τ9) = (τ1, τ2 + l, τ3).
+    They are written as error plus ``l·(R_r e_k − e_k)`` with ``cos a − 1 = −2 sin²(a/2)``,
+    which is the printed expression rearranged so that the small arms near the level
+    posture keep their relative precision.
+    """
+    e = target_error(x, params)
+    l = params.physical.l
+    phi, theta, psi = x[3], x[4], x[5]
+    cf, sf = jnp.cos(phi), jnp.sin(phi)
+    ct, st = jnp.cos(theta), jnp.sin(theta)
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    hf, ht, hp = jnp.sin(phi / 2) ** 2, jnp.sin(theta / 2) ** 2, jnp.sin(psi / 2) ** 2
+    ct_cp_m1 = -2.0 * ht * cp - 2.0 * hp  # cθ cψ − 1
+    cf_cp_m1 = -2.0 * hf * cp - 2.0 * hp  # cφ cψ − 1
+    return jnp.stack(
+        [
+            e[0] + l * ct_cp_m1,  # x + l cθ cψ − τ4
+            e[1] + l * ct * sp,  # y + l cθ sψ − τ5
+            e[2] - l * st,  # z − l sθ − τ6
+            e[0] + l * (sf * st * cp - cf * sp),  # x + l sφ sθ cψ − l cφ sψ − τ7
+            e[1] + l * (cf_cp_m1 + sf * st * sp),  # y + l cφ cψ + l sφ sθ sψ − τ8
+            e[2] + l * sf * ct,  # z + l sφ cθ − τ9
+        ]
+    )
+
+
+def posture_stabilisation(x: jax.Array, params: Params) -> jax.Array:
+    """V2 of eq. (8): keeps the endpoints 1 and 4 level and on target, m²."""
+    a = posture_arms(x, params)
+    return 0.5 * jnp.sum(a * a)
+
+
+def velocity_attraction(x: jax.Array, params: Params) -> jax.Array:
+    """V3 of eq. (9): half the sum of squared translational and angular velocities."""
+    vel = x[6:12]
+    return 0.5 * jnp.sum(vel * vel)
+
+
+def attractive_potential(x: jax.Array, params: Params) -> jax.Array:
+    """V of eq. (10): V1 + V2 + V3."""
+    return target_attraction(x, params) + posture_stabilisation(x, params) + velocity_attraction(x, params)
+
+
+def angle_barriers(x: jax.Array, params: Params) -> jax.Array:
+    """S1, S2, S3 of eqs. (11)–(13): ½(amax − a)(amax + a) for a = φ, θ, ψ, shape (3,), rad².
+
+    Positive exactly on the artificial obstacles' complements |a| < amax. The factored
+    form is kept: amax − a is exact near the bound (Sterbenz), amax² − a² is not.
+    """
+    amax = params.limits.angle_max
+    a = x[3:6]
+    return 0.5 * (amax - a) * (amax + a)
+
+
+def velocity_barriers(x: jax.Array, params: Params) -> jax.Array:
+    """D1..D6 of eqs. (14)–(19): ½(vmax − v)(vmax + v) for v, w, u, q, p, r, shape (6,)."""
+    vmax = params.limits.vel_max
+    vel = x[6:12]
+    return 0.5 * (vmax - vel) * (vmax + vel)
+
+
+def auxiliary(x: jax.Array, params: Params) -> jax.Array:
+    """G of eq. (21): V1 + ε², m²."""
+    return target_attraction(x, params) + params.gains.eps**2
+
+
+def barrier_sum(x: jax.Array, params: Params) -> jax.Array:
+    """Σ ξ_s/S_s + Σ γ_d/D_d, the bracket of eq. (20)."""
+    gn = params.gains
+    return jnp.sum(gn.xi / angle_barriers(x, params)) + jnp.sum(gn.gamma / velocity_barriers(x, params))
+
+
+def lyapunov(x: jax.Array, params: Params) -> jax.Array:
+    """The Lyapunov-like function L of eq. (20): V + G·(Σ ξ_s/S_s + Σ γ_d/D_d).
+
+    Positive on D(L); meaningful only there (outside, some S_s or D_d ≤ 0).
+    """
+    return attractive_potential(x, params) + auxiliary(x, params) * barrier_sum(x, params)
+
+
+def domain_margins(x: jax.Array, params: Params) -> jax.Array:
+    """(S1, S2, S3, D1, …, D6), shape (9,): x ∈ D(L) iff all are > 0."""
+    return jnp.concatenate([angle_barriers(x, params), velocity_barriers(x, params)])
+
+
+def in_domain(x: jax.Array, params: Params) -> jax.Array:
+    """Whether ``x`` lies in D(L) (section IV-A), boolean scalar."""
+    return jnp.all(domain_margins(x, params) > 0)
+
+
+def lyapunov_rate(x: jax.Array, params: Params) -> jax.Array:
+    """L̇ predicted by eq. (29): −Σ δ_i (velocity_i)²; the closed loop must reproduce it."""
+    vel = x[6:12]
+    return -jnp.sum(params.gains.delta * vel * vel)
+
+
+lyapunov_grad = jax.grad(lyapunov)
+"""∇L by automatic differentiation, shape (12,); used to check the hand-written partials."""

@@ -1,0 +1,275 @@
+"""Closed-loop simulation with diffrax, with an honest outcome label per trajectory.
+
+:func:`simulate` integrates eq. (31) (sign-corrected, :func:`~lbcs_jax.closed_loop`) and
+checks the result against what the paper's theory guarantees: the state stays in D(L)
+and L does not increase (eq. 29). Every way a trajectory can fail comes back as a label
+(:data:`OUTCOMES`), never as an exception that kills a batch and never as a silent NaN.
+The core (:func:`simulate_batchable`) is pure, so it can be ``jit``-ed and ``vmap``-ed
+over initial states and per-sample parameters.
+"""
+
+from typing import NamedTuple
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._precision import as_f64, require_x64
+from .controller import closed_loop
+from .lyapunov import domain_margins, lyapunov
+from .params import Params, validate_params, validate_state
+
+OUTCOMES = (
+    "converged",
+    "not_converged",
+    "left_domain",
+    "lyapunov_increase",
+    "max_steps",
+    "nonfinite",
+    "solver_failed",
+)
+"""Outcome labels, indexed by :attr:`Trajectory.outcome`; the README defines each."""
+CONVERGED, NOT_CONVERGED, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, NONFINITE, SOLVER_FAILED = range(7)
+
+SOLVERS = {
+    "kvaerno5": diffrax.Kvaerno5,
+    "kvaerno3": diffrax.Kvaerno3,
+    "tsit5": diffrax.Tsit5,
+    "dopri5": diffrax.Dopri5,
+    "dopri8": diffrax.Dopri8,
+}
+"""Names accepted by ``simulate(solver=...)``: diffrax solvers, implicit (Kvaerno) or explicit."""
+
+
+class Settings(NamedTuple):
+    """Numerical settings of :func:`simulate` (hashable: static under ``jit``).
+
+    Attributes:
+        solver: key of :data:`SOLVERS`.
+        rtol, atol: step-size controller tolerances (diffrax ``PIDController``).
+        max_steps: cap on solver steps; reaching it gives the ``max_steps`` label.
+        n_save: number of equally spaced output times in [t0, t1].
+        lyap_rtol, lyap_atol: a rise of L above its running minimum of more than
+            ``lyap_atol + lyap_rtol·|running min|`` at a saved time gives the
+            ``lyapunov_increase`` label.
+        speed_tol: ``converged`` requires max(|v|, |w|, |u|) ≤ speed_tol (m/s) at t1.
+        rate_tol: ``converged`` requires max(|q|, |p|, |r|) ≤ rate_tol (rad/s) at t1.
+    """
+
+    solver: str = "kvaerno5"
+    rtol: float = 1e-10
+    atol: float = 1e-10
+    max_steps: int = 200_000
+    n_save: int = 601
+    lyap_rtol: float = 1e-6
+    lyap_atol: float = 1e-9
+    speed_tol: float = 0.05
+    rate_tol: float = 0.05
+
+
+class Trajectory(NamedTuple):
+    """Result of :func:`simulate`; every field is an array (batched under ``vmap``).
+
+    Attributes:
+        ts: saved times (n_save,), s. Entries after an early stop are NaN (see ``valid``).
+        xs: saved states (n_save, 12), eq. (5) order; NaN after an early stop.
+        L: L(x(t)) at the saved times (n_save,); NaN after an early stop or outside D(L).
+        valid: which saved entries were reached (n_save,), bool.
+        outcome: index into :data:`OUTCOMES`, int.
+        event_time: time of the first failure (the stop of the integration for
+            ``left_domain``/``nonfinite``/``max_steps``/``solver_failed``, the first
+            saved time of excess rise for ``lyapunov_increase``); NaN if none.
+        t_end: last time the integrator reached, s.
+        x_end: state at ``t_end`` (12,).
+        max_L_rise: largest rise of L above its running minimum over the saved times.
+        min_margin: smallest of S1..S3, D1..D6 over the saved times (> 0 inside D(L)).
+        num_steps, num_accepted, num_rejected: solver statistics.
+        solver_result: diffrax ``RESULTS`` index (0 = successful).
+    """
+
+    ts: jax.Array
+    xs: jax.Array
+    L: jax.Array
+    valid: jax.Array
+    outcome: jax.Array
+    event_time: jax.Array
+    t_end: jax.Array
+    x_end: jax.Array
+    max_L_rise: jax.Array
+    min_margin: jax.Array
+    num_steps: jax.Array
+    num_accepted: jax.Array
+    num_rejected: jax.Array
+    solver_result: jax.Array
+
+    @property
+    def label(self):
+        """Outcome as a string (or a numpy array of strings for a batch)."""
+        o = np.asarray(self.outcome)
+        if o.ndim == 0:
+            return OUTCOMES[int(o)]
+        return np.asarray(OUTCOMES, dtype=object)[o]
+
+
+def _vector_field(t, y, params):
+    return closed_loop(y, params)
+
+
+def _stop_condition(t, y, args, **kwargs):
+    # Terminate at the end of the first accepted step outside D(L) or with a non-finite state.
+    return ~(jnp.all(jnp.isfinite(y)) & jnp.all(domain_margins(y, args) > 0))
+
+
+DEFAULT_SETTINGS = Settings()
+
+
+def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings = DEFAULT_SETTINGS) -> Trajectory:
+    """Pure core of :func:`simulate`: no validation, safe under ``jit`` and ``vmap``.
+
+    Args:
+        x0: initial state (12,) inside D(L).
+        params: :class:`~lbcs_jax.Params` (unbatched inside a ``vmap``).
+        t0, t1: start and end time, s (scalars; may be traced).
+        settings: :class:`Settings` (static).
+
+    Returns:
+        :class:`Trajectory`.
+    """
+    s = settings
+    solver = SOLVERS[s.solver]()
+    ts = jnp.linspace(t0, t1, s.n_save)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_vector_field),
+        solver,
+        t0=t0,
+        t1=t1,
+        dt0=None,
+        y0=x0,
+        args=params,
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+        stepsize_controller=diffrax.PIDController(rtol=s.rtol, atol=s.atol),
+        event=diffrax.Event(_stop_condition),
+        max_steps=s.max_steps,
+        throw=False,
+    )
+    # Two sub-saves: the grid (unreached entries are filled with inf) and the stop state.
+    (ts_grid, t_last), (xs_grid, x_last) = sol.ts, sol.ys
+    t_end, x_end = t_last[0], x_last[0]
+    valid = jnp.isfinite(ts_grid) & (ts_grid <= t_end)
+    xs = jnp.where(valid[:, None], xs_grid, jnp.nan)
+    ts_out = jnp.where(valid, ts, jnp.nan)
+
+    margins = jax.vmap(domain_margins, (0, None))(xs, params)
+    inside = jnp.all(margins > 0, axis=-1) & valid
+    L = jnp.where(inside, jax.vmap(lyapunov, (0, None))(xs, params), jnp.nan)
+    min_margin = jnp.min(jnp.where(valid[:, None], margins, jnp.inf))
+
+    # L must be non-increasing (eq. 29): compare with its running minimum.
+    L_for_min = jnp.where(inside, L, jnp.inf)
+    run_min = jax.lax.cummin(L_for_min)
+    rise = jnp.where(inside, L - run_min, 0.0)
+    excess = rise > s.lyap_atol + s.lyap_rtol * jnp.abs(run_min)
+    max_rise = jnp.max(rise)
+    first_excess = jnp.argmax(excess)
+    any_excess = jnp.any(excess)
+
+    R = diffrax.RESULTS
+    result = sol.result
+    event = result == R.event_occurred
+    finite_end = jnp.all(jnp.isfinite(x_end)) & jnp.isfinite(t_end)
+    left = ~jnp.all(domain_margins(x_end, params) > 0) | jnp.any(valid & ~inside)
+    e_end = x_end[0:3] - params.target.tau
+    at_target = (
+        (jnp.sqrt(jnp.sum(e_end * e_end)) <= params.target.radius)
+        & (jnp.max(jnp.abs(x_end[6:9])) <= s.speed_tol)
+        & (jnp.max(jnp.abs(x_end[9:12])) <= s.rate_tol)
+    )
+    reached_t1 = result == R.successful
+
+    outcome = jnp.select(
+        [
+            ~finite_end,
+            (event | reached_t1) & left,
+            result == R.max_steps_reached,
+            ~(reached_t1 | event),
+            any_excess,
+            at_target,
+        ],
+        [NONFINITE, LEFT_DOMAIN, MAX_STEPS, SOLVER_FAILED, LYAPUNOV_INCREASE, CONVERGED],
+        default=NOT_CONVERGED,
+    )
+    event_time = jnp.where(
+        outcome == LYAPUNOV_INCREASE,
+        ts[first_excess],
+        jnp.where((outcome == CONVERGED) | (outcome == NOT_CONVERGED), jnp.nan, t_end),
+    )
+    st = sol.stats
+    return Trajectory(
+        ts=ts_out,
+        xs=xs,
+        L=L,
+        valid=valid,
+        outcome=outcome.astype(jnp.int32),
+        event_time=event_time,
+        t_end=t_end,
+        x_end=x_end,
+        max_L_rise=max_rise,
+        min_margin=min_margin,
+        num_steps=st["num_steps"],
+        num_accepted=st["num_accepted_steps"],
+        num_rejected=st["num_rejected_steps"],
+        solver_result=result._value,
+    )
+
+
+_simulate_jit = jax.jit(simulate_batchable, static_argnames=("settings",))
+
+
+def simulate(
+    x0,
+    params: Params,
+    t1: float = 300.0,
+    *,
+    t0: float = 0.0,
+    settings: Settings | None = None,
+    **overrides,
+) -> Trajectory:
+    """Integrate the closed loop (31) from ``x0`` and label the outcome.
+
+    Validates ``params`` and ``x0`` (outside ``jit``), then runs the compiled core; the
+    compilation is cached per :class:`Settings`, so repeated calls with new states,
+    parameters or horizons do not recompile.
+
+    Args:
+        x0: initial state (12,) strictly inside D(L), eq. (5) order, SI units.
+        params: :class:`~lbcs_jax.Params`, e.g. ``scenario(1).params``.
+        t1: final time, s.
+        t0: initial time, s.
+        settings: :class:`Settings`; keyword ``overrides`` replace single fields
+            (e.g. ``simulate(x0, p, rtol=1e-8, solver="tsit5")``).
+
+    Returns:
+        :class:`Trajectory`; ``traj.label`` is the outcome string.
+
+    Raises:
+        ValueError: invalid parameters, ``x0`` outside D(L), ``t1 <= t0``, unknown
+            solver or setting.
+    """
+    require_x64()
+    s = settings or Settings()
+    bad = set(overrides) - set(Settings._fields)
+    if bad:
+        raise ValueError(f"unknown simulate setting(s) {sorted(bad)}; valid: {Settings._fields}")
+    s = s._replace(**overrides)
+    if s.solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {s.solver!r}")
+    if s.n_save < 2 or s.max_steps < 1:
+        raise ValueError("n_save must be >= 2 and max_steps >= 1")
+    validate_params(params)
+    x0 = validate_state(x0, params)
+    if np.ndim(x0) != 1:
+        raise ValueError(f"x0 must have shape (12,), got {np.shape(x0)}; use jax.vmap(simulate_batchable) for batches")
+    if not float(t1) > float(t0):
+        raise ValueError(f"t1 must be > t0, got t0={t0}, t1={t1}")
+    return _simulate_jit(x0, params, as_f64(t0), as_f64(t1), settings=s)

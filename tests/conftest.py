@@ -1,0 +1,29 @@
+import jax
+import numpy as np
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+import lbcs_jax  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def sc1():
+    return lbcs_jax.scenario(1)
+
+
+@pytest.fixture(scope="session")
+def sc2():
+    return lbcs_jax.scenario(2)
+
+
+def random_states(params, n, seed=0, tilt=0.5, vel_frac=0.9, pos_spread=30.0):
+    """States inside D(L): positions around the target, tilted attitudes, velocities below the bounds."""
+    rng = np.random.default_rng(seed)
+    tau = np.asarray(params.target.tau)
+    amax = np.asarray(params.limits.angle_max)
+    vmax = np.asarray(params.limits.vel_max)
+    pos = tau + rng.uniform(-pos_spread, pos_spread, (n, 3))
+    ang = rng.uniform(-tilt, tilt, (n, 3)) * amax
+    vel = rng.uniform(-vel_frac, vel_frac, (n, 6)) * vmax
+    return np.concatenate([pos, ang, vel], axis=1)

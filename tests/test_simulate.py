@@ -1,0 +1,126 @@
+"""simulate(): labels that tell the truth, checked against independent evidence."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import lbcs_jax as lb
+from lbcs_jax.cli import main
+
+TSIT = dict(solver="tsit5")  # explicit: fast to compile; the default solver is tested once below
+
+
+def easy_start(params):
+    x0 = np.zeros(12)
+    x0[:3] = np.asarray(params.target.tau) - np.array([0.0, 0.0, 0.5])  # 0.5 m below, at rest
+    return x0
+
+
+def test_easy_start_converges_with_nonincreasing_L(sc1):
+    tr = lb.simulate(easy_start(sc1.params), sc1.params, 60.0)  # default settings
+    assert tr.label == "converged"
+    L = np.asarray(tr.L)[np.asarray(tr.valid)]
+    assert np.all(np.isfinite(L)) and len(L) == lb.Settings().n_save
+    # Independent of the label logic: consecutive differences, relative to L itself.
+    assert np.max(np.diff(L) / L[:-1]) <= 1e-9
+    assert L[-1] < 1e-3 * L[0]
+    xe = np.asarray(tr.x_end)
+    assert np.linalg.norm(xe[:3] - np.asarray(sc1.params.target.tau)) < 1e-3
+    assert int(tr.solver_result) == 0 and float(tr.t_end) == 60.0
+
+
+def test_explicit_and_implicit_solvers_agree_on_the_easy_start(sc1):
+    x0 = easy_start(sc1.params)
+    a = lb.simulate(x0, sc1.params, 20.0, **TSIT, rtol=1e-11, atol=1e-12)
+    b = lb.simulate(x0, sc1.params, 20.0, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(a.xs), np.asarray(b.xs), atol=1e-7)
+
+
+def test_loose_tolerance_is_labelled_left_domain_not_converged(sc1):
+    # rtol 1e-3 steps the vertical velocity across its bound (|u| > umax) within a second.
+    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6)
+    assert tr.label == "left_domain"
+    assert float(tr.event_time) < 5.0
+    assert float(tr.min_margin) < 0 or not bool(lb.in_domain(tr.x_end, sc1.params))
+
+
+def test_step_cap_is_labelled_max_steps(sc1):
+    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, max_steps=50)
+    assert tr.label == "max_steps"
+    assert float(tr.t_end) < 300.0 and float(tr.event_time) == float(tr.t_end)
+    v = np.asarray(tr.valid)
+    assert v[0] and not v[-1]
+    assert np.isnan(np.asarray(tr.xs)[~v]).all() and np.isfinite(np.asarray(tr.xs)[v]).all()
+
+
+def test_short_horizon_is_not_converged(sc1):
+    tr = lb.simulate(sc1.x0, sc1.params, 5.0, **TSIT)
+    assert tr.label == "not_converged"
+    L = np.asarray(tr.L)
+    assert np.all(np.diff(L) <= 0)
+
+
+def test_lyapunov_increase_is_detected():
+    # A negative δ1 (refused by validation, so run the unvalidated pure core) turns the
+    # x-channel damping into anti-damping: L really grows, and the label must say so.
+    sc = lb.scenario(1)
+    p = sc.params._replace(gains=sc.params.gains._replace(delta=sc.params.gains.delta.at[0].set(-0.1)))
+    with pytest.raises(ValueError, match="δ1"):
+        lb.validate_params(p)
+    x0 = easy_start(p)
+    x0[6] = 0.2
+    tr = jax.jit(lb.simulate_batchable, static_argnames="settings")(
+        x0, p, 0.0, 20.0, lb.Settings(solver="tsit5", n_save=201)
+    )
+    assert tr.label == "lyapunov_increase"
+    L = np.asarray(tr.L)
+    assert np.max(L - np.minimum.accumulate(L)) == pytest.approx(float(tr.max_L_rise))
+    assert 0 < float(tr.event_time) < 20.0
+
+
+def test_simulate_is_vmappable_with_per_sample_params(sc1, sc2):
+    x0 = np.stack([easy_start(sc1.params), easy_start(sc2.params)])
+    both = jax.tree_util.tree_map(lambda a, b: np.stack([a, b]), sc1.params, sc2.params)
+    s = lb.Settings(solver="tsit5", n_save=51)
+    batched = jax.jit(jax.vmap(lb.simulate_batchable, (0, 0, None, None, None)), static_argnums=4)(
+        x0, both, 0.0, 10.0, s
+    )
+    for i, sc in enumerate((sc1, sc2)):
+        one = lb.simulate(x0[i], sc.params, 10.0, settings=s)
+        assert int(batched.outcome[i]) == int(one.outcome)
+        np.testing.assert_allclose(np.asarray(batched.xs[i]), np.asarray(one.xs), rtol=1e-12, atol=1e-12)
+    singles = [lb.simulate(x0[i], sc.params, 10.0, settings=s).label for i, sc in enumerate((sc1, sc2))]
+    assert list(batched.label) == singles
+
+
+def test_bad_settings_are_refused(sc1):
+    with pytest.raises(ValueError, match="unknown simulate setting"):
+        lb.simulate(sc1.x0, sc1.params, 1.0, rtoll=1e-3)
+    with pytest.raises(ValueError, match="solver must be one of"):
+        lb.simulate(sc1.x0, sc1.params, 1.0, solver="euler")
+    with pytest.raises(ValueError, match="t1 must be > t0"):
+        lb.simulate(sc1.x0, sc1.params, 0.0)
+
+
+def test_cli_simulate_writes_three_files(tmp_path, capsys):
+    rc = main(["simulate", "--scenario", "1", "--t1", "3", "--solver", "tsit5", "--out", str(tmp_path)])
+    assert rc == 0
+    d = np.load(tmp_path / "trajectory.npz")
+    assert set(d.files) >= {"ts", "xs", "L", "outcome"}
+    assert d["xs"].shape == (lb.Settings().n_save, 12)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["outcome"] == str(d["outcome"]) == "not_converged"
+    assert summary["final_distance_m"] > 70
+    assert (tmp_path / "trajectory.png").stat().st_size > 10_000
+    assert "outcome: not_converged" in capsys.readouterr().out
+
+
+def test_cli_help_and_errors(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    assert "simulate" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["simulate", "--scenario", "3", "--out", "x"])
