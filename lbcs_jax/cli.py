@@ -26,11 +26,22 @@ def _add_settings_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--atol", type=float, default=_DEF.atol, help="absolute tolerance (default %(default)g)")
     g.add_argument("--max-steps", type=int, default=_DEF.max_steps, help="solver step cap (default %(default)d)")
     g.add_argument("--n-save", type=int, default=_DEF.n_save, help="number of saved times (default %(default)d)")
+    g.add_argument(
+        "--formulation",
+        choices=("barrier", "natural"),
+        default=_DEF.formulation,
+        help="coordinates (default %(default)s)",
+    )
 
 
 def _settings_from(args) -> Settings:
     return _DEF._replace(
-        solver=args.solver, rtol=args.rtol, atol=args.atol, max_steps=args.max_steps, n_save=args.n_save
+        formulation=args.formulation,
+        solver=args.solver,
+        rtol=args.rtol,
+        atol=args.atol,
+        max_steps=args.max_steps,
+        n_save=args.n_save,
     )
 
 
@@ -83,6 +94,21 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_reproduce(args) -> int:
+    from .reproduce import ANGLE_SETS, REPRODUCE_SETTINGS, reproduce
+
+    settings = REPRODUCE_SETTINGS._replace(
+        solver=args.solver, rtol=args.rtol, atol=args.atol, max_steps=args.max_steps, n_save=args.n_save
+    )
+    sets = ANGLE_SETS if args.angle_sets == "all" else {"default": ANGLE_SETS["default"]}
+    t = time.perf_counter()
+    payload = reproduce(args.out, t1=args.t1, settings=settings, angle_sets=sets)
+    print(f"done in {time.perf_counter() - t:.1f} s")
+    for n, rows in payload["claims"].items():
+        print(f"scenario {n}: " + ", ".join(f"{r['key']}={r['verdict']}" for r in rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lbcs",
@@ -107,6 +133,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
     _add_settings_args(p)
     p.set_defaults(func=cmd_simulate)
+
+    from .reproduce import REPRODUCE_SETTINGS as R
+
+    p = sub.add_parser(
+        "reproduce",
+        help="run scenarios 1 and 2 and write the claims table, trajectories and figures",
+        description=(
+            "Simulate the paper's scenarios 1 and 2 (barrier formulation) and check each claim of the paper "
+            "against the measurements. Writes DIR/scenario1.npz, DIR/scenario2.npz (ts, xs, L, outcome), "
+            "DIR/claims.md, DIR/claims.json and figures DIR/scenario{1,2}_{path,states,inputs}.png. With "
+            "--angle-sets all (default) the verdicts are repeated for three choices of (phi_max, theta_max, "
+            "psi_max). Takes a few minutes on 2 cores."
+        ),
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
+    p.add_argument("--t1", type=float, default=300.0, help="horizon in s (default %(default)g)")
+    p.add_argument(
+        "--angle-sets", choices=("all", "default"), default="all", help="angle-limit choices to run (default all)"
+    )
+    g = p.add_argument_group("numerics")
+    g.add_argument("--solver", choices=sorted(SOLVERS), default=R.solver, help="default %(default)s")
+    g.add_argument("--rtol", type=float, default=R.rtol, help="default %(default)g")
+    g.add_argument("--atol", type=float, default=R.atol, help="default %(default)g")
+    g.add_argument("--max-steps", type=int, default=R.max_steps, help="default %(default)d")
+    g.add_argument("--n-save", type=int, default=R.n_save, help="default %(default)d")
+    p.set_defaults(func=cmd_reproduce)
     return parser
 
 

@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .lyapunov import angle_barriers, auxiliary, barrier_sum, posture_arms, target_error, velocity_barriers
+from .lyapunov import angle_barriers, arms_from_error, target_error, velocity_barriers
 from .model import thrust_directions
 from .params import Params
 
@@ -29,38 +29,23 @@ class Partials(NamedTuple):
     g: jax.Array
 
 
-def lyapunov_partials(x: jax.Array, params: Params) -> Partials:
-    """The paper's hand-written f1..f6 and g1..g6 (section IV-B), evaluated at ``x``.
-
-    Args:
-        x: state (12,) in D(L).
-        params: :class:`~lbcs_jax.Params`.
+def partials_from_parts(e, angles, S, D, params: Params):
+    """f1..f3 and g1..g3 of section IV-B from the error e (3,), angles (3,) and margins
+    S (3,), D (6,) given separately (shared by every formulation).
 
     Returns:
-        :class:`Partials`.
+        (f123, g123, G): shapes (3,), (3,), () — G is eq. (21).
     """
     gn = params.gains
     l = params.physical.l
-    e = target_error(x, params)
-    a = posture_arms(x, params)
-    G = auxiliary(x, params)
-    B = barrier_sum(x, params)
-    S = angle_barriers(x, params)
-    D = velocity_barriers(x, params)
-    phi, theta, psi = x[3], x[4], x[5]
+    a = arms_from_error(e, angles, l)
+    G = 0.5 * jnp.sum(e * e) + gn.eps**2
+    B = jnp.sum(gn.xi / S) + jnp.sum(gn.gamma / D)
+    phi, theta, psi = angles[0], angles[1], angles[2]
     cf, sf = jnp.cos(phi), jnp.sin(phi)
     ct, st = jnp.cos(theta), jnp.sin(theta)
     cp, sp = jnp.cos(psi), jnp.sin(psi)
-
-    f123 = jnp.stack(
-        [
-            (1.0 + B) * e[0] + a[0] + a[3],
-            (1.0 + B) * e[1] + a[1] + a[4],
-            (1.0 + B) * e[2] + a[2] + a[5],
-        ]
-    )
-    f456 = 1.0 + gn.gamma[0:3] * G / D[0:3] ** 2
-
+    f123 = (1.0 + B) * e + a[0:3] + a[3:6]
     g1 = (
         l * a[3] * cf * st * cp
         + l * a[3] * sf * sp
@@ -87,8 +72,24 @@ def lyapunov_partials(x: jax.Array, params: Params) -> Partials:
         + l * a[4] * sf * st * cp
         + gn.xi[2] * G / S[2] ** 2 * psi
     )
-    g456 = 1.0 + gn.gamma[3:6] * G / D[3:6] ** 2
-    return Partials(f=jnp.concatenate([f123, f456]), g=jnp.concatenate([jnp.stack([g1, g2, g3]), g456]))
+    return f123, jnp.stack([g1, g2, g3]), G
+
+
+def lyapunov_partials(x: jax.Array, params: Params) -> Partials:
+    """The paper's hand-written f1..f6 and g1..g6 (section IV-B), evaluated at ``x``.
+
+    Args:
+        x: state (12,) in D(L).
+        params: :class:`~lbcs_jax.Params`.
+
+    Returns:
+        :class:`Partials`.
+    """
+    S = angle_barriers(x, params)
+    D = velocity_barriers(x, params)
+    f123, g123, G = partials_from_parts(target_error(x, params), x[3:6], S, D, params)
+    ratio = params.gains.gamma * G / D**2  # f4..f6 − 1 and g4..g6 − 1
+    return Partials(f=jnp.concatenate([f123, 1.0 + ratio[0:3]]), g=jnp.concatenate([g123, 1.0 + ratio[3:6]]))
 
 
 def commanded_accelerations(x: jax.Array, params: Params) -> jax.Array:

@@ -22,18 +22,19 @@ def target_attraction(x: jax.Array, params: Params) -> jax.Array:
     return 0.5 * jnp.sum(e * e)
 
 
-def posture_arms(x: jax.Array, params: Params) -> jax.Array:
-    """The six bracketed terms of V2, eq. (8), shape (6,), m.
+def arms_from_error(e: jax.Array, angles: jax.Array, l) -> jax.Array:
+    """The six bracketed terms of V2, eq. (8), from the position error e (3,) and angles (3,).
 
     Endpoint 1 is ``(x, y, z) + l R_r e1`` compared with (τ4, τ5, τ6) = (τ1 + l, τ2, τ3);
     endpoint 4 is ``(x, y, z) + l R_r e2`` compared with (τ7, τ8, τ9) = (τ1, τ2 + l, τ3).
     They are written as error plus ``l·(R_r e_k − e_k)`` with ``cos a − 1 = −2 sin²(a/2)``,
     which is the printed expression rearranged so that the small arms near the level
     posture keep their relative precision.
+
+    Returns:
+        shape (6,), m.
     """
-    e = target_error(x, params)
-    l = params.physical.l
-    phi, theta, psi = x[3], x[4], x[5]
+    phi, theta, psi = angles[0], angles[1], angles[2]
     cf, sf = jnp.cos(phi), jnp.sin(phi)
     ct, st = jnp.cos(theta), jnp.sin(theta)
     cp, sp = jnp.cos(psi), jnp.sin(psi)
@@ -50,6 +51,11 @@ def posture_arms(x: jax.Array, params: Params) -> jax.Array:
             e[2] + l * sf * ct,  # z + l sφ cθ − τ9
         ]
     )
+
+
+def posture_arms(x: jax.Array, params: Params) -> jax.Array:
+    """The six bracketed terms of V2, eq. (8), at state ``x``, shape (6,), m (see :func:`arms_from_error`)."""
+    return arms_from_error(target_error(x, params), x[3:6], params.physical.l)
 
 
 def posture_stabilisation(x: jax.Array, params: Params) -> jax.Array:
@@ -96,6 +102,17 @@ def barrier_sum(x: jax.Array, params: Params) -> jax.Array:
     """Σ ξ_s/S_s + Σ γ_d/D_d, the bracket of eq. (20)."""
     gn = params.gains
     return jnp.sum(gn.xi / angle_barriers(x, params)) + jnp.sum(gn.gamma / velocity_barriers(x, params))
+
+
+def lyapunov_from_parts(e, angles, vel, S, D, params: Params) -> jax.Array:
+    """L of eq. (20) from the position error e (3,), angles (3,), velocities (6,) and the
+    margins S (3,), D (6,) given separately, so that a formulation that knows the margins
+    more precisely than ``vmax − v`` can supply them."""
+    gn = params.gains
+    a = arms_from_error(e, angles, params.physical.l)
+    V1 = 0.5 * jnp.sum(e * e)
+    V = V1 + 0.5 * jnp.sum(a * a) + 0.5 * jnp.sum(vel * vel)
+    return V + (V1 + gn.eps**2) * (jnp.sum(gn.xi / S) + jnp.sum(gn.gamma / D))
 
 
 def lyapunov(x: jax.Array, params: Params) -> jax.Array:

@@ -96,3 +96,38 @@ def plant(x: jax.Array, U: jax.Array, params: Params) -> jax.Array:
         ]
     )
     return jnp.concatenate([vel, rates, trans, rot])
+
+
+def inputs_for_accelerations(x: jax.Array, acc: jax.Array, params: Params, rel_tol: float = 1e-9):
+    """Invert eq. (6): the virtual inputs that produce accelerations ``acc`` at state ``x``.
+
+    With ``acc`` = the closed-loop accelerations this is eq. (30) rearranged
+    (U1x = (m v̇ + κ1 v)/(cφ sθ cψ + sφ sψ), …, U4 = Iz ṙ + κ6 r), which stays finite where
+    the printed form would form f4 = 1 + γ1 G/D1² ~ 1e40.
+
+    Args:
+        x: state (12,) (uses angles and velocities).
+        acc: (v̇, ẇ, u̇, q̇, ṗ, ṙ), shape (6,).
+        params: :class:`~lbcs_jax.Params`.
+        rel_tol: a thrust input is undefined where its direction factor is ≤ rel_tol.
+
+    Returns:
+        ``(U, defined)``: U (6,) with NaN where undefined, and the boolean mask (6,).
+    """
+    ph = params.physical
+    k = ph.kappa
+    vel = x[6:12]
+    dirs = thrust_directions(x[3:6])
+    force = ph.m * (acc[0:3] + jnp.stack([0.0, 0.0, ph.g])) + k[0:3] * vel[0:3]
+    ok_t = jnp.abs(dirs) > rel_tol
+    U_t = jnp.where(ok_t, force / jnp.where(ok_t, dirs, 1.0), jnp.nan)
+    U_r = jnp.stack(
+        [
+            (ph.Ix * acc[3] + ph.l * k[3] * vel[3]) / ph.l,
+            (ph.Iy * acc[4] + ph.l * k[4] * vel[4]) / ph.l,
+            ph.Iz * acc[5] + k[5] * vel[5],
+        ]
+    )
+    U = jnp.concatenate([U_t, U_r])
+    ok = jnp.concatenate([ok_t, jnp.ones(3, bool)]) & jnp.isfinite(U)
+    return jnp.where(ok, U, jnp.nan), ok

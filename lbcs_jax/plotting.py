@@ -70,3 +70,106 @@ def plot_trajectory(traj: Trajectory, params: Params, title: str = "") -> Figure
     ax.set_xlabel("t (s)")
     ax.set_ylabel("L (eq. 20)")
     return fig
+
+
+def _quad_arms(x, l, scale):
+    from .model import rotation_matrix
+
+    R = np.asarray(rotation_matrix(np.asarray(x[3:6])))
+    c = np.asarray(x[:3])
+    return [(c - scale * l * R[:, k], c + scale * l * R[:, k]) for k in (0, 1)]
+
+
+def plot_path(run, snapshots, title: str = "", arm_scale: float = 10.0) -> Figure:
+    """3-D path with the quadrotor drawn at the paper's snapshot times (cf. Figs. 5, 12).
+
+    The arms (half length l) are drawn ``arm_scale`` times longer so they are visible at the
+    scale of the flight; snapshots after the end of the integration are listed as not reached.
+    """
+    sc = run.scenario
+    xs, ts = run.xs, run.ts
+    tau = np.asarray(sc.params.target.tau)
+    l = float(sc.params.physical.l)
+    fig = Figure(figsize=(7, 6), layout="constrained")
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(xs[:, 0], xs[:, 1], xs[:, 2], color="c", lw=1.5, label="path")
+    ax.scatter(*tau, color="r", marker="*", s=90, label="target τ")
+    missing = []
+    for t in snapshots:
+        if t > ts[-1] + 1e-9:
+            missing.append(t)
+            continue
+        i = int(np.argmin(np.abs(ts - t)))
+        for k, (a, b) in enumerate(_quad_arms(xs[i], l, arm_scale)):
+            ax.plot([a[0], b[0]], [a[1], b[1]], [a[2], b[2]], color="krb"[k % 2], lw=2)
+        ax.text(*xs[i, :3], f" t={t:g}", fontsize=8)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    note = f"; snapshots not reached: {', '.join(f'{t:g}' for t in missing)} s" if missing else ""
+    ax.set_title(f"{title}\narms drawn ×{arm_scale:g}{note}", fontsize=9)
+    ax.legend(loc="upper left", fontsize=8)
+    return fig
+
+
+def plot_states(run, title: str = "") -> Figure:
+    """Displacements, distance, attitudes, velocities and their margins, rates (cf. Figs. 6–9, 13–16)."""
+    sc = run.scenario
+    ts, xs = run.ts, run.xs
+    tau = np.asarray(sc.params.target.tau)
+    fig = Figure(figsize=(14, 8), layout="constrained")
+    fig.suptitle(title)
+    axs = fig.subplots(2, 3)
+    for k, n in enumerate("xyz"):
+        axs[0, 0].plot(ts, xs[:, k], label=n)
+        axs[0, 0].axhline(tau[k], color=f"C{k}", ls=":", lw=0.8)
+    axs[0, 0].set(xlabel="t (s)", ylabel="position (m)", title="displacements (dotted: target)")
+    axs[0, 1].semilogy(ts, np.maximum(run.dist, 1e-16))
+    axs[0, 1].axhline(float(sc.params.target.radius), color="k", ls=":", lw=0.8, label="r_τ")
+    axs[0, 1].set(xlabel="t (s)", ylabel="|position − τ| (m)", title="distance to the target (log)")
+    for k, n in enumerate(("φ", "θ", "ψ")):
+        axs[0, 2].plot(ts, xs[:, 3 + k], color="rgb"[k], label=n)
+    axs[0, 2].set(xlabel="t (s)", ylabel="angle (rad)", title="attitude")
+    for k, n in enumerate("vwu"):
+        axs[1, 0].plot(ts, xs[:, 6 + k], label=n)
+    axs[1, 0].set(xlabel="t (s)", ylabel="velocity (m/s)", title="translational velocities")
+    for k, n in enumerate(("v", "w", "u", "q", "p", "r")):
+        axs[1, 1].semilogy(ts, np.maximum(run.vel_margin[:, k], 1e-300), label=n)
+    axs[1, 1].set(xlabel="t (s)", ylabel="1 − |vel|/vmax", title="margins to the velocity bounds (log)")
+    for k, n in enumerate("qpr"):
+        axs[1, 2].plot(ts, xs[:, 9 + k], label=n)
+    axs[1, 2].set(xlabel="t (s)", ylabel="rate (rad/s)", title="rotational velocities")
+    for ax in axs.flat:
+        ax.legend(fontsize=8)
+    return fig
+
+
+def plot_controls(run, title: str = "") -> Figure:
+    """Virtual inputs of eq. (30) along the run (cf. Figs. 10–11, 17–18), log scale.
+
+    Undefined values (zero direction factor, e.g. at the level start) are marked on the
+    time axis instead of being drawn.
+    """
+    ts, U, ok = run.ts, run.U, run.U_ok
+    fig = Figure(figsize=(12, 4.5), layout="constrained")
+    fig.suptitle(title)
+    a, b = fig.subplots(1, 2)
+    for k, n in enumerate(("U1x", "U1y", "U1z")):
+        a.semilogy(ts[ok[:, k]], np.abs(U[ok[:, k], k]), label=f"|{n}|")
+        bad = ~ok[:, k]
+        if bad.any():
+            a.plot(
+                ts[bad],
+                np.full(bad.sum(), a.get_ylim()[0] if a.lines else 1.0),
+                "x",
+                color=f"C{k}",
+                ms=4,
+                label=f"{n} undefined",
+            )
+    a.set(xlabel="t (s)", ylabel="|force| (N)", title="constituents of U1 (log)")
+    for k, n in enumerate(("U2", "U3", "U4")):
+        b.semilogy(ts, np.maximum(np.abs(U[:, 3 + k]), 1e-20), label=f"|{n}|")
+    b.set(xlabel="t (s)", ylabel="|U2|, |U3| (N), |U4| (N m)", title="torque inputs (log, floored at 1e-20)")
+    a.legend(fontsize=8)
+    b.legend(fontsize=8)
+    return fig

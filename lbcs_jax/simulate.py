@@ -16,8 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._precision import as_f64, require_x64
-from .controller import closed_loop
-from .lyapunov import domain_margins, lyapunov
+from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
 
 OUTCOMES = (
@@ -28,9 +27,10 @@ OUTCOMES = (
     "max_steps",
     "nonfinite",
     "solver_failed",
+    "unresolved",
 )
 """Outcome labels, indexed by :attr:`Trajectory.outcome`; the README defines each."""
-CONVERGED, NOT_CONVERGED, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, NONFINITE, SOLVER_FAILED = range(7)
+CONVERGED, NOT_CONVERGED, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, NONFINITE, SOLVER_FAILED, UNRESOLVED = range(8)
 
 SOLVERS = {
     "kvaerno5": diffrax.Kvaerno5,
@@ -46,6 +46,9 @@ class Settings(NamedTuple):
     """Numerical settings of :func:`simulate` (hashable: static under ``jit``).
 
     Attributes:
+        formulation: key of :data:`~lbcs_jax.formulation.FORMULATIONS`: ``"barrier"``
+            (error + tanh-velocity coordinates, the default: faithful where the velocities
+            hug their bounds) or ``"natural"`` (the paper's coordinates, for reference).
         solver: key of :data:`SOLVERS`.
         rtol, atol: step-size controller tolerances (diffrax ``PIDController``).
         max_steps: cap on solver steps; reaching it gives the ``max_steps`` label.
@@ -55,17 +58,23 @@ class Settings(NamedTuple):
             ``lyapunov_increase`` label.
         speed_tol: ``converged`` requires max(|v|, |w|, |u|) ≤ speed_tol (m/s) at t1.
         rate_tol: ``converged`` requires max(|q|, |p|, |r|) ≤ rate_tol (rad/s) at t1.
+        verify_atol, verify_rtol: with ``verify``, two runs "part" at the first saved time
+            where their position errors differ by more than ``verify_atol + verify_rtol·|e|``
+            (m).
     """
 
+    formulation: str = "barrier"
     solver: str = "kvaerno5"
     rtol: float = 1e-10
-    atol: float = 1e-10
+    atol: float = 1e-12
     max_steps: int = 200_000
     n_save: int = 601
     lyap_rtol: float = 1e-6
     lyap_atol: float = 1e-9
     speed_tol: float = 0.05
     rate_tol: float = 0.05
+    verify_atol: float = 1e-6
+    verify_rtol: float = 1e-6
 
 
 class Trajectory(NamedTuple):
@@ -74,6 +83,8 @@ class Trajectory(NamedTuple):
     Attributes:
         ts: saved times (n_save,), s. Entries after an early stop are NaN (see ``valid``).
         xs: saved states (n_save, 12), eq. (5) order; NaN after an early stop.
+        ys: the same in the formulation's internal coordinates (n_save, 12) — for
+            ``barrier``: (position error, angles, η); they carry more digits than ``xs``.
         L: L(x(t)) at the saved times (n_save,); NaN after an early stop or outside D(L).
         valid: which saved entries were reached (n_save,), bool.
         outcome: index into :data:`OUTCOMES`, int.
@@ -82,26 +93,35 @@ class Trajectory(NamedTuple):
             saved time of excess rise for ``lyapunov_increase``); NaN if none.
         t_end: last time the integrator reached, s.
         x_end: state at ``t_end`` (12,).
+        final_distance: |position − τ| at ``t_end``, m (from the internal state).
         max_L_rise: largest rise of L above its running minimum over the saved times.
         min_margin: smallest of S1..S3, D1..D6 over the saved times (> 0 inside D(L)).
         num_steps, num_accepted, num_rejected: solver statistics.
         solver_result: diffrax ``RESULTS`` index (0 = successful).
+        parted_at: with ``verify``, the first saved time at which the two independent
+            integrations differ by more than the tolerance (NaN: never, or not verified).
+        verify_max_diff: with ``verify``, the largest position difference (m) up to the
+            end of the shorter run (NaN if not verified).
     """
 
     ts: jax.Array
     xs: jax.Array
+    ys: jax.Array
     L: jax.Array
     valid: jax.Array
     outcome: jax.Array
     event_time: jax.Array
     t_end: jax.Array
     x_end: jax.Array
+    final_distance: jax.Array
     max_L_rise: jax.Array
     min_margin: jax.Array
     num_steps: jax.Array
     num_accepted: jax.Array
     num_rejected: jax.Array
     solver_result: jax.Array
+    parted_at: jax.Array
+    verify_max_diff: jax.Array
 
     @property
     def label(self):
@@ -112,13 +132,15 @@ class Trajectory(NamedTuple):
         return np.asarray(OUTCOMES, dtype=object)[o]
 
 
-def _vector_field(t, y, params):
-    return closed_loop(y, params)
+def _vector_field(t, y, args):
+    params, form = args
+    return form.vector_field(y, params)
 
 
 def _stop_condition(t, y, args, **kwargs):
     # Terminate at the end of the first accepted step outside D(L) or with a non-finite state.
-    return ~(jnp.all(jnp.isfinite(y)) & jnp.all(domain_margins(y, args) > 0))
+    params, form = args
+    return ~(jnp.all(jnp.isfinite(y)) & jnp.all(form.margins(y, params) > 0))
 
 
 DEFAULT_SETTINGS = Settings()
@@ -128,15 +150,17 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     """Pure core of :func:`simulate`: no validation, safe under ``jit`` and ``vmap``.
 
     Args:
-        x0: initial state (12,) inside D(L).
+        x0: initial state (12,) inside D(L), natural coordinates.
         params: :class:`~lbcs_jax.Params` (unbatched inside a ``vmap``).
         t0, t1: start and end time, s (scalars; may be traced).
         settings: :class:`Settings` (static).
 
     Returns:
-        :class:`Trajectory`.
+        :class:`Trajectory` (``parted_at`` and ``verify_max_diff`` are NaN: no verification).
     """
     s = settings
+    form = FORMULATIONS[s.formulation]
+    args = (params, form)
     solver = SOLVERS[s.solver]()
     ts = jnp.linspace(t0, t1, s.n_save)
     sol = diffrax.diffeqsolve(
@@ -145,8 +169,8 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         t0=t0,
         t1=t1,
         dt0=None,
-        y0=x0,
-        args=params,
+        y0=form.to_internal(x0, params),
+        args=args,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
         stepsize_controller=diffrax.PIDController(rtol=s.rtol, atol=s.atol),
         event=diffrax.Event(_stop_condition),
@@ -154,15 +178,17 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         throw=False,
     )
     # Two sub-saves: the grid (unreached entries are filled with inf) and the stop state.
-    (ts_grid, t_last), (xs_grid, x_last) = sol.ts, sol.ys
-    t_end, x_end = t_last[0], x_last[0]
+    (ts_grid, t_last), (ys_grid, y_last) = sol.ts, sol.ys
+    t_end, y_end = t_last[0], y_last[0]
     valid = jnp.isfinite(ts_grid) & (ts_grid <= t_end)
-    xs = jnp.where(valid[:, None], xs_grid, jnp.nan)
+    ys = jnp.where(valid[:, None], ys_grid, jnp.nan)
+    xs = jax.vmap(form.from_internal, (0, None))(ys, params)
+    x_end = form.from_internal(y_end, params)
     ts_out = jnp.where(valid, ts, jnp.nan)
 
-    margins = jax.vmap(domain_margins, (0, None))(xs, params)
+    margins = jax.vmap(form.margins, (0, None))(ys, params)
     inside = jnp.all(margins > 0, axis=-1) & valid
-    L = jnp.where(inside, jax.vmap(lyapunov, (0, None))(xs, params), jnp.nan)
+    L = jnp.where(inside, jax.vmap(form.lyapunov, (0, None))(ys, params), jnp.nan)
     min_margin = jnp.min(jnp.where(valid[:, None], margins, jnp.inf))
 
     # L must be non-increasing (eq. 29): compare with its running minimum.
@@ -177,11 +203,12 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     R = diffrax.RESULTS
     result = sol.result
     event = result == R.event_occurred
-    finite_end = jnp.all(jnp.isfinite(x_end)) & jnp.isfinite(t_end)
-    left = ~jnp.all(domain_margins(x_end, params) > 0) | jnp.any(valid & ~inside)
-    e_end = x_end[0:3] - params.target.tau
+    finite_end = jnp.all(jnp.isfinite(y_end)) & jnp.isfinite(t_end)
+    left = ~jnp.all(form.margins(y_end, params) > 0) | jnp.any(valid & ~inside)
+    e_end = form.position_error(y_end, params)
+    dist = jnp.sqrt(jnp.sum(e_end * e_end))
     at_target = (
-        (jnp.sqrt(jnp.sum(e_end * e_end)) <= params.target.radius)
+        (dist <= params.target.radius)
         & (jnp.max(jnp.abs(x_end[6:9])) <= s.speed_tol)
         & (jnp.max(jnp.abs(x_end[9:12])) <= s.rate_tol)
     )
@@ -191,12 +218,12 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         [
             ~finite_end,
             (event | reached_t1) & left,
+            any_excess,  # a rise of L before a stall makes the reached part wrong too
             result == R.max_steps_reached,
             ~(reached_t1 | event),
-            any_excess,
             at_target,
         ],
-        [NONFINITE, LEFT_DOMAIN, MAX_STEPS, SOLVER_FAILED, LYAPUNOV_INCREASE, CONVERGED],
+        [NONFINITE, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, SOLVER_FAILED, CONVERGED],
         default=NOT_CONVERGED,
     )
     event_time = jnp.where(
@@ -205,25 +232,64 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         jnp.where((outcome == CONVERGED) | (outcome == NOT_CONVERGED), jnp.nan, t_end),
     )
     st = sol.stats
+    nan = jnp.full((), jnp.nan)
     return Trajectory(
         ts=ts_out,
         xs=xs,
+        ys=ys,
         L=L,
         valid=valid,
         outcome=outcome.astype(jnp.int32),
         event_time=event_time,
         t_end=t_end,
         x_end=x_end,
+        final_distance=dist,
         max_L_rise=max_rise,
         min_margin=min_margin,
         num_steps=st["num_steps"],
         num_accepted=st["num_accepted_steps"],
         num_rejected=st["num_rejected_steps"],
         solver_result=result._value,
+        parted_at=nan,
+        verify_max_diff=nan,
     )
 
 
+def verification_partner(settings: Settings) -> Settings:
+    """Default second integration for ``verify=True``: the other solver family
+    (implicit Kvaerno5 ↔ explicit Tsit5) at 10× tighter tolerances, same formulation and grid."""
+    other = "tsit5" if settings.solver.startswith("kvaerno") else "kvaerno5"
+    return settings._replace(solver=other, rtol=settings.rtol / 10, atol=settings.atol / 10)
+
+
+def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> Trajectory:
+    """Compare two integrations of the same problem on the same grid; return ``a`` with
+    ``parted_at``, ``verify_max_diff`` set and the outcome ``unresolved`` where a
+    ``converged``/``not_converged`` answer is not confirmed by ``b`` up to ``a.t_end``.
+
+    Pure (jit/vmap-able); ``sa``, ``sb`` are the settings used for ``a`` and ``b``.
+    """
+    if sa.n_save != sb.n_save:
+        raise ValueError("verification needs the same n_save for both runs")
+    ea = jax.vmap(FORMULATIONS[sa.formulation].position_error, (0, None))(a.ys, params)
+    eb = jax.vmap(FORMULATIONS[sb.formulation].position_error, (0, None))(b.ys, params)
+    both = a.valid & b.valid
+    diff = jnp.where(both, jnp.linalg.norm(ea - eb, axis=-1), 0.0)
+    tol = sa.verify_atol + sa.verify_rtol * jnp.linalg.norm(jnp.where(both[:, None], ea, 0.0), axis=-1)
+    parted = both & (diff > tol)
+    # Where b stopped before a, a's remainder is unconfirmed: that is a parting too.
+    unconfirmed = a.valid & ~b.valid
+    first = parted | unconfirmed
+    parted_at = jnp.where(jnp.any(first), a.ts[jnp.argmax(first)], jnp.nan)
+    answered = (a.outcome == CONVERGED) | (a.outcome == NOT_CONVERGED)
+    disagree = jnp.any(first) | (answered & (a.outcome != b.outcome))
+    outcome = jnp.where(answered & disagree, UNRESOLVED, a.outcome).astype(jnp.int32)
+    event_time = jnp.where(outcome == UNRESOLVED, jnp.where(jnp.isnan(parted_at), a.t_end, parted_at), a.event_time)
+    return a._replace(outcome=outcome, event_time=event_time, parted_at=parted_at, verify_max_diff=jnp.max(diff))
+
+
 _simulate_jit = jax.jit(simulate_batchable, static_argnames=("settings",))
+_verify_jit = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
 
 
 def simulate(
@@ -233,6 +299,7 @@ def simulate(
     *,
     t0: float = 0.0,
     settings: Settings | None = None,
+    verify: bool | Settings = False,
     **overrides,
 ) -> Trajectory:
     """Integrate the closed loop (31) from ``x0`` and label the outcome.
@@ -248,6 +315,11 @@ def simulate(
         t0: initial time, s.
         settings: :class:`Settings`; keyword ``overrides`` replace single fields
             (e.g. ``simulate(x0, p, rtol=1e-8, solver="tsit5")``).
+        verify: ``True`` runs a second, independent integration
+            (:func:`verification_partner`), or pass its :class:`Settings`; the result then
+            carries ``parted_at``/``verify_max_diff``, and a ``converged`` or
+            ``not_converged`` answer that the second run does not confirm becomes
+            ``unresolved``.
 
     Returns:
         :class:`Trajectory`; ``traj.label`` is the outcome string.
@@ -262,14 +334,27 @@ def simulate(
     if bad:
         raise ValueError(f"unknown simulate setting(s) {sorted(bad)}; valid: {Settings._fields}")
     s = s._replace(**overrides)
-    if s.solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {s.solver!r}")
-    if s.n_save < 2 or s.max_steps < 1:
-        raise ValueError("n_save must be >= 2 and max_steps >= 1")
+    _check_settings(s)
     validate_params(params)
     x0 = validate_state(x0, params)
     if np.ndim(x0) != 1:
         raise ValueError(f"x0 must have shape (12,), got {np.shape(x0)}; use jax.vmap(simulate_batchable) for batches")
     if not float(t1) > float(t0):
         raise ValueError(f"t1 must be > t0, got t0={t0}, t1={t1}")
-    return _simulate_jit(x0, params, as_f64(t0), as_f64(t1), settings=s)
+    t0, t1 = as_f64(t0), as_f64(t1)
+    traj = _simulate_jit(x0, params, t0, t1, settings=s)
+    if verify is False:
+        return traj
+    sb = verification_partner(s) if verify is True else verify
+    _check_settings(sb)
+    other = _simulate_jit(x0, params, t0, t1, settings=sb)
+    return _verify_jit(traj, other, params, sa=s, sb=sb)
+
+
+def _check_settings(s: Settings) -> None:
+    if s.formulation not in FORMULATIONS:
+        raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {s.formulation!r}")
+    if s.solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {s.solver!r}")
+    if s.n_save < 2 or s.max_steps < 1:
+        raise ValueError("n_save must be >= 2 and max_steps >= 1")

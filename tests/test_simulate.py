@@ -38,12 +38,19 @@ def test_explicit_and_implicit_solvers_agree_on_the_easy_start(sc1):
     np.testing.assert_allclose(np.asarray(a.xs), np.asarray(b.xs), atol=1e-7)
 
 
-def test_loose_tolerance_is_labelled_left_domain_not_converged(sc1):
-    # rtol 1e-3 steps the vertical velocity across its bound (|u| > umax) within a second.
-    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6)
+def test_loose_tolerance_is_labelled_untrustworthy_not_converged(sc1):
+    # Natural coordinates: rtol 1e-3 steps the vertical velocity across its bound (|u| > umax)
+    # in the first milliseconds.
+    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, formulation="natural")
     assert tr.label == "left_domain"
     assert float(tr.event_time) < 5.0
     assert float(tr.min_margin) < 0 or not bool(lb.in_domain(tr.x_end, sc1.params))
+    # Barrier coordinates cannot leave D(L), but at rtol 1e-3 L rises (by ~7e2 before the stall
+    # at the arrival), and a second integration parts from it within seconds.
+    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, verify=True)
+    assert tr.label == "lyapunov_increase"
+    assert float(tr.max_L_rise) > 1.0
+    assert float(tr.parted_at) < 10.0
 
 
 def test_step_cap_is_labelled_max_steps(sc1):
@@ -90,7 +97,8 @@ def test_simulate_is_vmappable_with_per_sample_params(sc1, sc2):
     for i, sc in enumerate((sc1, sc2)):
         one = lb.simulate(x0[i], sc.params, 10.0, settings=s)
         assert int(batched.outcome[i]) == int(one.outcome)
-        np.testing.assert_allclose(np.asarray(batched.xs[i]), np.asarray(one.xs), rtol=1e-12, atol=1e-12)
+        # Batched XLA kernels round differently; the solver's own tolerance is 1e-10.
+        np.testing.assert_allclose(np.asarray(batched.xs[i]), np.asarray(one.xs), rtol=1e-9, atol=1e-10)
     singles = [lb.simulate(x0[i], sc.params, 10.0, settings=s).label for i, sc in enumerate((sc1, sc2))]
     assert list(batched.label) == singles
 
@@ -124,3 +132,39 @@ def test_cli_help_and_errors(capsys):
     assert "simulate" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["simulate", "--scenario", "3", "--out", "x"])
+
+
+def test_verify_confirms_a_good_run_and_flags_a_disputed_one(sc1):
+    x0 = easy_start(sc1.params)
+    tr = lb.simulate(x0, sc1.params, 30.0, verify=True)
+    assert tr.label == "converged"
+    assert np.isnan(float(tr.parted_at)) and float(tr.verify_max_diff) < 1e-6
+    # A partner far too loose to be right: the answer can no longer be confirmed.
+    loose = lb.Settings(solver="tsit5", rtol=1e-3, atol=1e-6)
+    tr = lb.simulate(sc1.x0, sc1.params, 20.0, **TSIT, verify=loose)
+    assert tr.label == "unresolved"
+    assert 0 < float(tr.parted_at) <= 20.0 and float(tr.verify_max_diff) > 1e-6
+
+
+def test_cli_reproduce_short_run(tmp_path):
+    rc = main(
+        ["reproduce", "--out", str(tmp_path), "--t1", "4", "--max-steps", "20000", "--n-save", "41"]
+        + ["--angle-sets", "all"]
+    )
+    assert rc == 0
+    claims = json.loads((tmp_path / "claims.json").read_text())
+    keys = [r["key"] for r in claims["claims"]["1"]]
+    for key in ("lyapunov_nonincreasing", "reach_time", "hovering", "near_horizontal", "inputs_bounded"):
+        assert key in keys
+    verdicts = {r["key"]: r["verdict"] for r in claims["claims"]["1"]}
+    assert verdicts["lyapunov_nonincreasing"] == "reproduced"
+    assert verdicts["reach_time"] == "unresolved"  # a 4 s horizon cannot reach the target
+    assert verdicts["inputs_bounded"] == "contradicted"  # U1x, U1y undefined at the level start
+    assert set(claims["sensitivity"]) == {"default", "tight", "loose"}
+    for n in (1, 2):
+        d = np.load(tmp_path / f"scenario{n}.npz")
+        assert set(d.files) >= {"ts", "xs", "L", "outcome"}
+        for kind in ("path", "states", "inputs"):
+            assert (tmp_path / f"scenario{n}_{kind}.png").stat().st_size > 10_000
+    md = (tmp_path / "claims.md").read_text()
+    assert "| 1 | hovering |" in md and "**reproduced**" in md

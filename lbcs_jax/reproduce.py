@@ -1,0 +1,321 @@
+"""Reproduce the paper's simulations and turn its claims into measured verdicts.
+
+:func:`reproduce` runs scenarios 1 and 2 with the faithful formulation, writes the
+trajectories, figures analogous to the paper's Figs. 5–18 and a claims table
+(``claims.md``, ``claims.json``), and repeats the verdicts over several choices of the
+angle limits (φmax, θmax, ψmax), which the paper does not give.
+
+Verdicts: ``reproduced`` (the measurement agrees with the claim), ``not reproduced`` (a
+measured number differs from the paper's), ``contradicted`` (the measurement shows the
+opposite of the claim), ``unresolved`` (the integration could not faithfully reach the
+part of the trajectory the claim is about).
+"""
+
+import json
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .formulation import FORMULATIONS
+from .model import inputs_for_accelerations
+from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
+from .simulate import Settings, Trajectory, simulate
+
+REPRODUCE_SETTINGS = Settings(
+    formulation="barrier", solver="tsit5", rtol=1e-10, atol=1e-12, max_steps=1_000_000, n_save=3001
+)
+"""Settings of ``lbcs reproduce``: barrier coordinates with Tsit5 — it gets as close to the
+arrival as Kvaerno5 at a tenth of the wall time (docs/paper-notes.md)."""
+
+PAPER_REACH_TIME = {1: 90.0, 2: 70.0}
+"""t_τ claimed in the paper (Fig. 5 caption: hovering from t = 90; section VI-B: t_τ = 70)."""
+PAPER_SNAPSHOTS = {1: (0.0, 10.0, 36.0, 300.0), 2: (0.0, 10.0, 45.0, 250.0)}
+"""Snapshot times of the paper's Figs. 5 and 12."""
+ANGLE_SETS = {
+    "default": (np.pi / 4, np.pi / 4, np.pi / 2),
+    "tight": (0.1, 0.1, 0.3),
+    "loose": (1.4, 1.4, 3.0),
+}
+"""(φmax, θmax, ψmax) choices over which the verdicts are repeated (rad)."""
+NEAR_HORIZONTAL_RAD = 0.05
+"""Threshold for "near-horizontal": max(|φ|, |θ|) ≤ 0.05 rad (≈ 2.9°); the paper gives none."""
+REACH_TIME_RTOL = 0.1
+"""A reach time within 10 % of the paper's counts as reproduced."""
+
+
+class Run(NamedTuple):
+    """One scenario run: the preset, its trajectory, wall time (s) and derived series."""
+
+    scenario: Scenario
+    traj: Trajectory
+    wall_s: float
+    ts: np.ndarray  # (n,) reached saved times
+    xs: np.ndarray  # (n, 12) natural states
+    dist: np.ndarray  # (n,) |position − τ| from the internal state
+    vel_margin: np.ndarray  # (n, 6) 1 − |vel|/vmax from the internal state (exact)
+    U: np.ndarray  # (n, 6) virtual inputs, NaN where undefined
+    U_ok: np.ndarray  # (n, 6) bool
+
+
+def _one_minus_abs_tanh(eta):
+    m = np.exp(-2.0 * np.abs(eta))
+    return 2 * m / (1 + m)
+
+
+def run_scenario(n: int, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_max=None) -> Run:
+    """Simulate scenario ``n`` and derive what the claims need."""
+    kw = {} if angle_max is None else {"angle_max": tuple(angle_max)}
+    sc = scenario(n, t1=t1, **kw)
+    t = time.perf_counter()
+    traj = simulate(sc.x0, sc.params, sc.t1, settings=settings)
+    jax.block_until_ready(traj)
+    wall = time.perf_counter() - t
+    v = np.asarray(traj.valid)
+    form = FORMULATIONS[settings.formulation]
+    ys = jnp.asarray(np.asarray(traj.ys)[v])
+    xs = np.asarray(traj.xs)[v]
+    e = np.asarray(jax.vmap(form.position_error, (0, None))(ys, sc.params))
+    if settings.formulation == "barrier":
+        vel_margin = _one_minus_abs_tanh(np.asarray(ys)[:, 6:12])
+    else:
+        vel_margin = 1 - np.abs(xs[:, 6:12]) / np.asarray(sc.params.limits.vel_max)
+    acc = jax.vmap(form.accelerations, (0, None))(ys, sc.params)
+    U, ok = jax.vmap(inputs_for_accelerations, (0, 0, None))(jnp.asarray(xs), acc, sc.params)
+    return Run(
+        scenario=sc,
+        traj=traj,
+        wall_s=wall,
+        ts=np.asarray(traj.ts)[v],
+        xs=xs,
+        dist=np.linalg.norm(e, axis=1),
+        vel_margin=vel_margin,
+        U=np.asarray(U),
+        U_ok=np.asarray(ok),
+    )
+
+
+def _claim(key, claim, where, measured, verdict, evidence):
+    return {"key": key, "claim": claim, "where": where, "measured": measured, "verdict": verdict, "evidence": evidence}
+
+
+def evaluate_claims(n: int, run: Run) -> list:
+    """One row per claim of the paper for scenario ``n``, each with a number and a verdict."""
+    tr, sc = run.traj, run.scenario
+    t1, t_end = sc.t1, float(tr.t_end)
+    finished = bool(np.asarray(tr.solver_result) == 0) and t_end >= t1
+    span = f"over [0, {t_end:.6g}] s" + ("" if finished else f" (the integration stopped there: {tr.label})")
+    r_tau = float(sc.params.target.radius)
+    rows = []
+
+    L = np.asarray(tr.L)[np.asarray(tr.valid)]
+    rise = float(np.max(L - np.minimum.accumulate(L)) / np.min(L))
+    ok_L = tr.label != "lyapunov_increase" and rise <= Settings().lyap_rtol
+    rows.append(
+        _claim(
+            "lyapunov_nonincreasing",
+            "L̇ ≤ 0 along the closed loop",
+            "eq. (29)",
+            {"max_relative_rise": rise, "L0": float(L[0]), "L_end": float(L[-1])},
+            "reproduced" if ok_L else "contradicted",
+            f"largest rise of L above its running minimum {span}: {rise:.2e} (relative); "
+            f"L fell from {L[0]:.7g} to {L[-1]:.7g}.",
+        )
+    )
+
+    inside = np.nonzero(run.dist <= r_tau)[0]
+    t_reach = float(run.ts[inside[0]]) if len(inside) else None
+    dmin = float(np.min(run.dist))
+    rows.append(
+        _claim(
+            "reaches_target",
+            "a smooth trajectory from the initial position to the target",
+            "abstract, section VI",
+            {"min_distance_m": dmin, "t_first_inside_m": t_reach},
+            "reproduced" if t_reach is not None else "unresolved",
+            f"closest approach {dmin:.3g} m {span}; inside r_τ = {r_tau:g} m from t = {t_reach} s.",
+        )
+    )
+
+    paper_t = PAPER_REACH_TIME[n]
+    if t_reach is None:
+        v_reach = "unresolved"
+    else:
+        v_reach = "reproduced" if abs(t_reach - paper_t) <= REACH_TIME_RTOL * paper_t else "not reproduced"
+    rows.append(
+        _claim(
+            "reach_time",
+            f"reach time t_τ ≈ {paper_t:g} s",
+            "Fig. 5 caption" if n == 1 else "section VI-B",
+            {"t_reach_s": t_reach, "paper_s": paper_t},
+            v_reach,
+            f"first saved time within r_τ = {r_tau:g} m: {t_reach} s (grid {t1 / (len(tr.ts) - 1):.3g} s); "
+            f"the paper says {paper_t:g} s.",
+        )
+    )
+
+    if finished and t_reach is not None:
+        after = run.ts >= t_reach
+        left = bool(np.any(run.dist[after] > r_tau))
+        v_hover = "contradicted" if left else "reproduced"
+        ev = f"after t = {t_reach} s the distance stays ≤ {np.max(run.dist[after]):.3g} m up to t1 = {t1:g} s."
+    elif finished:
+        v_hover = "unresolved"
+        ev = f"the horizon t1 = {t1:g} s ends before the vehicle reaches the target."
+    else:
+        v_hover = "unresolved"
+        ev = (
+            f"no faithful integration past t = {t_end:.7g} s ({tr.label} after {int(tr.num_steps)} steps, "
+            f"{float(tr.final_distance):.2e} m from the target centre): at the arrival the barrier term γ3·G/D3 "
+            "makes the lateral restoring gain diverge and x, y oscillate ever faster (docs/paper-notes.md)."
+        )
+    rows.append(
+        _claim(
+            "hovering",
+            "hovers about the target after arrival",
+            "section VI-A, Figs. 5–6, 12–13",
+            {"t_end_s": t_end, "final_distance_m": float(tr.final_distance)},
+            v_hover,
+            ev,
+        )
+    )
+
+    tilt = float(np.max(np.abs(run.xs[:, 3:5])))
+    rows.append(
+        _claim(
+            "near_horizontal",
+            "near-horizontal attitude en route",
+            "abstract, section VI",
+            {"max_abs_roll_pitch_rad": tilt, "threshold_rad": NEAR_HORIZONTAL_RAD},
+            "reproduced" if tilt <= NEAR_HORIZONTAL_RAD else "contradicted",
+            f"max(|φ|, |θ|) = {tilt:.3g} rad {span} (threshold {NEAR_HORIZONTAL_RAD} rad).",
+        )
+    )
+
+    amax = np.asarray(sc.params.limits.angle_max)
+    ang_margin = float(np.min(1 - np.abs(run.xs[:, 3:6]) / amax))
+    vel_margin = float(np.min(run.vel_margin))
+    worst = STATE_NAMES[6 + int(np.argmin(np.min(run.vel_margin, axis=0)))]
+    ok_c = tr.label != "left_domain" and ang_margin > 0 and vel_margin > 0
+    rows.append(
+        _claim(
+            "constraints_respected",
+            "angle and velocity constraints respected",
+            "section III-B, Theorem 2",
+            {"min_rel_angle_margin": ang_margin, "min_rel_velocity_margin": vel_margin, "worst_velocity": worst},
+            "reproduced" if ok_c else "contradicted",
+            f"min 1 − |angle|/amax = {ang_margin:.3g}, min 1 − |vel|/vmax = {vel_margin:.3g} ({worst}) {span}"
+            + (": respected, but the velocity rides its bound." if vel_margin < 1e-6 else "."),
+        )
+    )
+
+    undefined = int(np.sum(~run.U_ok[:, :2]))
+    finite_U = np.where(run.U_ok, np.abs(run.U), 0.0)
+    umax_by = np.max(finite_U, axis=0)
+    rows.append(
+        _claim(
+            "inputs_bounded",
+            "bounded, continuous control inputs",
+            "eq. (30), Figs. 10–11, 17–18",
+            {
+                "saved_times_with_U1x_or_U1y_undefined": undefined,
+                "max_abs_U": {k: float(v) for k, v in zip(CONTROL_NAMES, umax_by, strict=True)},
+            },
+            "contradicted" if undefined > 0 or np.max(umax_by[:3]) > 1e3 else "reproduced",
+            f"U1x/U1y undefined (zero direction factor) at {undefined} saved (time, input) pairs, including t = 0; "
+            f"max |U1x|, |U1y|, |U1z| where defined: {umax_by[0]:.3g}, {umax_by[1]:.3g}, {umax_by[2]:.3g} N "
+            f"(the vehicle weighs {float(sc.params.physical.m * sc.params.physical.g):.3g} N).",
+        )
+    )
+    return rows
+
+
+def _claims_markdown(claims: dict, sensitivity: dict) -> str:
+    lines = ["# Claims of Raj et al. (2020) against lbcs_jax measurements", ""]
+    for n, rows in claims.items():
+        lines += [f"## Scenario {n}", "", "| claim | where | verdict | evidence |", "|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['claim']} | {r['where']} | **{r['verdict']}** | {r['evidence']} |")
+        lines.append("")
+    if sensitivity:
+        names = list(sensitivity)
+        lines += ["## Verdicts over the angle limits (φmax, θmax, ψmax), which the paper does not give", ""]
+        head = " | ".join(f"{k} {tuple(round(a, 3) for a in ANGLE_SETS[k])}" for k in names)
+        lines += [f"| scenario | claim | {head} |", "|---|---|" + "---|" * len(names)]
+        for n in (1, 2):
+            keys = [r["key"] for r in sensitivity[names[0]][n]]
+            for i, key in enumerate(keys):
+                cells = " | ".join(sensitivity[k][n][i]["verdict"] for k in names)
+                lines.append(f"| {n} | {key} | {cells} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def reproduce(out_dir, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_sets=ANGLE_SETS, log=print):
+    """Run scenarios 1 and 2, write npz/figures/claims to ``out_dir``; return the claims dict.
+
+    Args:
+        out_dir: output folder (created).
+        t1: horizon, s.
+        settings: numerical settings (default :data:`REPRODUCE_SETTINGS`).
+        angle_sets: mapping name → (φmax, θmax, ψmax); the first is the main run.
+        log: progress printer (``None`` for silence).
+    """
+    from .plotting import plot_controls, plot_path, plot_states
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log = log or (lambda *a, **k: None)
+    claims, sensitivity, runs_meta = {}, {}, {}
+    for k, (name, amax) in enumerate(angle_sets.items()):
+        sensitivity[name] = {}
+        for n in (1, 2):
+            log(f"scenario {n}, angle limits {name} {tuple(round(a, 3) for a in amax)} ...", flush=True)
+            run = run_scenario(n, t1, settings, angle_max=amax)
+            rows = evaluate_claims(n, run)
+            sensitivity[name][n] = rows
+            tr = run.traj
+            log(
+                f"  {tr.label}: t_end = {float(tr.t_end):.7g} s, {int(tr.num_steps)} steps, {run.wall_s:.1f} s wall "
+                f"(incl. compilation on the first run)",
+                flush=True,
+            )
+            if k == 0:
+                claims[n] = rows
+                runs_meta[n] = {
+                    "outcome": tr.label,
+                    "t_end": float(tr.t_end),
+                    "num_steps": int(tr.num_steps),
+                    "wall_s": run.wall_s,
+                    "final_distance_m": float(tr.final_distance),
+                }
+                np.savez(
+                    out / f"scenario{n}.npz",
+                    ts=np.asarray(tr.ts),
+                    xs=np.asarray(tr.xs),
+                    L=np.asarray(tr.L),
+                    outcome=np.asarray(tr.label),
+                    valid=np.asarray(tr.valid),
+                    ys_internal=np.asarray(tr.ys),
+                )
+                title = f"Scenario {n} ({tr.label} at t = {float(tr.t_end):.6g} s)"
+                plot_path(run, PAPER_SNAPSHOTS[n], title).savefig(out / f"scenario{n}_path.png", dpi=110)
+                plot_states(run, title).savefig(out / f"scenario{n}_states.png", dpi=110)
+                plot_controls(run, title).savefig(out / f"scenario{n}_inputs.png", dpi=110)
+    if len(angle_sets) == 1:
+        sensitivity = {}
+    payload = {
+        "settings": settings._asdict(),
+        "t1": t1,
+        "runs": runs_meta,
+        "claims": {str(n): rows for n, rows in claims.items()},
+        "angle_sets": {k: list(v) for k, v in angle_sets.items()},
+        "sensitivity": {k: {str(n): rows for n, rows in v.items()} for k, v in sensitivity.items()},
+    }
+    (out / "claims.json").write_text(json.dumps(payload, indent=2, default=float))
+    (out / "claims.md").write_text(_claims_markdown(claims, sensitivity))
+    log(f"wrote {out}/claims.md, claims.json, scenario{{1,2}}.npz and figures", flush=True)
+    return payload

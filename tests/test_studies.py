@@ -1,0 +1,16 @@
+"""Study scripts run at small sizes."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
+
+import probe_integrators  # noqa: E402
+
+
+def test_probe_integrators_small(capsys):
+    rows = probe_integrators.main(["--scenario", "1", "--t1", "2", "--max-steps", "3000", "--formulation", "barrier"])
+    assert len(rows) == len(probe_integrators.CONFIGS)
+    labels = {r["label"] for r in rows}
+    assert labels <= {"not_converged", "max_steps", "lyapunov_increase", "left_domain"}
+    assert "label" in capsys.readouterr().out
