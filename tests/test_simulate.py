@@ -47,7 +47,8 @@ def test_loose_tolerance_is_labelled_untrustworthy_not_converged(sc1):
     assert float(tr.min_margin) < 0 or not bool(lb.in_domain(tr.x_end, sc1.params))
     # Barrier coordinates cannot leave D(L), but at rtol 1e-3 L rises (by ~7e2 before the stall
     # at the arrival), and a second integration parts from it within seconds.
-    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, verify=True)
+    partner = lb.Settings(solver="dopri5", rtol=1e-8, atol=1e-10, max_steps=20_000)  # cheap, independent
+    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, verify=partner)
     assert tr.label == "lyapunov_increase"
     assert float(tr.max_L_rise) > 1.0
     assert float(tr.parted_at) < 10.0

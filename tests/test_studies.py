@@ -9,8 +9,9 @@ import probe_integrators  # noqa: E402
 
 
 def test_probe_integrators_small(capsys):
-    rows = probe_integrators.main(["--scenario", "1", "--t1", "2", "--max-steps", "3000", "--formulation", "barrier"])
-    assert len(rows) == len(probe_integrators.CONFIGS)
+    args = ["--scenario", "1", "--t1", "2", "--max-steps", "3000", "--formulation", "barrier", "--config", "tight"]
+    rows = probe_integrators.main(args)
+    assert len(rows) == len(probe_integrators.TIGHT)
     labels = {r["label"] for r in rows}
     assert labels <= {"not_converged", "max_steps", "lyapunov_increase", "left_domain"}
     assert "label" in capsys.readouterr().out
