@@ -109,6 +109,18 @@ def cmd_reproduce(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep_config import load_config, run_config
+
+    cfg = load_config(args.config)
+    summary = run_config(cfg, args.out, progress=not args.no_progress)
+    frac = summary["roa_fraction"]
+    shown = "n/a" if frac is None else f"{frac:.4f} [{summary['ci_low']:.4f}, {summary['ci_high']:.4f}]"
+    print(f"n={summary['n']} attracted fraction of resolved samples: {shown}; unresolved: {summary['n_unresolved']}")
+    print(f"{summary['samples_per_s']:.2f} samples/s; wrote {args.out}/samples.npz, summary.json, summary.csv, figures")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lbcs",
@@ -159,6 +171,20 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--max-steps", type=int, default=R.max_steps, help="default %(default)d")
     g.add_argument("--n-save", type=int, default=R.n_save, help="default %(default)d")
     p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser(
+        "sweep",
+        help="Monte-Carlo sweep over initial states and gains from a TOML config (ROA estimate)",
+        description=(
+            "Run a batched sweep described by CONFIG.toml (schema in the README; examples in studies/configs/). "
+            "Writes DIR/samples.npz (inputs and per-sample results), DIR/summary.json, DIR/summary.csv and "
+            "figures. Chunks are saved in DIR/chunks as they finish: rerunning the same command resumes."
+        ),
+    )
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
     return parser
 
 

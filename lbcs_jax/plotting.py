@@ -173,3 +173,63 @@ def plot_controls(run, title: str = "") -> Figure:
     a.legend(fontsize=8)
     b.legend(fontsize=8)
     return fig
+
+
+def plot_sweep(res, values, coords, summary) -> dict:
+    """Figures of a sweep: outcome map over the first two sampled coordinates, histograms of
+    the velocity margins and reach times, and the ROA radius per ray if rays were run.
+
+    Returns:
+        dict name → Figure.
+    """
+    from .simulate import OUTCOMES
+
+    figs = {}
+    o = np.asarray(res.outcome)
+    vals = np.asarray(values)
+    fig = Figure(figsize=(6.5, 5), layout="constrained")
+    ax = fig.add_subplot()
+    xv = vals[:, 0]
+    yv = vals[:, 1] if vals.shape[1] > 1 else np.zeros_like(xv)
+    for i, name in enumerate(OUTCOMES):
+        sel = o == i
+        if sel.any():
+            ax.scatter(xv[sel], yv[sel], s=18, color=f"C{i}", label=f"{name} ({sel.sum()})")
+    ax.set_xlabel(f"{coords[0]} (offset from target if a position)")
+    ax.set_ylabel(coords[1] if len(coords) > 1 else "—")
+    frac = summary.get("roa_fraction")
+    txt = (
+        "n/a (no resolved sample)"
+        if frac is None
+        else f"{frac:.3f} [{summary['ci_low']:.3f}, {summary['ci_high']:.3f}]"
+    )
+    ax.set_title(f"outcomes; attracted fraction of resolved: {txt}", fontsize=9)
+    ax.legend(fontsize=8)
+    figs["outcome_map"] = fig
+
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    a, b = fig.subplots(1, 2)
+    mins = np.min(np.asarray(res.min_D) / 0.5, axis=1)  # relative to the value at rest for vmax = 1
+    a.hist(np.log10(np.maximum(mins, 1e-300)), bins=30)
+    a.set(xlabel="log10 min_d D_d (smallest velocity margin over the run)", ylabel="samples", title="velocity margins")
+    rt = np.asarray(res.reach_time)
+    b.hist(rt[np.isfinite(rt)], bins=30)
+    b.set(
+        xlabel="reach time (s)", ylabel="samples", title=f"first entry into r_τ ({np.isfinite(rt).sum()} of {rt.size})"
+    )
+    figs["margins_reach"] = fig
+
+    if "rays" in summary:
+        r = summary["rays"]
+        d = np.asarray(r["directions"])
+        ang = np.arctan2(d[:, 1], d[:, 0])
+        lo, hi = np.asarray(r["low"]), np.asarray(r["high"])
+        fig = Figure(figsize=(5.5, 5), layout="constrained")
+        ax = fig.add_subplot(projection="polar")
+        ax.plot(np.append(ang, ang[0]), np.append(lo, lo[0]), "o-", label="attracted up to")
+        fin = np.isfinite(hi)
+        ax.plot(ang[fin], hi[fin], "x", label="not attracted at")
+        ax.set_title("ROA radius per ray (bisection bracket)", fontsize=9)
+        ax.legend(fontsize=8, loc="lower left")
+        figs["roa_rays"] = fig
+    return figs

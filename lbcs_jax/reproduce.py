@@ -105,10 +105,23 @@ def _claim(key, claim, where, measured, verdict, evidence):
 def evaluate_claims(n: int, run: Run) -> list:
     """One row per claim of the paper for scenario ``n``, each with a number and a verdict."""
     tr, sc = run.traj, run.scenario
-    t1, t_end = sc.t1, float(tr.t_end)
-    finished = bool(np.asarray(tr.solver_result) == 0) and t_end >= t1
+    t_end = float(tr.t_end)
+    finished = tr.label in ("converged", "not_converged")
     span = f"over [0, {t_end:.6g}] s" + ("" if finished else f" (the integration stopped there: {tr.label})")
     r_tau = float(sc.params.target.radius)
+    rows = evaluate_claims_unchecked(n, run, finished, span, r_tau)
+    if tr.label not in ("converged", "not_converged", "max_steps"):
+        # The integration itself is untrustworthy (L rose, left D(L), ...): no verdict stands.
+        for row in rows:
+            row["verdict"] = "unresolved"
+            row["evidence"] = f"the run is labelled {tr.label}, so no measurement of it is trusted; " + row["evidence"]
+    return rows
+
+
+def evaluate_claims_unchecked(n, run, finished, span, r_tau):
+    """The claim rows from the reached part of a run whose label is max_steps or better."""
+    tr, sc = run.traj, run.scenario
+    t1, t_end = sc.t1, float(tr.t_end)
     rows = []
 
     L = np.asarray(tr.L)[np.asarray(tr.valid)]
@@ -141,7 +154,12 @@ def evaluate_claims(n: int, run: Run) -> list:
     )
 
     paper_t = PAPER_REACH_TIME[n]
-    if t_reach is None:
+    # Lower bound from the velocity limits alone: each axis needs |Δ_i| − r_τ at ≤ vmax_i.
+    delta = np.abs(np.asarray(sc.params.target.tau) - np.asarray(sc.x0[:3]))
+    t_min = float(np.max((delta - r_tau) / np.asarray(sc.params.limits.vel_max[:3])))
+    if paper_t < t_min:
+        v_reach = "contradicted"
+    elif t_reach is None:
         v_reach = "unresolved"
     else:
         v_reach = "reproduced" if abs(t_reach - paper_t) <= REACH_TIME_RTOL * paper_t else "not reproduced"
@@ -150,10 +168,11 @@ def evaluate_claims(n: int, run: Run) -> list:
             "reach_time",
             f"reach time t_τ ≈ {paper_t:g} s",
             "Fig. 5 caption" if n == 1 else "section VI-B",
-            {"t_reach_s": t_reach, "paper_s": paper_t},
+            {"t_reach_s": t_reach, "paper_s": paper_t, "t_min_allowed_by_bounds_s": t_min},
             v_reach,
-            f"first saved time within r_τ = {r_tau:g} m: {t_reach} s (grid {t1 / (len(tr.ts) - 1):.3g} s); "
-            f"the paper says {paper_t:g} s.",
+            f"first saved time within r_τ = {r_tau:g} m (our choice of r_τ): {t_reach} s (grid "
+            f"{t1 / (len(tr.ts) - 1):.3g} s); the paper says {paper_t:g} s; within ±{REACH_TIME_RTOL:.0%} counts as "
+            f"reproduced. The velocity bounds alone forbid arrival before {t_min:.4g} s.",
         )
     )
 

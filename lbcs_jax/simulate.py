@@ -217,7 +217,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     outcome = jnp.select(
         [
             ~finite_end,
-            (event | reached_t1) & left,
+            left,
             any_excess,  # a rise of L before a stall makes the reached part wrong too
             result == R.max_steps_reached,
             ~(reached_t1 | event),
@@ -226,10 +226,12 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         [NONFINITE, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, SOLVER_FAILED, CONVERGED],
         default=NOT_CONVERGED,
     )
-    event_time = jnp.where(
-        outcome == LYAPUNOV_INCREASE,
-        ts[first_excess],
-        jnp.where((outcome == CONVERGED) | (outcome == NOT_CONVERGED), jnp.nan, t_end),
+    outside_saved = valid & ~inside
+    first_outside = jnp.where(jnp.any(outside_saved), ts[jnp.argmax(outside_saved)], jnp.inf)
+    event_time = jnp.select(
+        [outcome == LYAPUNOV_INCREASE, outcome == LEFT_DOMAIN, (outcome == CONVERGED) | (outcome == NOT_CONVERGED)],
+        [ts[first_excess], jnp.minimum(first_outside, t_end), jnp.nan],
+        default=t_end,
     )
     st = sol.stats
     nan = jnp.full((), jnp.nan)

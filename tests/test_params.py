@@ -18,6 +18,7 @@ def test_scenarios_match_tables(sc1, sc2):
     np.testing.assert_array_equal(np.asarray(p2.target.tau), [50, 90, 85])
     np.testing.assert_array_equal(np.asarray(p2.gains.xi), [100] * 3)
     np.testing.assert_array_equal(np.asarray(p2.gains.delta), [0.1, 0.2, 0.05, 2, 1, 0.5])
+    np.testing.assert_array_equal(np.asarray(p2.gains.gamma), [1, 2, 0.5, 100, 100, 100])
     np.testing.assert_array_equal(np.asarray(p2.physical.kappa), [0.01] * 6)
     # Table 2 overrides only what it lists.
     assert float(p2.physical.m) == 2.0 and float(p2.gains.eps) == 1e-12

@@ -1,0 +1,464 @@
+"""Monte-Carlo sweeps: batched simulation over initial states and per-sample parameters,
+region-of-attraction (ROA) estimates with confidence intervals, chunked, resumable and
+sharded over the local JAX devices.
+
+The batch runs as one ``jit``-compiled ``vmap`` of :func:`~lbcs_jax.simulate_batchable`
+per fixed-shape chunk (one compilation serves every chunk); each sample is reduced to a row
+of :class:`SweepResult` inside the compiled function, so memory grows with the number of
+samples, not with the trajectories. A failing sample is a label in its row, never an
+exception for the batch.
+"""
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .formulation import FORMULATIONS
+from .params import STATE_NAMES, Params, validate_params, validate_state
+from .simulate import (
+    CONVERGED,
+    NOT_CONVERGED,
+    OUTCOMES,
+    Settings,
+    simulate_batchable,
+    verification_partner,
+    verify_trajectories,
+)
+
+
+class SweepResult(NamedTuple):
+    """One row per sample (leading axis n); numpy arrays after :func:`sweep`.
+
+    Attributes:
+        outcome: index into :data:`~lbcs_jax.OUTCOMES` (n,).
+        reach_time: first saved time with |position − τ| ≤ r_τ, s (n,); NaN if never.
+        final_distance: |position − τ| where the integration ended, m (n,).
+        t_end: where the integration ended, s (n,).
+        max_angle_frac: max |φ|, |θ|, |ψ| over the saved times as fractions of their bounds (n, 3).
+        max_vel_frac: max |v|, |w|, |u|, |q|, |p|, |r| as fractions of their bounds (n, 6).
+        min_S: min of S1, S2, S3 over the saved times (n, 3).
+        min_D: min of D1..D6 over the saved times (n, 6), from the internal state.
+        L0, LT: L at the first and last reached saved time (n,).
+        n_L_increases: number of saved intervals over which L rose above its running minimum
+            by more than the tolerance of ``Settings`` (n,).
+        max_L_rise: largest rise of L above its running minimum (n,).
+        num_steps: solver steps (n,).
+        solver_result: diffrax result code (n,).
+        parted_at: with verification, where the two integrations part (n,); NaN otherwise.
+    """
+
+    outcome: jax.Array
+    reach_time: jax.Array
+    final_distance: jax.Array
+    t_end: jax.Array
+    max_angle_frac: jax.Array
+    max_vel_frac: jax.Array
+    min_S: jax.Array
+    min_D: jax.Array
+    L0: jax.Array
+    LT: jax.Array
+    n_L_increases: jax.Array
+    max_L_rise: jax.Array
+    num_steps: jax.Array
+    solver_result: jax.Array
+    parted_at: jax.Array
+
+    @property
+    def label(self):
+        return np.asarray(OUTCOMES, dtype=object)[np.asarray(self.outcome)]
+
+
+def _reduce(traj, params, settings: Settings) -> SweepResult:
+    """Per-sample metrics from a (single) Trajectory; pure."""
+    form = FORMULATIONS[settings.formulation]
+    v = traj.valid
+    e = jax.vmap(form.position_error, (0, None))(traj.ys, params)
+    dist = jnp.where(v, jnp.linalg.norm(e, axis=-1), jnp.inf)
+    inside = dist <= params.target.radius
+    reach = jnp.where(jnp.any(inside), traj.ts[jnp.argmax(inside)], jnp.nan)
+    margins = jax.vmap(form.margins, (0, None))(traj.ys, params)
+    margins = jnp.where(v[:, None], margins, jnp.inf)
+    xs = jnp.where(v[:, None], traj.xs, 0.0)
+    max_ang = jnp.max(jnp.abs(xs[:, 3:6]), axis=0) / params.limits.angle_max
+    max_vel = jnp.max(jnp.abs(xs[:, 6:12]), axis=0) / params.limits.vel_max
+    L = traj.L
+    last = jnp.maximum(jnp.sum(v) - 1, 0)
+    Lf = jnp.where(v, L, jnp.inf)
+    run_min = jax.lax.cummin(Lf)
+    rise = jnp.where(v & jnp.isfinite(L), L - run_min, 0.0)
+    n_inc = jnp.sum(rise > settings.lyap_atol + settings.lyap_rtol * jnp.abs(run_min))
+    return SweepResult(
+        outcome=traj.outcome,
+        reach_time=reach,
+        final_distance=traj.final_distance,
+        t_end=traj.t_end,
+        max_angle_frac=max_ang,
+        max_vel_frac=max_vel,
+        min_S=jnp.min(margins[:, 0:3], axis=0),
+        min_D=jnp.min(margins[:, 3:9], axis=0),
+        L0=L[0],
+        LT=L[last],
+        n_L_increases=n_inc.astype(jnp.int32),
+        max_L_rise=traj.max_L_rise,
+        num_steps=traj.num_steps,
+        solver_result=traj.solver_result,
+        parted_at=traj.parted_at,
+    )
+
+
+def sweep_rows(x0s, params_batch: Params, t1, settings: Settings, verify: Settings | None = None) -> SweepResult:
+    """Pure batched core: one :class:`SweepResult` row per sample (vmapped, jit-able).
+
+    Args:
+        x0s: initial states (n, 12), natural coordinates, inside D(L).
+        params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
+        t1: horizon, s (scalar).
+        settings: :class:`~lbcs_jax.Settings` (static).
+        verify: optional second :class:`~lbcs_jax.Settings` (static); see ``simulate(verify=...)``.
+    """
+
+    def one(x0, p):
+        tr = simulate_batchable(x0, p, 0.0, t1, settings)
+        if verify is not None:
+            other = simulate_batchable(x0, p, 0.0, t1, verify)
+            tr = verify_trajectories(tr, other, p, settings, verify)
+        return _reduce(tr, p, settings)
+
+    return jax.vmap(one)(x0s, params_batch)
+
+
+_sweep_rows_jit = jax.jit(sweep_rows, static_argnames=("settings", "verify"))
+
+
+def broadcast_params(params: Params, n: int) -> Params:
+    """Give every leaf of an unbatched ``params`` a leading axis of length ``n``."""
+    return jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (n,) + jnp.shape(a)), params)
+
+
+def _is_batched(params: Params, n: int) -> bool:
+    return jnp.ndim(params.gains.eps) == 1 and jnp.shape(params.gains.eps)[0] == n
+
+
+def _take(tree, idx):
+    return jax.tree_util.tree_map(lambda a: a[idx], tree)
+
+
+def _device_sharding(chunk_size: int):
+    devs = jax.local_devices()
+    if len(devs) < 2 or chunk_size % len(devs):
+        return None
+    mesh = jax.sharding.Mesh(np.asarray(devs), ("batch",))
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("batch"))
+
+
+def sweep(
+    x0s,
+    params: Params,
+    t1: float,
+    settings: Settings | None = None,
+    *,
+    verify: bool | Settings = False,
+    chunk_size: int = 64,
+    out_dir=None,
+    progress: bool = True,
+    max_chunks: int | None = None,
+) -> SweepResult:
+    """Simulate every sample and return one :class:`SweepResult` row each (numpy arrays).
+
+    Args:
+        x0s: initial states (n, 12) inside D(L).
+        params: :class:`~lbcs_jax.Params`, either unbatched (shared) or with a leading
+            axis n on every leaf (per-sample gains, limits, targets).
+        t1: horizon, s.
+        settings: :class:`~lbcs_jax.Settings` (default ``Settings()``).
+        verify: ``True`` or a :class:`~lbcs_jax.Settings` to verify every sample with a
+            second integration (twice the cost); unconfirmed answers become ``unresolved``.
+        chunk_size: samples per compiled call; the last chunk is padded to this size so one
+            compilation serves all. With several local devices (GPUs, or CPU devices forced
+            by ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) each chunk is sharded
+            over them when ``chunk_size`` is divisible by their number.
+        out_dir: if given, each chunk is written to ``out_dir/chunks/chunk_XXXXX.npz`` as it
+            finishes and chunks already there are loaded instead of recomputed (resume).
+            The inputs are checked against ``out_dir/chunks/inputs.npz``.
+        progress: show a tqdm progress bar with samples/s.
+        max_chunks: stop after computing this many new chunks (to test interruption);
+            then the returned rows cover only the finished chunks.
+
+    Returns:
+        :class:`SweepResult` with n rows (fewer if ``max_chunks`` stopped early).
+
+    Raises:
+        ValueError: invalid params or initial states, mismatched batch sizes, or an
+            ``out_dir`` holding a different sweep.
+    """
+    settings = settings or Settings()
+    x0s = validate_state(x0s, params, name="x0s")
+    x0s = np.asarray(x0s)
+    if x0s.ndim != 2:
+        raise ValueError(f"x0s must have shape (n, 12), got {x0s.shape}")
+    n = x0s.shape[0]
+    if n == 0:
+        raise ValueError("x0s is empty: nothing to sweep")
+    validate_params(params)
+    pb = params if _is_batched(params, n) else broadcast_params(params, n)
+    if np.shape(pb.gains.eps) != (n,):
+        raise ValueError(f"params batch has {np.shape(pb.gains.eps)} samples, x0s has {n}")
+    vs = verification_partner(settings) if verify is True else (verify or None)
+    if chunk_size < 1:
+        raise ValueError("chunk_size must be >= 1")
+    n_chunks = math.ceil(n / chunk_size)
+    chunk_dir = None
+    if out_dir is not None:
+        chunk_dir = Path(out_dir) / "chunks"
+        chunk_dir.mkdir(parents=True, exist_ok=True)
+        _check_inputs(chunk_dir, x0s, pb, t1, settings, vs, chunk_size)
+    sharding = _device_sharding(chunk_size)
+    rows, done_new = [], 0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n, unit="sample", desc="sweep", smoothing=0.1)
+    t_start = time.perf_counter()
+    for c in range(n_chunks):
+        lo, hi = c * chunk_size, min((c + 1) * chunk_size, n)
+        path = chunk_dir / f"chunk_{c:05d}.npz" if chunk_dir else None
+        if path is not None and path.exists():
+            with np.load(path) as z:
+                rows.append(SweepResult(*(z[f] for f in SweepResult._fields)))
+        else:
+            if max_chunks is not None and done_new >= max_chunks:
+                break
+            idx = np.minimum(np.arange(lo, lo + chunk_size), n - 1)  # pad with the last sample
+            xc, pc = jnp.asarray(x0s[idx]), _take(pb, idx)
+            if sharding is not None:
+                xc, pc = jax.device_put((xc, pc), sharding)
+            res = _sweep_rows_jit(xc, pc, t1, settings=settings, verify=vs)
+            res = SweepResult(*(np.asarray(a)[: hi - lo] for a in res))
+            if path is not None:
+                tmp = path.with_suffix(".tmp.npz")
+                np.savez(tmp, **res._asdict())
+                tmp.replace(path)  # atomic: an interrupted write leaves no half chunk
+            rows.append(res)
+            done_new += 1
+        if bar is not None:
+            bar.update(hi - lo)
+            bar.set_postfix(samples_per_s=f"{(hi) / (time.perf_counter() - t_start):.1f}")
+    if bar is not None:
+        bar.close()
+    if not rows:
+        return SweepResult(*(np.zeros((0,)) for _ in SweepResult._fields))
+    return SweepResult(*(np.concatenate([getattr(r, f) for r in rows]) for f in SweepResult._fields))
+
+
+def _check_inputs(chunk_dir: Path, x0s, pb, t1, settings, vs, chunk_size):
+    """Refuse to resume into a folder that holds a different sweep."""
+    leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(pb)]
+    meta = json.dumps(
+        {"t1": float(t1), "settings": settings._asdict(), "verify": vs and vs._asdict(), "chunk_size": chunk_size}
+    )
+    f = chunk_dir / "inputs.npz"
+    if f.exists():
+        with np.load(f) as z:
+            same = (
+                str(z["meta"]) == meta
+                and z["x0s"].shape == x0s.shape
+                and np.array_equal(z["x0s"], x0s)
+                and all(np.array_equal(z[f"p{i}"], a) for i, a in enumerate(leaves))
+            )
+        if not same:
+            raise ValueError(f"{chunk_dir} holds chunks of a different sweep; use another --out or delete it")
+    else:
+        np.savez(f, x0s=x0s, meta=np.asarray(meta), **{f"p{i}": a for i, a in enumerate(leaves)})
+
+
+# ---- statistics ---------------------------------------------------------------------------
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson score interval for a binomial proportion k/n (default 95 %).
+
+    Returns (0, 1) for n = 0.
+    """
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+RESOLVED = (CONVERGED, NOT_CONVERGED)
+
+
+def roa_summary(res: SweepResult) -> dict:
+    """Attracted fraction with a Wilson 95 % interval over the *resolved* samples.
+
+    A sample is attracted when its outcome is ``converged`` (all integrity checks passed);
+    ``not_converged`` is a trusted "not attracted". Every other label is untrustworthy or
+    unfinished and is counted separately in ``n_unresolved``, never as either; the bounds
+    ``fraction_if_unresolved_fail``/``..._succeed`` say how far they could move the answer.
+    """
+    o = np.asarray(res.outcome)
+    n = int(o.size)
+    k = int(np.sum(o == CONVERGED))
+    m = int(np.sum(np.isin(o, RESOLVED)))
+    lo, hi = wilson_interval(k, m)
+    return {
+        "n": n,
+        "n_resolved": m,
+        "n_unresolved": n - m,
+        "n_attracted": k,
+        "roa_fraction": k / m if m else None,
+        "ci_low": lo,
+        "ci_high": hi,
+        "fraction_if_unresolved_fail": k / n if n else None,
+        "fraction_if_unresolved_succeed": (k + n - m) / n if n else None,
+        "counts": {name: int(np.sum(o == i)) for i, name in enumerate(OUTCOMES)},
+    }
+
+
+# ---- samplers -------------------------------------------------------------------------------
+
+
+def _coord_index(coords) -> list[int]:
+    idx = []
+    for c in coords:
+        if c not in STATE_NAMES:
+            raise ValueError(f"unknown state coordinate {c!r}; valid: {STATE_NAMES}")
+        idx.append(STATE_NAMES.index(c))
+    return idx
+
+
+def place(base_state, coords, values, params: Params | None = None, relative_to_target: bool = True):
+    """States (n, 12): ``base_state`` with ``coords`` set to ``values`` (n, k).
+
+    Position coordinates (x, y, z) are offsets from the target when ``relative_to_target``.
+    """
+    idx = _coord_index(coords)
+    values = np.asarray(values, float).reshape(-1, len(idx))
+    out = np.tile(np.asarray(base_state, float), (values.shape[0], 1))
+    for j, i in enumerate(idx):
+        shift = float(params.target.tau[i]) if (relative_to_target and i < 3 and params is not None) else 0.0
+        out[:, i] = shift + values[:, j]
+    return out
+
+
+def sample_box(key, n: int, low, high, kind: str = "uniform") -> np.ndarray:
+    """n points (n, k) in the box [low, high]: ``uniform``, ``lhs`` (Latin hypercube) or ``gaussian``
+    (mean (low + high)/2, standard deviation (high − low)/4, i.e. the box is ±2σ). Seeded by ``key``."""
+    low, high = np.asarray(low, float), np.asarray(high, float)
+    if low.shape != high.shape or low.ndim != 1:
+        raise ValueError("low and high must be 1-D of equal length")
+    if np.any(high <= low):
+        raise ValueError(f"empty sampler box: need high > low, got low={low.tolist()}, high={high.tolist()}")
+    k = low.size
+    if kind == "uniform":
+        u = np.asarray(jax.random.uniform(key, (n, k)))
+    elif kind == "lhs":
+        k1, k2 = jax.random.split(key)
+        perms = np.stack([np.asarray(jax.random.permutation(kk, n)) for kk in jax.random.split(k1, k)], axis=1)
+        u = (perms + np.asarray(jax.random.uniform(k2, (n, k)))) / n
+    elif kind == "gaussian":
+        z = np.asarray(jax.random.normal(key, (n, k)))
+        return (low + high) / 2 + z * (high - low) / 4
+    else:
+        raise ValueError(f"sampler kind must be uniform, lhs or gaussian, got {kind!r}")
+    return low + u * (high - low)
+
+
+def grid_2d(low, high, num) -> np.ndarray:
+    """Regular grid over two coordinates: (num[0]·num[1], 2), row-major in the second coordinate."""
+    a = np.linspace(low[0], high[0], num[0])
+    b = np.linspace(low[1], high[1], num[1])
+    A, B = np.meshgrid(a, b, indexing="ij")
+    return np.stack([A.ravel(), B.ravel()], axis=1)
+
+
+def sample_log_uniform(key, n: int, low: float, high: float) -> np.ndarray:
+    """n values log-uniform in [low, high] (for gains spanning decades)."""
+    if not (0 < low < high):
+        raise ValueError(f"log-uniform needs 0 < low < high, got {low}, {high}")
+    u = np.asarray(jax.random.uniform(key, (n,)))
+    return np.exp(np.log(low) + u * (np.log(high) - np.log(low)))
+
+
+def set_param_column(pb: Params, field: str, values) -> Params:
+    """Per-sample values for one parameter entry, ``field`` like ``"gains.delta[2]"`` or ``"gains.eps"``."""
+    name, _, idx = field.partition("[")
+    group, _, leaf = name.partition(".")
+    sub = getattr(pb, group, None)
+    if sub is None or leaf not in sub._fields:
+        raise ValueError(f"unknown parameter {field!r}")
+    arr = jnp.asarray(getattr(sub, leaf))
+    values = jnp.asarray(values, jnp.float64)
+    if idx:
+        i = int(idx.rstrip("]"))
+        if arr.ndim != 2 or not 0 <= i < arr.shape[1]:
+            raise ValueError(f"index out of range in {field!r}")
+        arr = arr.at[:, i].set(values)
+    else:
+        arr = jnp.broadcast_to(values, arr.shape)
+    return pb._replace(**{group: sub._replace(**{leaf: arr})})
+
+
+# ---- ROA along rays ---------------------------------------------------------------------------
+
+
+def roa_radius(
+    base_state,
+    params: Params,
+    coords,
+    directions,
+    r_max: float,
+    t1: float,
+    settings: Settings | None = None,
+    n_bisect: int = 8,
+    progress: bool = False,
+):
+    """ROA boundary along rays by vmapped bisection on the ray radius.
+
+    For each unit direction d (in the space of ``coords``, positions as offsets from the
+    target) find the radius where samples ``base + r·d`` stop being attracted, assuming the
+    ROA is star-shaped along the ray. All rays are simulated together in each bisection step.
+
+    Returns:
+        dict with ``low`` (largest radius found attracted), ``high`` (smallest found not
+        attracted; ``inf`` if r_max itself was attracted), ``width`` (high − low) and
+        ``n_unresolved`` per ray (evaluations whose label was neither converged nor
+        not_converged; they are treated as "not attracted" for the bisection and counted).
+    """
+    settings = settings or Settings()
+    d = np.asarray(directions, float)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    m = d.shape[0]
+    lo, hi = np.zeros(m), np.full(m, float(r_max))
+    unresolved = np.zeros(m, int)
+
+    def attracted(r):
+        x0 = place(base_state, coords, d * r[:, None], params)
+        res = sweep(x0, params, t1, settings, chunk_size=m, progress=False)
+        o = np.asarray(res.outcome)
+        return o == CONVERGED, ~np.isin(o, RESOLVED)
+
+    ok_max, un = attracted(hi)
+    unresolved += un
+    hi = np.where(ok_max, np.inf, hi)
+    lo = np.where(ok_max, float(r_max), lo)
+    for _ in range(n_bisect):
+        active = np.isfinite(hi)
+        if not active.any():
+            break
+        mid = np.where(active, 0.5 * (lo + np.where(active, hi, lo)), lo)
+        ok, un = attracted(np.maximum(mid, 1e-12))
+        unresolved += un & active
+        lo = np.where(active & ok, mid, lo)
+        hi = np.where(active & ~ok, mid, hi)
+    return {"directions": d, "low": lo, "high": hi, "width": hi - lo, "n_unresolved": unresolved}

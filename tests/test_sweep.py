@@ -1,0 +1,191 @@
+"""Sweeps: batched rows equal single runs, per-sample params, devices, resume, statistics, configs."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import lbcs_jax as lb
+from lbcs_jax.sweep import (
+    broadcast_params,
+    place,
+    roa_summary,
+    sample_box,
+    set_param_column,
+    sweep,
+    wilson_interval,
+)
+from lbcs_jax.sweep_config import load_config, run_config, validate_config
+
+S = lb.Settings(n_save=61, max_steps=20_000)
+T1 = 30.0
+
+
+def vertical_starts(params, offsets):
+    base = np.zeros(12)
+    return place(base, ["z"], np.asarray(offsets)[:, None], params)
+
+
+def test_sweep_rows_equal_simulate_one_by_one(sc1):
+    x0s = vertical_starts(sc1.params, [-0.6, -0.3, 0.4, 0.0])
+    res = sweep(x0s, sc1.params, T1, S, chunk_size=4, progress=False)
+    for i, x0 in enumerate(x0s):
+        tr = lb.simulate(x0, sc1.params, T1, settings=S)
+        assert res.label[i] == tr.label
+        # Batched kernels round differently, so the adaptive step sequence differs slightly
+        # (measured: 4899 vs 4907 steps); values agree at the solver's tolerance (1e-10).
+        assert abs(int(res.num_steps[i]) - int(tr.num_steps)) <= 0.02 * int(tr.num_steps)
+        assert float(res.final_distance[i]) == pytest.approx(float(tr.final_distance), rel=1e-8, abs=1e-12)
+        L = np.asarray(tr.L)[np.asarray(tr.valid)]
+        assert float(res.L0[i]) == pytest.approx(L[0], rel=1e-12)
+        assert float(res.LT[i]) == pytest.approx(L[-1], rel=1e-6, abs=1e-12)
+        reach = np.asarray(tr.ts)[np.argmax(np.linalg.norm(np.asarray(tr.ys)[:, :3], axis=1) <= 1.0)]
+        assert float(res.reach_time[i]) == pytest.approx(reach)
+        assert float(res.max_vel_frac[i, 2]) == pytest.approx(np.max(np.abs(np.asarray(tr.xs)[:, 8])), rel=1e-8)
+    assert list(res.label) == ["converged"] * 4
+
+
+def test_per_sample_params_equal_separate_batches(sc1):
+    x0s = vertical_starts(sc1.params, [-0.5, -0.5, -0.4, -0.4])
+    pb = broadcast_params(sc1.params, 4)
+    pb = set_param_column(pb, "gains.delta[2]", [1000.0, 500.0, 1000.0, 500.0])
+    mixed = sweep(x0s, pb, T1, S, chunk_size=4, progress=False)
+    for d3, rows in ((1000.0, [0, 2]), (500.0, [1, 3])):
+        p = lb.scenario(1, delta=(0.01, 0.05, d3, 2.0, 1.0, 5.0)).params
+        sep = sweep(x0s[rows], p, T1, S, chunk_size=4, progress=False)
+        np.testing.assert_array_equal(mixed.outcome[rows], sep.outcome)
+        np.testing.assert_allclose(mixed.final_distance[rows], sep.final_distance, rtol=1e-12, atol=1e-15)
+    assert mixed.num_steps[0] != mixed.num_steps[1]  # the gains really differ per sample
+
+
+def test_interrupt_and_resume_is_bit_identical(sc1, tmp_path):
+    x0s = vertical_starts(sc1.params, np.linspace(-0.8, 0.8, 6))
+    full = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "a")
+    part = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "b", max_chunks=1)
+    assert len(part.outcome) == 2
+    assert len(list((tmp_path / "b" / "chunks").glob("chunk_*.npz"))) == 1
+    resumed = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "b")
+    for f in full._fields:
+        np.testing.assert_array_equal(getattr(full, f), getattr(resumed, f), err_msg=f)
+    with pytest.raises(ValueError, match="different sweep"):
+        sweep(x0s[:4], sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "b")
+
+
+def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
+    x0s = vertical_starts(sc1.params, [-0.6, -0.2, 0.3, 0.7])
+    one = sweep(x0s, sc1.params, T1, S, chunk_size=4, progress=False)
+    np.save(tmp_path / "x0s.npy", x0s)
+    code = textwrap.dedent(f"""
+        import jax, numpy as np, lbcs_jax as lb
+        from lbcs_jax.sweep import sweep
+        assert len(jax.local_devices()) == 2
+        x0s = np.load({str(tmp_path / "x0s.npy")!r})
+        s = lb.Settings(n_save=61, max_steps=20_000)
+        r = sweep(x0s, lb.scenario(1).params, {T1}, s, chunk_size=4, progress=False)
+        np.savez({str(tmp_path / "two.npz")!r}, **r._asdict())
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=600)
+    two = np.load(tmp_path / "two.npz")
+    np.testing.assert_array_equal(two["outcome"], one.outcome)
+    # sharded kernels round differently: agreement far below the solver tolerance, not bitwise
+    np.testing.assert_allclose(two["final_distance"], one.final_distance, rtol=1e-10, atol=1e-12)
+
+
+def test_wilson_interval_known_values():
+    # Reference values (Wilson 1927; e.g. Newcombe 1998, Table I): 95 % intervals.
+    assert wilson_interval(0, 10) == pytest.approx((0.0, 0.2775), abs=5e-5)
+    assert wilson_interval(5, 10) == pytest.approx((0.2366, 0.7634), abs=5e-5)
+    assert wilson_interval(10, 10) == pytest.approx((0.7225, 1.0), abs=5e-5)
+    assert wilson_interval(81, 263) == pytest.approx((0.2553, 0.3662), abs=5e-4)
+
+
+def test_starts_at_the_target_are_all_attracted(sc1):
+    x0s = np.tile(np.concatenate([np.asarray(sc1.params.target.tau), np.zeros(9)]), (8, 1))
+    res = sweep(x0s, sc1.params, 5.0, S, chunk_size=8, progress=False)
+    s = roa_summary(res)
+    assert s["roa_fraction"] == 1.0 and s["n_unresolved"] == 0
+    assert (s["ci_low"], s["ci_high"]) == pytest.approx(wilson_interval(8, 8))
+    assert s["ci_low"] == pytest.approx(0.6756, abs=5e-4)
+
+
+def test_unresolved_are_counted_separately():
+    o = np.array([lb.OUTCOMES.index(k) for k in ["converged", "not_converged", "max_steps", "lyapunov_increase"]])
+    res = type("R", (), {"outcome": o})()
+    s = roa_summary(res)
+    assert (s["n"], s["n_resolved"], s["n_unresolved"], s["n_attracted"]) == (4, 2, 2, 1)
+    assert s["roa_fraction"] == 0.5
+    assert (s["fraction_if_unresolved_fail"], s["fraction_if_unresolved_succeed"]) == (0.25, 0.75)
+
+
+def test_samplers_are_seeded_and_stay_in_the_box():
+    import jax
+
+    k = jax.random.PRNGKey(3)
+    for kind in ("uniform", "lhs"):
+        a = sample_box(k, 50, [-1, 0], [1, 2], kind)
+        np.testing.assert_array_equal(a, sample_box(k, 50, [-1, 0], [1, 2], kind))
+        assert a.shape == (50, 2) and (a[:, 0] >= -1).all() and (a[:, 1] <= 2).all()
+    lhs = sample_box(k, 10, [0], [1], "lhs")[:, 0]
+    assert sorted(np.floor(lhs * 10).astype(int)) == list(range(10))  # one per stratum
+    with pytest.raises(ValueError, match="empty sampler box"):
+        sample_box(k, 5, [0, 0], [1, 0])
+
+
+BASE_CFG = {"scenario": 1, "t1": 5.0, "n": 4, "sampler": {"coords": ["z"], "low": [-0.5], "high": [0.5]}}
+
+
+@pytest.mark.parametrize(
+    "patch, pattern",
+    [
+        ({"colour": 1}, r"unknown config key\(s\) 'colour'"),
+        ({"sampler": {"coords": ["z"], "low": [-0.5], "high": [0.5], "kidn": "lhs"}}, r"'sampler.kidn'"),
+        ({"params": {"delta": [1, 1, -1, 1, 1, 1]}}, r"config key 'params'.*δ3\) must be > 0"),
+        ({"sampler": {"coords": ["z"], "low": [0.5], "high": [0.5]}}, r"'sampler.high': empty sampler box"),
+        ({"sampler": {"coords": ["height"], "low": [0], "high": [1]}}, r"'sampler.coords': unknown state name"),
+        ({"settings": {"solver": "euler"}}, r"'settings.solver'"),
+        ({"n": 0}, r"config key 'n'"),
+    ],
+)
+def test_bad_configs_name_the_key(patch, pattern):
+    with pytest.raises(ValueError, match=pattern):
+        validate_config({**BASE_CFG, **patch})
+
+
+def test_config_with_start_outside_domain_is_refused(tmp_path):
+    cfg = validate_config({**BASE_CFG, "state": {"u": 1.5}})
+    with pytest.raises(ValueError, match=r"\|u\| = 1.5 >= umax"):
+        run_config(cfg, tmp_path, progress=False)
+
+
+def test_cli_sweep_writes_its_files(tmp_path):
+    from lbcs_jax.cli import main
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(
+        'scenario = 1\nt1 = 30.0\nchunk_size = 4\n[sampler]\nkind = "grid"\ncoords = ["x", "z"]\n'
+        "low = [-0.0001, -0.6]\nhigh = [0.0001, -0.2]\nnum = [2, 2]\n[settings]\nmax_steps = 20000\nn_save = 61\n"
+        '[rays]\ncoords = ["y", "z"]\ndirections = 2\nr_max = 0.5\nn_bisect = 1\n'
+    )
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    for k in ("n", "roa_fraction", "ci_low", "ci_high", "counts", "wall_time_s", "samples_per_s"):
+        assert k in s
+    assert s["n"] == 4 and sum(s["counts"].values()) == 4
+    d = np.load(tmp_path / "o" / "samples.npz")
+    assert d["x0s"].shape == (4, 12) and d["outcome"].shape == (4,)
+    assert (tmp_path / "o" / "summary.csv").read_text().startswith("key,value")
+    for name in ("outcome_map", "margins_reach", "roa_rays"):
+        assert (tmp_path / "o" / f"{name}.png").exists()
+    assert len(s["rays"]["low"]) == 2
+
+
+def test_example_configs_parse():
+    from pathlib import Path
+
+    for f in sorted((Path(__file__).resolve().parents[1] / "studies" / "configs").glob("*.toml")):
+        load_config(f)
