@@ -120,6 +120,31 @@ def barrier_accelerations(y: jax.Array, params: Params) -> jax.Array:
     return -num * (D * D) / den
 
 
+def _physical_barrier_accelerations(y, params):
+    from .realizability import physical_accelerations_from
+
+    return physical_accelerations_from(from_barrier(y, params), barrier_accelerations(y, params), params)
+
+
+def _physical_barrier_vector_field(y, params):
+    vmax = params.limits.vel_max
+    _, _, vel, _, D = _barrier_parts(y, params)
+    acc = _physical_barrier_accelerations(y, params)
+    return jnp.concatenate([vel, acc * vmax / (2.0 * D)])  # η̇ = vel̇·vmax/(2D)
+
+
+def _physical():
+    return Formulation(
+        to_internal=to_barrier,
+        from_internal=from_barrier,
+        vector_field=_physical_barrier_vector_field,
+        lyapunov=barrier_lyapunov,
+        margins=barrier_margins,
+        position_error=lambda y, params: y[0:3],
+        accelerations=_physical_barrier_accelerations,
+    )
+
+
 FORMULATIONS = {
     "natural": Formulation(
         to_internal=_identity,
@@ -140,4 +165,7 @@ FORMULATIONS = {
         accelerations=barrier_accelerations,
     ),
 }
-"""Names accepted by ``simulate(formulation=...)``."""
+FORMULATIONS["physical"] = _physical()
+"""Names accepted by ``simulate(formulation=...)``: ``barrier`` and ``natural`` integrate the
+paper's model (31); ``physical`` integrates the single-thrust model of
+:mod:`lbcs_jax.realizability` in the barrier coordinates."""

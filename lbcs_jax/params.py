@@ -34,6 +34,10 @@ class Physical(NamedTuple):
         g: gravitational acceleration (m/s²), shape ``()``.
         Ix, Iy, Iz: moments of inertia (kg m²), shape ``()`` each.
         kappa: drag coefficients κ1..κ6 (N s/m), shape ``(6,)``.
+        k_F: rotor force constant K_F of eq. (4) (N s²), shape ``()``; not in the paper.
+        k_M: rotor torque constant K_M of eq. (4) (N m s²), shape ``()``; not in the paper.
+        thrust_max: largest collective thrust U1 a real vehicle can give (N), shape ``()``;
+            used by the physical single-thrust model and the realizability flags.
     """
 
     m: jax.Array
@@ -43,6 +47,9 @@ class Physical(NamedTuple):
     Iy: jax.Array
     Iz: jax.Array
     kappa: jax.Array
+    k_F: jax.Array
+    k_M: jax.Array
+    thrust_max: jax.Array
 
 
 class Limits(NamedTuple):
@@ -106,7 +113,18 @@ class Scenario(NamedTuple):
 
 
 _SHAPES = {
-    "physical": {"m": (), "l": (), "g": (), "Ix": (), "Iy": (), "Iz": (), "kappa": (6,)},
+    "physical": {
+        "m": (),
+        "l": (),
+        "g": (),
+        "Ix": (),
+        "Iy": (),
+        "Iz": (),
+        "kappa": (6,),
+        "k_F": (),
+        "k_M": (),
+        "thrust_max": (),
+    },
     "limits": {"angle_max": (3,), "vel_max": (6,)},
     "target": {"tau": (3,), "radius": ()},
     "gains": {"xi": (3,), "gamma": (6,), "delta": (6,), "eps": ()},
@@ -114,7 +132,7 @@ _SHAPES = {
 _GROUP_TYPES = {"physical": Physical, "limits": Limits, "target": Target, "gains": Gains}
 # Quantities that must be strictly positive (kappa may be zero: drag-free plant).
 _POSITIVE = {
-    "physical": ("m", "l", "g", "Ix", "Iy", "Iz"),
+    "physical": ("m", "l", "g", "Ix", "Iy", "Iz", "k_F", "k_M", "thrust_max"),
     "limits": ("angle_max", "vel_max"),
     "target": ("radius",),
     "gains": ("xi", "gamma", "delta", "eps"),
@@ -264,6 +282,9 @@ def make_params(
     Iy=4.856e-3,
     Iz=4.856e-2,
     kappa=(0.01, 0.01, 0.01, 0.012, 0.012, 0.012),
+    k_F=1.36e-5,
+    k_M=2.2e-7,
+    thrust_max=None,
     angle_max=(np.pi / 4, np.pi / 4, np.pi / 2),
     vel_max=(1.0, 1.0, 1.0, 1.0, 1.0, 1.0),
     tau=(0.0, 0.0, 85.0),
@@ -275,11 +296,25 @@ def make_params(
 ) -> Params:
     """Build and validate :class:`Params`; defaults are the paper's Table 1.
 
-    Values not given by the paper — ``angle_max`` and ``radius`` — and the reading of
-    Table 1's κ entry are explained in ``docs/paper-notes.md``.
+    Values not given by the paper — ``angle_max``, ``radius``, ``k_F``, ``k_M`` and
+    ``thrust_max`` (default 2·m·g) — and the reading of Table 1's κ entry are explained in
+    ``docs/paper-notes.md``.
     """
+    if thrust_max is None:
+        thrust_max = 2.0 * np.asarray(m) * np.asarray(g)
     p = Params(
-        physical=Physical(m=_f(m), l=_f(l), g=_f(g), Ix=_f(Ix), Iy=_f(Iy), Iz=_f(Iz), kappa=_f(kappa)),
+        physical=Physical(
+            m=_f(m),
+            l=_f(l),
+            g=_f(g),
+            Ix=_f(Ix),
+            Iy=_f(Iy),
+            Iz=_f(Iz),
+            kappa=_f(kappa),
+            k_F=_f(k_F),
+            k_M=_f(k_M),
+            thrust_max=_f(thrust_max),
+        ),
         limits=Limits(angle_max=_f(angle_max), vel_max=_f(vel_max)),
         target=Target(tau=_f(tau), radius=_f(radius)),
         gains=Gains(xi=_f(xi), gamma=_f(gamma), delta=_f(delta), eps=_f(eps)),

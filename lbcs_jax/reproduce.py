@@ -249,6 +249,30 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
             f"(the vehicle weighs {float(sc.params.physical.m * sc.params.physical.g):.3g} N).",
         )
     )
+    from .realizability import summarize_realizability
+
+    form = FORMULATIONS[REPRODUCE_SETTINGS.formulation]
+    ys = jnp.asarray(np.asarray(tr.ys)[np.asarray(tr.valid)])
+    acc = np.asarray(jax.vmap(form.accelerations, (0, None))(ys, sc.params))
+    rz = summarize_realizability(run.xs, acc, run.U, sc.params)
+    lat = rz["median_lateral_delivered"]
+    bad = (lat is not None and lat < 0.5) or rz["fraction_over_thrust"] > 0.5
+    rows.append(
+        _claim(
+            "physical_realizability",
+            "the decoupled inputs U1x, U1y, U1z stand for one rotor thrust U1 (eq. 4)",
+            "section II, eqs. (4)–(6)",
+            rz,
+            "contradicted" if bad else "reproduced",
+            "one thrust along the actual body z-axis would deliver a median "
+            + ("n/a" if lat is None else f"{lat:.2%}")
+            + f" of the commanded horizontal force ({rz['n_states_with_lateral_command']} saved states with one); "
+            f"the paper's commands need a tilt of {rz['median_required_tilt_rad']:.3g} rad (median) while the "
+            f"attitude stays ≤ {rz['max_actual_tilt_rad']:.2g} rad; the force exceeds thrust_max = "
+            f"{rz['thrust_max_N']:.3g} N at {rz['fraction_over_thrust']:.1%} of the saved times "
+            "(docs/studies/realizability.md).",
+        )
+    )
     return rows
 
 

@@ -15,3 +15,23 @@ def test_probe_integrators_small(capsys):
     labels = {r["label"] for r in rows}
     assert labels <= {"not_converged", "max_steps", "lyapunov_increase", "left_domain"}
     assert "label" in capsys.readouterr().out
+
+
+def test_roa_study_smoke(tmp_path):
+    import roa_table1
+
+    rows = roa_table1.main(
+        ["--out", str(tmp_path), "--n", "2", "--max-steps", "300", "--t1", "1", "--doc", str(tmp_path / "roa.md")]
+    )
+    assert len(rows) == 14
+    assert all(s["n"] == 2 for _, s in rows)
+    assert (tmp_path / "roa.table.md").read_text().count("\n") >= 16
+
+
+def test_realizability_study_smoke(tmp_path):
+    import realizability
+
+    rep = realizability.main(["--out", str(tmp_path), "--t1", "3", "--max-steps", "3000", "--n", "2"])
+    assert set(rep) >= {"scenario1", "scenario2", "sweep_table1_offsets_2m"}
+    assert rep["scenario1"]["paper_model"]["median_lateral_delivered"] is not None
+    assert (tmp_path / "realizability.png").stat().st_size > 10_000
