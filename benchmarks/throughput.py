@@ -1,0 +1,240 @@
+"""Throughput benchmark: lbcs_jax's batched `sweep` against a loop of scipy `solve_ivp` calls.
+
+    python benchmarks/throughput.py                      # n = 100, both workloads, a few minutes
+    python benchmarks/throughput.py --n 4 --batch-sizes 1 4 --json out.json   # smoke size
+
+Workloads (same seeded starts, same horizon, rtol 1e-8 / atol 1e-10):
+- ``benign``: Table 1 gains with δ3 = 100, starts on the vertical line through the target,
+  offsets uniform in [−1, 1] m, at rest, 10 s;
+- ``stiff``: the same with Table 1's δ3 = 1000 (a 1 ms mode).
+(Lateral offsets are not used: with them every start stalls at the arrival, see docs/studies/roa.md.)
+
+Baseline: the closed loop (31) re-written in plain numpy (below, independent of lbcs_jax), one
+`solve_ivp` per sample, with LSODA, Radau and DOP853; the fastest that agrees is reported.
+lbcs_jax: `lbcs_jax.sweep` with natural coordinates (like the baseline) and the solver given by
+``--solver`` (default: both the package default Kvaerno5 and Tsit5).
+"""
+
+import argparse
+import json
+import resource
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import lbcs_jax as lb
+
+
+def numpy_closed_loop(p):
+    """Eq. (31), sign-corrected, in numpy — written from the paper, not from lbcs_jax."""
+    l = float(p.physical.l)
+    tau = np.asarray(p.target.tau)
+    amax, vmax = np.asarray(p.limits.angle_max), np.asarray(p.limits.vel_max)
+    xi, gam, dl, eps = (
+        np.asarray(p.gains.xi),
+        np.asarray(p.gains.gamma),
+        np.asarray(p.gains.delta),
+        float(p.gains.eps),
+    )
+
+    def f(t, s):
+        x, y, z, ph, th, ps = s[:6]
+        vel = s[6:]
+        cf, sf, ct, st, cp, sp = np.cos(ph), np.sin(ph), np.cos(th), np.sin(th), np.cos(ps), np.sin(ps)
+        e = np.array([x, y, z]) - tau
+        a1 = x + l * ct * cp - (tau[0] + l)
+        a2 = y + l * ct * sp - tau[1]
+        a3 = z - l * st - tau[2]
+        a4 = x + l * sf * st * cp - l * cf * sp - tau[0]
+        a5 = y + l * cf * cp + l * sf * st * sp - (tau[1] + l)
+        a6 = z + l * sf * ct - tau[2]
+        S = 0.5 * (amax - s[3:6]) * (amax + s[3:6])
+        D = 0.5 * (vmax - vel) * (vmax + vel)
+        G = 0.5 * e @ e + eps**2
+        B = np.sum(xi / S) + np.sum(gam / D)
+        f1 = (1 + B) * e[0] + a1 + a4
+        f2 = (1 + B) * e[1] + a2 + a5
+        f3 = (1 + B) * e[2] + a3 + a6
+        g1 = l * a4 * (cf * st * cp + sf * sp) + l * a5 * (-sf * cp + cf * st * sp) + l * a6 * cf * ct
+        g1 += xi[0] * G / S[0] ** 2 * ph
+        g2 = -l * a1 * st * cp - l * a2 * st * sp - l * a3 * ct + l * a4 * sf * ct * cp + l * a5 * sf * ct * sp
+        g2 += -l * a6 * sf * st + xi[1] * G / S[1] ** 2 * th
+        g3 = (
+            -l * a1 * ct * sp + l * a2 * ct * cp - l * a4 * (sf * st * sp + cf * cp) + l * a5 * (sf * st * cp - cf * sp)
+        )
+        g3 += xi[2] * G / S[2] ** 2 * ps
+        num = np.array([f1, f2, f3, g1, g2, g3]) + dl * vel
+        den = 1 + gam * G / D**2
+        return np.concatenate([vel, -num / den])
+
+    return f
+
+
+def workload(name, n, seed=0):
+    d3 = 100.0 if name == "benign" else 1000.0
+    sc = lb.scenario(1, delta=(0.01, 0.05, d3, 2.0, 1.0, 5.0))
+    off = lb.sample_box(jax.random.PRNGKey(seed), n, [-1.0], [1.0])
+    x0s = lb.place(np.zeros(12), ["z"], off, sc.params)
+    return sc.params, x0s, 10.0
+
+
+def run_scipy(params, x0s, t1, rtol, atol, method):
+    from scipy.integrate import solve_ivp
+
+    f = numpy_closed_loop(params)
+    np.seterr(all="ignore")  # trial states outside D(L) give NaN; the solver then fails and we record it
+    out, nfev = [], 0
+    t = time.perf_counter()
+    for x0 in x0s:
+        try:
+            sol = solve_ivp(f, (0.0, t1), x0, method=method, rtol=rtol, atol=atol)
+        except ValueError:  # e.g. Radau's finite-difference Jacobian stepping outside D(L): NaN
+            out.append(np.full(12, np.nan))
+            continue
+        out.append(sol.y[:, -1] if sol.success else np.full(12, np.nan))
+        nfev += sol.nfev
+    return np.array(out), time.perf_counter() - t, nfev / len(x0s)
+
+
+def run_jax(params, x0s, t1, settings, chunk):
+    res = lb.sweep(x0s[:chunk], params, t1, settings, chunk_size=chunk, progress=False)  # compile
+    t = time.perf_counter()
+    res = lb.sweep(x0s, params, t1, settings, chunk_size=chunk, progress=False)
+    wall = time.perf_counter() - t
+    return res, wall
+
+
+def final_states(params, x0s, t1, settings):
+    """Final states from simulate (for the agreement check), one by one."""
+    return np.array([np.asarray(lb.simulate(x0, params, t1, settings=settings).x_end) for x0 in x0s])
+
+
+def flops_per_rhs(params):
+    lowered = jax.jit(lb.closed_loop).lower(jnp.zeros(12).at[2].set(84.0), params)
+    cost = lowered.compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    return float(cost.get("flops", float("nan")))
+
+
+def machine_flops():
+    a = np.random.default_rng(0).standard_normal((1024, 1024))
+    a @ a
+    t = time.perf_counter()
+    for _ in range(5):
+        a @ a
+    return 5 * 2 * 1024**3 / (time.perf_counter() - t)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--workload", choices=("benign", "stiff", "both"), default="both")
+    ap.add_argument("--batch-sizes", type=int, nargs="*", default=[1, 10, 100])
+    ap.add_argument("--solver", choices=("default", "tsit5", "kvaerno5", "both"), default="both")
+    ap.add_argument("--rtol", type=float, default=1e-8)
+    ap.add_argument("--atol", type=float, default=1e-10)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--plot", default=None)
+    args = ap.parse_args(argv)
+    solvers = {"default": [lb.Settings().solver], "both": ["kvaerno5", "tsit5"]}.get(args.solver, [args.solver])
+    report = {
+        "machine": {
+            "python": sys.version.split()[0],
+            "jax": jax.__version__,
+            "devices": str(jax.devices()),
+            "numpy_matmul_flops": machine_flops(),
+        },
+        "workloads": {},
+    }
+    fpr = flops_per_rhs(lb.scenario(1).params)
+    report["flops_per_rhs"] = fpr
+    for wl in ["benign", "stiff"] if args.workload == "both" else [args.workload]:
+        params, x0s, t1 = workload(wl, args.n)
+        row = {"n": args.n, "t1": t1, "scipy": {}, "jax": {}}
+        best = None
+        for method in ("LSODA", "Radau", "DOP853"):
+            xf, wall, nfev = run_scipy(params, x0s, t1, args.rtol, args.atol, method)
+            row["scipy"][method] = {"traj_per_s": args.n / wall, "wall_s": wall, "rhs_evals_per_traj": nfev}
+            if np.all(np.isfinite(xf)) and (best is None or wall < row["scipy"][best]["wall_s"]):
+                best, best_x = method, xf
+        row["scipy_best"] = best
+        for solver in solvers:
+            s = lb.Settings(
+                formulation="natural",
+                solver=solver,
+                rtol=args.rtol,
+                atol=args.atol * 1e-2,
+                n_save=11,
+                max_steps=200_000,
+            )
+            per = {}
+            for b in args.batch_sizes:
+                if b > args.n:
+                    continue
+                t = time.perf_counter()
+                res, wall = run_jax(params, x0s, t1, s, b)
+                per[b] = {
+                    "traj_per_s": args.n / wall,
+                    "wall_s": wall,
+                    "first_call_s": time.perf_counter() - t - wall,
+                    "steps_per_traj": float(np.mean(res.num_steps)),
+                    "labels": sorted(set(res.label)),
+                }
+            xj = final_states(params, x0s[: min(args.n, 8)], t1, s)
+            diff = float(np.max(np.abs(xj - best_x[: len(xj)])))
+            bestb = max(per, key=lambda b: per[b]["traj_per_s"])
+            evals = per[bestb]["steps_per_traj"] * (7 if solver == "tsit5" else 20)  # ≈ RHS evaluations per step
+            limit = report["machine"]["numpy_matmul_flops"] / (fpr * evals)
+            row["jax"][solver] = {
+                "by_batch": per,
+                "best_batch": bestb,
+                "max_abs_final_state_diff_vs_scipy": diff,
+                "agree": diff < 1e-5,
+                "ratio_vs_scipy_best": per[bestb]["traj_per_s"] / row["scipy"][best]["traj_per_s"],
+                "limit_traj_per_s_from_flops": limit,
+                "fraction_of_limit": per[bestb]["traj_per_s"] / limit,
+            }
+        report["workloads"][wl] = row
+        print(f"== {wl}: n={args.n}, t1={t1:g} s, rtol={args.rtol:g}")
+        for m, v in row["scipy"].items():
+            print(f"  scipy {m:7s}: {v['traj_per_s']:9.2f} traj/s  {v['rhs_evals_per_traj']:9.0f} RHS evals/traj")
+        for solver, v in row["jax"].items():
+            b = v["best_batch"]
+            p = v["by_batch"][b]
+            print(
+                f"  lbcs_jax {solver:8s}: {p['traj_per_s']:9.2f} traj/s at batch {b} "
+                f"({p['steps_per_traj']:.0f} steps/traj, compile+first {p['first_call_s']:.1f} s); "
+                f"×{v['ratio_vs_scipy_best']:.2f} vs scipy {best}; "
+                f"max |Δx_end| {v['max_abs_final_state_diff_vs_scipy']:.1e}; "
+                f"{v['fraction_of_limit']:.1e} of the FLOP limit"
+            )
+    report["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(
+        f"FLOPs per RHS evaluation: {fpr:.0f}; "
+        f"numpy matmul: {report['machine']['numpy_matmul_flops'] / 1e9:.1f} GFLOP/s;"
+        f" peak RSS {report['peak_rss_MiB']:.0f} MiB"
+    )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(report, f, indent=2, default=str)
+    if args.plot:
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(6, 4), layout="constrained")
+        ax = fig.add_subplot()
+        for wl, row in report["workloads"].items():
+            for solver, v in row["jax"].items():
+                bs = sorted(v["by_batch"])
+                ax.loglog(bs, [v["by_batch"][b]["traj_per_s"] for b in bs], "o-", label=f"lbcs_jax {solver}, {wl}")
+            ax.axhline(row["scipy"][row["scipy_best"]]["traj_per_s"], ls=":", label=f"scipy {row['scipy_best']}, {wl}")
+        ax.set(xlabel="batch (chunk) size", ylabel="trajectories/s")
+        ax.legend(fontsize=7)
+        fig.savefig(args.plot, dpi=110)
+    return report
+
+
+if __name__ == "__main__":
+    main()

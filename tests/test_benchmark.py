@@ -1,0 +1,39 @@
+"""The throughput benchmark at tiny size: every field present, both sides agree, ratio finite."""
+
+import json
+import math
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import throughput  # noqa: E402
+
+
+def test_numpy_baseline_is_the_closed_loop():
+    import numpy as np
+    from conftest import random_states
+
+    import lbcs_jax as lb
+
+    for n in (1, 2):
+        p = lb.scenario(n).params
+        f = throughput.numpy_closed_loop(p)
+        for x in random_states(p, 10, seed=70 + n, tilt=0.5):
+            np.testing.assert_allclose(f(0.0, x), np.asarray(lb.closed_loop(x, p)), rtol=1e-9, atol=1e-12)
+
+
+def test_throughput_smoke(tmp_path):
+    out = tmp_path / "b.json"
+    throughput.main(["--n", "2", "--batch-sizes", "1", "2", "--solver", "tsit5", "--json", str(out)])
+    d = json.loads(out.read_text())
+    assert d["flops_per_rhs"] > 0 and d["machine"]["numpy_matmul_flops"] > 0 and d["peak_rss_MiB"] > 0
+    for wl in ("benign", "stiff"):
+        row = d["workloads"][wl]
+        assert set(row["scipy"]) == {"LSODA", "Radau", "DOP853"} and row["scipy_best"] in row["scipy"]
+        j = row["jax"]["tsit5"]
+        assert j["agree"] and j["max_abs_final_state_diff_vs_scipy"] < 1e-5
+        assert math.isfinite(j["ratio_vs_scipy_best"]) and j["ratio_vs_scipy_best"] > 0
+        assert 0 < j["fraction_of_limit"] < 1
+        for b in ("1", "2"):
+            assert j["by_batch"][b]["traj_per_s"] > 0 and j["by_batch"][b]["steps_per_traj"] > 0
