@@ -17,26 +17,27 @@ from .simulate import OUTCOMES, SOLVERS, Settings, simulate
 _DEF = Settings()
 
 
-def _add_settings_args(p: argparse.ArgumentParser) -> None:
+def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, formulation: bool = True) -> None:
     g = p.add_argument_group("numerics (see README: outcome labels)")
     g.add_argument(
-        "--solver", choices=sorted(SOLVERS), default=_DEF.solver, help="diffrax solver (default %(default)s)"
+        "--solver", choices=sorted(SOLVERS), default=defaults.solver, help="diffrax solver (default %(default)s)"
     )
-    g.add_argument("--rtol", type=float, default=_DEF.rtol, help="relative tolerance (default %(default)g)")
-    g.add_argument("--atol", type=float, default=_DEF.atol, help="absolute tolerance (default %(default)g)")
-    g.add_argument("--max-steps", type=int, default=_DEF.max_steps, help="solver step cap (default %(default)d)")
-    g.add_argument("--n-save", type=int, default=_DEF.n_save, help="number of saved times (default %(default)d)")
-    g.add_argument(
-        "--formulation",
-        choices=("barrier", "natural"),
-        default=_DEF.formulation,
-        help="coordinates (default %(default)s)",
-    )
+    g.add_argument("--rtol", type=float, default=defaults.rtol, help="relative tolerance (default %(default)g)")
+    g.add_argument("--atol", type=float, default=defaults.atol, help="absolute tolerance (default %(default)g)")
+    g.add_argument("--max-steps", type=int, default=defaults.max_steps, help="solver step cap (default %(default)d)")
+    g.add_argument("--n-save", type=int, default=defaults.n_save, help="number of saved times (default %(default)d)")
+    if formulation:
+        g.add_argument(
+            "--formulation",
+            choices=("barrier", "natural"),
+            default=defaults.formulation,
+            help="coordinates (default %(default)s)",
+        )
 
 
-def _settings_from(args) -> Settings:
-    return _DEF._replace(
-        formulation=args.formulation,
+def _settings_from(args, defaults: Settings = _DEF) -> Settings:
+    return defaults._replace(
+        formulation=getattr(args, "formulation", defaults.formulation),
         solver=args.solver,
         rtol=args.rtol,
         atol=args.atol,
@@ -97,9 +98,7 @@ def cmd_simulate(args) -> int:
 def cmd_reproduce(args) -> int:
     from .reproduce import ANGLE_SETS, REPRODUCE_SETTINGS, reproduce
 
-    settings = REPRODUCE_SETTINGS._replace(
-        solver=args.solver, rtol=args.rtol, atol=args.atol, max_steps=args.max_steps, n_save=args.n_save
-    )
+    settings = _settings_from(args, REPRODUCE_SETTINGS)
     sets = ANGLE_SETS if args.angle_sets == "all" else {"default": ANGLE_SETS["default"]}
     t = time.perf_counter()
     payload = reproduce(args.out, t1=args.t1, settings=settings, angle_sets=sets)
@@ -164,12 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--angle-sets", choices=("all", "default"), default="all", help="angle-limit choices to run (default all)"
     )
-    g = p.add_argument_group("numerics")
-    g.add_argument("--solver", choices=sorted(SOLVERS), default=R.solver, help="default %(default)s")
-    g.add_argument("--rtol", type=float, default=R.rtol, help="default %(default)g")
-    g.add_argument("--atol", type=float, default=R.atol, help="default %(default)g")
-    g.add_argument("--max-steps", type=int, default=R.max_steps, help="default %(default)d")
-    g.add_argument("--n-save", type=int, default=R.n_save, help="default %(default)d")
+    _add_settings_args(p, R, formulation=False)
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser(

@@ -58,6 +58,12 @@ def physical_plant(x: jax.Array, thrust: jax.Array, torques: jax.Array, params: 
     return jnp.concatenate([x[6:9], rates, trans, rot])
 
 
+def _clipped_thrust(x: jax.Array, acc_cmd: jax.Array, params: Params) -> jax.Array:
+    """(commanded force · b3) clipped to [0, thrust_max] (N): the one thrust of the physical model."""
+    f = commanded_force(x, acc_cmd, params)
+    return jnp.clip(jnp.dot(f, thrust_directions(x[3:6])), 0.0, params.physical.thrust_max)
+
+
 def physical_accelerations_from(x: jax.Array, acc_cmd: jax.Array, params: Params) -> jax.Array:
     """Physical-model accelerations (6,) given the paper's commanded ones ``acc_cmd`` (6,) at ``x``.
 
@@ -65,15 +71,14 @@ def physical_accelerations_from(x: jax.Array, acc_cmd: jax.Array, params: Params
     """
     ph = params.physical
     b3 = thrust_directions(x[3:6])
-    u1 = jnp.clip(jnp.dot(commanded_force(x, acc_cmd, params), b3), 0.0, ph.thrust_max)
+    u1 = _clipped_thrust(x, acc_cmd, params)
     trans = u1 * b3 / ph.m - ph.kappa[0:3] * x[6:9] / ph.m - jnp.stack([0.0, 0.0, ph.g])
     return jnp.concatenate([trans, acc_cmd[3:6]])
 
 
 def physical_thrust(x: jax.Array, params: Params) -> jax.Array:
     """U1 of the physical closed loop: commanded force · b3, clipped to [0, thrust_max] (N)."""
-    f = commanded_force(x, commanded_accelerations(x, params), params)
-    return jnp.clip(jnp.dot(f, thrust_directions(x[3:6])), 0.0, params.physical.thrust_max)
+    return _clipped_thrust(x, commanded_accelerations(x, params), params)
 
 
 def physical_closed_loop(x: jax.Array, params: Params) -> jax.Array:
@@ -150,7 +155,7 @@ def realizability(x: jax.Array, acc: jax.Array, U: jax.Array, params: Params) ->
     a = jnp.abs(U[0:3])
     w2 = rotor_speeds_squared(jnp.stack([fn, U[3], U[4], U[5]]), params)
     ph = params.physical
-    u1 = jnp.clip(jnp.dot(f, b3), 0.0, ph.thrust_max)
+    u1 = _clipped_thrust(x, acc, params)
     fh2 = jnp.sum(f[0:2] ** 2)
     big = fh2 > (0.01 * ph.m * ph.g) ** 2
     lateral = jnp.where(big, u1 * jnp.dot(b3[0:2], f[0:2]) / jnp.where(big, fh2, 1.0), jnp.nan)

@@ -57,6 +57,7 @@ class Run(NamedTuple):
     xs: np.ndarray  # (n, 12) natural states
     dist: np.ndarray  # (n,) |position − τ| from the internal state
     vel_margin: np.ndarray  # (n, 6) 1 − |vel|/vmax from the internal state (exact)
+    acc: np.ndarray  # (n, 6) closed-loop accelerations, from the internal state
     U: np.ndarray  # (n, 6) virtual inputs, NaN where undefined
     U_ok: np.ndarray  # (n, 6) bool
 
@@ -93,6 +94,7 @@ def run_scenario(n: int, t1: float = 300.0, settings: Settings = REPRODUCE_SETTI
         xs=xs,
         dist=np.linalg.norm(e, axis=1),
         vel_margin=vel_margin,
+        acc=np.asarray(acc),
         U=np.asarray(U),
         U_ok=np.asarray(ok),
     )
@@ -251,10 +253,7 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
     )
     from .realizability import summarize_realizability
 
-    form = FORMULATIONS[REPRODUCE_SETTINGS.formulation]
-    ys = jnp.asarray(np.asarray(tr.ys)[np.asarray(tr.valid)])
-    acc = np.asarray(jax.vmap(form.accelerations, (0, None))(ys, sc.params))
-    rz = summarize_realizability(run.xs, acc, run.U, sc.params)
+    rz = summarize_realizability(run.xs, run.acc, run.U, sc.params)
     lat = rz["median_lateral_delivered"]
     bad = (lat is not None and lat < 0.5) or rz["fraction_over_thrust"] > 0.5
     rows.append(

@@ -19,7 +19,6 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import lbcs_jax as lb
-from lbcs_jax.formulation import FORMULATIONS
 from lbcs_jax.realizability import realizability, summarize_realizability
 from lbcs_jax.reproduce import REPRODUCE_SETTINGS, run_scenario
 
@@ -40,9 +39,7 @@ def main(argv=None):
     for row, n in enumerate((1, 2)):
         settings = REPRODUCE_SETTINGS._replace(max_steps=args.max_steps)
         run = run_scenario(n, args.t1, settings)
-        form = FORMULATIONS[settings.formulation]
-        ys = jnp.asarray(np.asarray(run.traj.ys)[np.asarray(run.traj.valid)])
-        acc = np.asarray(jax.vmap(form.accelerations, (0, None))(ys, run.scenario.params))
+        acc = run.acc
         summary = summarize_realizability(run.xs, acc, run.U, run.scenario.params)
         r = jax.vmap(realizability, (0, 0, 0, None))(
             jnp.asarray(run.xs), jnp.asarray(acc), jnp.asarray(run.U), run.scenario.params
