@@ -1,6 +1,6 @@
-"""Command-line interface: ``lbcs simulate``.
+"""Command-line interface: ``lbcs simulate | reproduce | sweep | tune``.
 
-Run ``lbcs --help`` or ``lbcs simulate --help``.
+Run ``lbcs --help`` or ``lbcs COMMAND --help``.
 """
 
 import argparse
@@ -120,6 +120,40 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _g(v) -> str:
+    return "n/a" if v is None else f"{v:.6g}"
+
+
+def cmd_tune(args) -> int:
+    from .tune_config import load_tune_config, run_gradient_check, run_tune_config
+
+    cfg = load_tune_config(args.config)
+    if args.steps is not None:
+        cfg["optimizer"]["steps"] = args.steps
+    if args.check_grad:
+        c = run_gradient_check(cfg, args.out, step=args.fd_step)
+        print(f"{'parameter':10s} {'autodiff':>14s} {'finite diff':>14s}")
+        for name, g, f in zip(c["names"], c["grad"], c["fd_richardson"], strict=True):
+            print(f"{name:10s} {g:+14.6e} {f:+14.6e}")
+        ok = c["n_trusted"] == c["n"] and not c["trusted_changed"] and c["rel_err"] <= args.grad_tol
+        print(
+            f"rel_err={_g(c['rel_err'])} (tolerance {args.grad_tol:g}), fd_consistency={_g(c['fd_consistency'])}, "
+            f"trusted samples {c['n_trusted']}/{c['n']}; wrote {args.out}/grad_check.json"
+        )
+        return 0 if ok else 1
+    r = run_tune_config(cfg, args.out, progress=not args.no_progress)
+    i, b = r["initial"], r["best"]
+    print(f"stopped: {r['stopped']} after {r['steps']} steps in {r['wall_time_s']:.1f} s; best step {b['step']}")
+    print(f"held-out loss {_g(i['heldout_loss'])} -> {_g(b['heldout_loss'])}")
+    print(f"training loss {_g(i['train_loss'])} -> {_g(b['train_loss'])}")
+    print(f"held-out masked samples {i['n_masked']} -> {b['n_masked']}")
+    print(f"held-out median reach time {_g(i['reach_time_median'])} -> {_g(b['reach_time_median'])} s")
+    for g in b["gains"]:
+        print(f"{g}: {i['gains'][g]} -> {[float(f'{v:.6g}') for v in b['gains'][g]]}")
+    print(f"wrote {args.out}/result.json, loss.png, gains.png, before_after.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="lbcs",
@@ -179,6 +213,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "tune",
+        help="tune gains (default δ) by gradient descent through the ODE solve, from a TOML config",
+        description=(
+            "Tune the gain groups named in CONFIG.toml (schema in lbcs_jax/tune_config.py and the README; example "
+            "studies/configs/tune_delta.toml) with optax on a batch of training starts, keeping the best gains "
+            "by held-out loss. Writes DIR/result.json (initial/best/final gains and losses, per-step history), "
+            "DIR/loss.png, DIR/gains.png, DIR/before_after.png and DIR/checkpoint/ (rerunning resumes). With "
+            "--check-grad it only compares the autodiff gradient with finite differences at the initial gains "
+            "(DIR/grad_check.json; exit status 1 if they disagree)."
+        ),
+    )
+    p.add_argument("config", metavar="CONFIG.toml")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--steps", type=int, default=None, help="override optimizer.steps")
+    p.add_argument("--check-grad", action="store_true", help="check the gradient against finite differences")
+    p.add_argument(
+        "--fd-step", type=float, default=1e-3, help="finite-difference step in log-gain (default %(default)g)"
+    )
+    p.add_argument(
+        "--grad-tol", type=float, default=1e-4, help="relative tolerance of --check-grad (default %(default)g)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_tune)
     return parser
 
 
@@ -187,7 +246,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except ValueError as exc:  # invalid user input: one clear line, no traceback
+    except (ValueError, FileNotFoundError) as exc:  # invalid user input: one clear line, no traceback
         print(f"lbcs: error: {exc}", file=sys.stderr)
         return 2
 

@@ -233,3 +233,72 @@ def plot_sweep(res, values, coords, summary) -> dict:
         ax.legend(fontsize=8, loc="lower left")
         figs["roa_rays"] = fig
     return figs
+
+
+def plot_tuning(history: list) -> dict:
+    """Figures of a tuning run (:func:`~lbcs_jax.tune` history rows).
+
+    Returns:
+        ``{"loss": Figure, "gains": Figure}``: training and held-out loss per step (with the
+        masked-sample counts and the held-out median reach time), and each tuned gain per
+        step on a log axis.
+    """
+    steps = np.array([r["step"] for r in history])
+    tr = np.array([np.nan if r["train"]["loss"] is None else r["train"]["loss"] for r in history])
+    va = np.array([np.nan if r["val"]["loss"] is None else r["val"]["loss"] for r in history])
+    fig = Figure(figsize=(10, 4), layout="constrained")
+    ax = fig.add_subplot(1, 2, 1)
+    ax.plot(steps, tr, "o-", label="training")
+    ax.plot(steps, va, "s-", label="held-out")
+    masked = [r["train"]["n_masked"] + r["val"]["n_masked"] for r in history]
+    if any(masked):
+        for s, m in zip(steps, masked, strict=True):
+            if m:
+                ax.annotate(f"{m} masked", (s, va[s - steps[0]]), fontsize=7)
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss (masked mean)")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(1, 2, 2)
+    rt = [np.nan if r["val"]["reach_time_median"] is None else r["val"]["reach_time_median"] for r in history]
+    ax.plot(steps, rt, "o-", color="C2")
+    ax.set_xlabel("step")
+    ax.set_ylabel("held-out median reach time (s)")
+    loss_fig = fig
+
+    fig = Figure(figsize=(6, 4), layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    for group in history[0]["gains"]:
+        vals = np.array([r["gains"][group] for r in history])
+        for i in range(vals.shape[1]):
+            ax.semilogy(steps, vals[:, i], label=f"{group}[{i}]")
+    ax.set_xlabel("step")
+    ax.set_ylabel("gain value")
+    ax.legend(fontsize=7, ncol=2)
+    return {"loss": loss_fig, "gains": fig}
+
+
+def plot_before_after(x0s, params_before: Params, params_after: Params, t1: float, settings) -> Figure:
+    """Distance to the target and tilt √(φ² + θ²) against time for a few starts, before and
+    after tuning (simulated here with ``settings``); the legend carries each outcome label."""
+    from .simulate import simulate
+
+    fig = Figure(figsize=(10, 4), layout="constrained")
+    ax_d = fig.add_subplot(1, 2, 1)
+    ax_t = fig.add_subplot(1, 2, 2)
+    tau_b = np.asarray(params_before.target.tau)
+    for i, x0 in enumerate(np.asarray(x0s)):
+        for p, ls, name in ((params_before, ":", "before"), (params_after, "-", "after")):
+            tr = simulate(x0, p, t1, settings=settings)
+            v = np.asarray(tr.valid)
+            ts, xs = np.asarray(tr.ts)[v], np.asarray(tr.xs)[v]
+            d = np.linalg.norm(xs[:, :3] - tau_b, axis=1)
+            lab = f"start {i} {name} ({tr.label})"
+            ax_d.semilogy(ts, np.maximum(d, 1e-12), ls, color=f"C{i}", label=lab)
+            ax_t.plot(ts, np.hypot(xs[:, 3], xs[:, 4]), ls, color=f"C{i}", label=lab)
+    ax_d.set_xlabel("t (s)")
+    ax_d.set_ylabel("distance to target (m)")
+    ax_t.set_xlabel("t (s)")
+    ax_t.set_ylabel("tilt √(φ² + θ²) (rad)")
+    ax_d.legend(fontsize=6)
+    fig.suptitle("dotted: initial gains, solid: tuned gains")
+    return fig

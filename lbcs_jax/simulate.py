@@ -41,6 +41,15 @@ SOLVERS = {
 }
 """Names accepted by ``simulate(solver=...)``: diffrax solvers, implicit (Kvaerno) or explicit."""
 
+ADJOINTS = {
+    "recursive": diffrax.RecursiveCheckpointAdjoint,
+    "forward": diffrax.ForwardMode,
+}
+"""Names accepted by ``Settings.adjoint``: how derivatives through the solve are taken.
+``recursive`` (diffrax's default: reverse mode with recursive checkpointing; for
+``jax.grad``) or ``forward`` (forward mode; for ``jax.jvp``/``jax.jacfwd`` — cheaper when
+few parameters are differentiated, see :mod:`lbcs_jax.tune`). Forward values are identical."""
+
 
 class Settings(NamedTuple):
     """Numerical settings of :func:`simulate` (hashable: static under ``jit``).
@@ -61,6 +70,7 @@ class Settings(NamedTuple):
         verify_atol, verify_rtol: with ``verify``, two runs "part" at the first saved time
             where their position errors differ by more than ``verify_atol + verify_rtol·|e|``
             (m).
+        adjoint: key of :data:`ADJOINTS`; only matters when differentiating the solve.
     """
 
     formulation: str = "barrier"
@@ -75,6 +85,7 @@ class Settings(NamedTuple):
     rate_tol: float = 0.05
     verify_atol: float = 1e-6
     verify_rtol: float = 1e-6
+    adjoint: str = "recursive"
 
 
 class Trajectory(NamedTuple):
@@ -175,6 +186,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         stepsize_controller=diffrax.PIDController(rtol=s.rtol, atol=s.atol),
         event=diffrax.Event(_stop_condition),
         max_steps=s.max_steps,
+        adjoint=ADJOINTS[s.adjoint](),
         throw=False,
     )
     # Two sub-saves: the grid (unreached entries are filled with inf) and the stop state.
@@ -358,5 +370,7 @@ def _check_settings(s: Settings) -> None:
         raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {s.formulation!r}")
     if s.solver not in SOLVERS:
         raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {s.solver!r}")
+    if s.adjoint not in ADJOINTS:
+        raise ValueError(f"adjoint must be one of {sorted(ADJOINTS)}, got {s.adjoint!r}")
     if s.n_save < 2 or s.max_steps < 1:
         raise ValueError("n_save must be >= 2 and max_steps >= 1")

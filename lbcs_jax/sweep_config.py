@@ -66,6 +66,38 @@ def load_config(path) -> dict:
     return validate_config(cfg)
 
 
+def validate_sampler(smp: dict) -> dict:
+    """Check a ``[sampler]`` table (kind, coords, low, high, num, relative_to_target)."""
+    _unknown(smp, _SAMPLER, "sampler.")
+    kind = smp.get("kind", "uniform")
+    _need(kind in ("uniform", "lhs", "gaussian", "grid"), "sampler.kind", "must be uniform, lhs, gaussian or grid")
+    coords = smp.get("coords")
+    _need(isinstance(coords, list) and coords, "sampler.coords", "must be a non-empty list of state names")
+    for c in coords:
+        _need(c in STATE_NAMES, "sampler.coords", f"unknown state name {c!r}; valid: {STATE_NAMES}")
+    low, high = smp.get("low"), smp.get("high")
+    _need(isinstance(low, list) and len(low) == len(coords), "sampler.low", "must list one value per coordinate")
+    _need(isinstance(high, list) and len(high) == len(coords), "sampler.high", "must list one value per coordinate")
+    _need(all(h > lo for lo, h in zip(low, high, strict=True)), "sampler.high", "empty sampler box: need high > low")
+    out = {
+        "kind": kind,
+        "coords": coords,
+        "low": [float(v) for v in low],
+        "high": [float(v) for v in high],
+        "relative_to_target": bool(smp.get("relative_to_target", True)),
+    }
+    if kind == "grid":
+        num = smp.get("num")
+        _need(len(coords) == 2, "sampler.coords", "a grid sampler takes exactly two coordinates")
+        _need(
+            isinstance(num, list) and len(num) == 2 and all(isinstance(k, int) and k > 1 for k in num),
+            "sampler.num",
+            "must be two integers > 1",
+        )
+        out["num"] = num
+    return out
+
+
 def validate_config(cfg: dict) -> dict:
     _unknown(cfg, _TOP, "")
     out = {
@@ -89,34 +121,10 @@ def validate_config(cfg: dict) -> dict:
 
     smp = cfg.get("sampler")
     _need(isinstance(smp, dict), "sampler", "a [sampler] table is required")
-    _unknown(smp, _SAMPLER, "sampler.")
-    kind = smp.get("kind", "uniform")
-    _need(kind in ("uniform", "lhs", "gaussian", "grid"), "sampler.kind", "must be uniform, lhs, gaussian or grid")
-    coords = smp.get("coords")
-    _need(isinstance(coords, list) and coords, "sampler.coords", "must be a non-empty list of state names")
-    for c in coords:
-        _need(c in STATE_NAMES, "sampler.coords", f"unknown state name {c!r}; valid: {STATE_NAMES}")
-    low, high = smp.get("low"), smp.get("high")
-    _need(isinstance(low, list) and len(low) == len(coords), "sampler.low", "must list one value per coordinate")
-    _need(isinstance(high, list) and len(high) == len(coords), "sampler.high", "must list one value per coordinate")
-    _need(all(h > lo for lo, h in zip(low, high, strict=True)), "sampler.high", "empty sampler box: need high > low")
-    out["sampler"] = {
-        "kind": kind,
-        "coords": coords,
-        "low": [float(v) for v in low],
-        "high": [float(v) for v in high],
-        "relative_to_target": bool(smp.get("relative_to_target", True)),
-    }
-    if kind == "grid":
-        num = smp.get("num")
-        _need(len(coords) == 2, "sampler.coords", "a grid sampler takes exactly two coordinates")
-        _need(
-            isinstance(num, list) and len(num) == 2 and all(isinstance(k, int) and k > 1 for k in num),
-            "sampler.num",
-            "must be two integers > 1",
-        )
-        out["sampler"]["num"] = num
-        out["n"] = num[0] * num[1]
+    out["sampler"] = validate_sampler(smp)
+    coords = out["sampler"]["coords"]
+    if out["sampler"]["kind"] == "grid":
+        out["n"] = out["sampler"]["num"][0] * out["sampler"]["num"][1]
 
     params = cfg.get("params", {})
     _unknown(params, _PARAM_KEYS, "params.")
@@ -163,22 +171,27 @@ def validate_config(cfg: dict) -> dict:
     return out
 
 
+def sample_states(sampler: dict, state: dict, n: int, key, params):
+    """(base state (12,), sampled values (n, k), initial states (n, 12)) for a validated
+    ``[sampler]`` and ``[state]``; ``state`` offsets x, y, z from τ when relative."""
+    base = np.zeros(12)
+    base[:3] = np.asarray(params.target.tau)
+    for name, v in state.items():
+        i = STATE_NAMES.index(name)
+        base[i] = (float(params.target.tau[i]) + v) if (i < 3 and sampler["relative_to_target"]) else v
+    if sampler["kind"] == "grid":
+        vals = grid_2d(sampler["low"], sampler["high"], sampler["num"])
+    else:
+        vals = sample_box(key, n, sampler["low"], sampler["high"], sampler["kind"])
+    return base, vals, place(base, sampler["coords"], vals, params, sampler["relative_to_target"])
+
+
 def build_inputs(cfg: dict):
     """Samples (x0s (n, 12)) and per-sample params from a validated config."""
     sc = scenario(cfg["scenario"], t1=cfg["t1"], **cfg["params"])
     key = jax.random.PRNGKey(cfg["seed"])
     k_state, k_gain = jax.random.split(key)
-    s = cfg["sampler"]
-    base = np.zeros(12)
-    base[:3] = np.asarray(sc.params.target.tau)
-    for name, v in cfg["state"].items():
-        i = STATE_NAMES.index(name)
-        base[i] = (float(sc.params.target.tau[i]) + v) if (i < 3 and s["relative_to_target"]) else v
-    if s["kind"] == "grid":
-        vals = grid_2d(s["low"], s["high"], s["num"])
-    else:
-        vals = sample_box(k_state, cfg["n"], s["low"], s["high"], s["kind"])
-    x0s = place(base, s["coords"], vals, sc.params, s["relative_to_target"])
+    base, vals, x0s = sample_states(cfg["sampler"], cfg["state"], cfg["n"], k_state, sc.params)
     pb = broadcast_params(sc.params, x0s.shape[0])
     for j, (field, (lo, hi)) in enumerate(sorted(cfg["gains"].items())):
         try:

@@ -35,3 +35,32 @@ def test_realizability_study_smoke(tmp_path):
     assert set(rep) >= {"scenario1", "scenario2", "sweep_table1_offsets_2m"}
     assert rep["scenario1"]["paper_model"]["median_lateral_delivered"] is not None
     assert (tmp_path / "realizability.png").stat().st_size > 10_000
+
+
+def test_tune_study_smoke(tmp_path):
+    import tune_delta
+
+    out = tune_delta.main(
+        [
+            "--out",
+            str(tmp_path),
+            "--n",
+            "2",
+            "--steps",
+            "1",
+            "--scan",
+            "2",
+            "--n-check",
+            "0",
+            "--pareto",
+            "1",
+            "--pareto-steps",
+            "1",
+            "--doc",
+            str(tmp_path / "doc" / "tuning.md"),
+        ]
+    )
+    assert len(out["scan"]) == 2 and out["scan"][0]["delta12"] == 0.01
+    assert out["tune"]["steps"] == 1 and len(out["pareto"]) == 1
+    text = (tmp_path / "doc" / "tuning.md").read_text()
+    assert "| held-out loss |" in text and (tmp_path / "doc" / "tune_run" / "before_after.png").exists()

@@ -187,5 +187,7 @@ def test_cli_sweep_writes_its_files(tmp_path):
 def test_example_configs_parse():
     from pathlib import Path
 
+    from lbcs_jax.tune_config import load_tune_config
+
     for f in sorted((Path(__file__).resolve().parents[1] / "studies" / "configs").glob("*.toml")):
-        load_config(f)
+        (load_tune_config if f.name.startswith("tune_") else load_config)(f)

@@ -1,0 +1,728 @@
+"""Gradient-based tuning of the LbCS gains (δ, optionally ξ and γ) with optax, through diffrax.
+
+The tuned parameters are the logarithms of the chosen gain groups (so the gains stay
+positive and a step is a relative change). The loss is averaged over a batch of initial
+states (``vmap``); each trajectory contributes (:func:`trajectory_loss_terms`)
+
+* ``position``: (1/T) ∫ |x − τ|² dt, m² — reach the target quickly;
+* ``tilt``: (1/T) ∫ (φ² + θ²) dt, rad² — stay near-horizontal (the paper's fragile payload);
+* ``margin``: soft maximum over the saved times and the nine constraints of
+  −log(S_s/S_s,max) and −log(D_d/D_d,max) (0 at rest and level, → ∞ at a bound);
+* ``effort``: (1/T) ∫ |closed-loop accelerations (23)–(28)|² dt (m²/s⁴ and rad²/s⁴ summed);
+* ``reference``: (1/T) ∫ |(x, y, z, φ, θ, ψ) − reference|² dt against given reference
+  trajectories (off unless references are passed; used to check that tuning recovers
+  known gains).
+
+The integrals are trapezoid sums over the solver's saved grid (``Settings.n_save``).
+
+Untrustworthy samples (any label but ``converged``/``not_converged``) are masked: they add
+nothing to the loss or its gradient, they are counted in every report, and a step whose
+training batch has no trusted sample is skipped. Gradients are taken in forward mode
+(``jax.jacfwd`` with diffrax ``ForwardMode``) by default: a handful of parameters (6 for δ,
+at most 15), memory independent of the number of solver steps, no checkpoint
+recomputation, and a masked sample's (possibly non-finite) tangents are dropped by a
+``select`` instead of being multiplied by zero. ``gradient="reverse"`` (diffrax
+``RecursiveCheckpointAdjoint``) is available for comparison, but on this closed loop it
+returns NaN even when every sample is trusted (measured with diffrax 0.7.2: the backward
+pass meets 0·∞ somewhere in the solver's internals; the vector field's own VJP is finite);
+:func:`tune` then skips the step and says so. ``benchmarks/tune_gradients.py`` measures
+both modes (time per gradient, peak memory).
+
+Gradients are only meaningful where the loss is smooth. With the paper's Table 1 δ1, δ2 the
+lateral loop chatters at its velocity bounds and the loss is rough on the scale of any
+usable finite-difference step (docs/studies/tuning.md); :func:`check_gradient` reports that.
+"""
+
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ._precision import require_x64
+from .formulation import FORMULATIONS
+from .params import Params, validate_params, validate_state
+from .simulate import CONVERGED, NOT_CONVERGED, OUTCOMES, Settings, simulate_batchable
+from .sweep import wilson_interval
+
+TUNABLE_GROUPS = ("xi", "gamma", "delta")
+"""Gain groups :func:`tune` can tune (each with all its entries)."""
+
+TERMS = ("position", "tilt", "margin", "effort", "reference")
+"""Names of the loss terms, in the order of :func:`trajectory_loss_terms`."""
+
+TUNE_SETTINGS = Settings(solver="tsit5", rtol=1e-8, atol=1e-10, max_steps=20_000, n_save=151, adjoint="forward")
+"""Default numerics for tuning: Tsit5 (no Newton solves to differentiate; the stiff δ3 mode
+costs ~1 step per ms), tolerances at which the losses of neighbouring gains are resolved,
+and a step cap that bounds the cost of a sample that chatters (it is then masked)."""
+
+
+class LossWeights(NamedTuple):
+    """Weights of the loss terms (see the module docstring for each term and its unit).
+
+    Attributes:
+        position: weight of (1/T) ∫ |e|² dt, 1/m².
+        tilt: weight of (1/T) ∫ (φ² + θ²) dt, 1/rad².
+        margin: weight of the soft-max constraint-margin barrier (dimensionless).
+        effort: weight of (1/T) ∫ |accelerations|² dt (0: off).
+        reference: weight of the reference-tracking term (needs references).
+        sharpness: β of the soft maximum ``(1/β) log mean exp(β·b)`` over the margin
+            barriers b; large β → the maximum, small β → the mean.
+    """
+
+    position: float = 1.0
+    tilt: float = 1.0
+    margin: float = 1e-3
+    effort: float = 0.0
+    sharpness: float = 10.0
+    reference: float = 0.0
+
+
+DEFAULT_WEIGHTS = LossWeights()
+
+
+def _check_groups(groups) -> tuple:
+    groups = tuple(groups)
+    bad = [g for g in groups if g not in TUNABLE_GROUPS]
+    if bad or not groups or len(set(groups)) != len(groups):
+        raise ValueError(f"groups must be distinct names from {TUNABLE_GROUPS}, got {groups}")
+    return groups
+
+
+def pack_gains(params: Params, groups=("delta",)) -> jax.Array:
+    """log of the chosen gain groups, concatenated: the vector θ that :func:`tune` moves."""
+    groups = _check_groups(groups)
+    return jnp.concatenate([jnp.log(getattr(params.gains, g)) for g in groups])
+
+
+def unpack_gains(theta: jax.Array, params: Params, groups=("delta",)) -> Params:
+    """Inverse of :func:`pack_gains`: ``params`` with the groups set to exp(θ) (jit-able)."""
+    groups = _check_groups(groups)
+    new, i = {}, 0
+    for g in groups:
+        k = getattr(params.gains, g).shape[0]
+        new[g] = jnp.exp(theta[i : i + k])
+        i += k
+    return params._replace(gains=params.gains._replace(**new))
+
+
+def parameter_names(groups=("delta",)) -> list[str]:
+    """Names of the entries of θ, e.g. ``['delta[0]', ..., 'delta[5]']``."""
+    sizes = {"xi": 3, "gamma": 6, "delta": 6}
+    return [f"{g}[{i}]" for g in _check_groups(groups) for i in range(sizes[g])]
+
+
+def trusted(outcome) -> jax.Array:
+    """Whether an outcome can be used: ``converged`` or ``not_converged`` (reached t1 inside
+    D(L) with L non-increasing)."""
+    return (outcome == CONVERGED) | (outcome == NOT_CONVERGED)
+
+
+def trajectory_loss_terms(
+    traj, params: Params, t1, settings: Settings, sharpness: float = 10.0, ref_xs=None
+) -> jax.Array:
+    """The loss terms (:data:`TERMS`) of one trajectory from ``t0 = 0`` to ``t1``.
+
+    Args:
+        traj: :class:`~lbcs_jax.Trajectory` from :func:`~lbcs_jax.simulate_batchable`.
+        params: the parameters it was run with.
+        t1: horizon T, s.
+        settings: the settings it was run with (formulation and grid).
+        sharpness: β of the margin soft maximum.
+        ref_xs: reference states on the same grid (n_save, 12), or None (term = 0).
+
+    Returns:
+        (5,) array; entries are finite for a trusted trajectory. Unreached saved entries
+        (an early stop) are zeroed, so an untrusted trajectory's terms are finite but
+        meaningless — mask them with :func:`trusted`.
+    """
+    form = FORMULATIONS[settings.formulation]
+    ok = traj.valid
+    # Safe values where the solve did not reach: keeps the arithmetic (and its tangents) finite.
+    ys = jnp.where(ok[:, None], traj.ys, form.to_internal(jnp.zeros(12).at[:3].set(params.target.tau), params))
+    dt = t1 / (settings.n_save - 1)
+    e = jax.vmap(form.position_error, (0, None))(ys, params)
+    xs = jax.vmap(form.from_internal, (0, None))(ys, params)
+    pos = jnp.where(ok, jnp.sum(e * e, axis=-1), 0.0)
+    tilt = jnp.where(ok, xs[:, 3] ** 2 + xs[:, 4] ** 2, 0.0)
+    acc = jax.vmap(form.accelerations, (0, None))(ys, params)
+    eff = jnp.where(ok, jnp.sum(acc * acc, axis=-1), 0.0)
+
+    lim = params.limits
+    full = jnp.concatenate([0.5 * lim.angle_max**2, 0.5 * lim.vel_max**2])
+    m = jax.vmap(form.margins, (0, None))(ys, params) / full
+    b = jnp.where(ok[:, None], -jnp.log(jnp.clip(m, 1e-300, None)), 0.0)
+    n_b = jnp.maximum(jnp.sum(ok), 1) * b.shape[1]
+    soft = (jax.scipy.special.logsumexp(jnp.where(ok[:, None], sharpness * b, -jnp.inf)) - jnp.log(n_b)) / sharpness
+
+    if ref_xs is None:
+        ref = jnp.zeros_like(pos)
+    else:
+        d = xs[:, :6] - ref_xs[:, :6]
+        ref = jnp.where(ok, jnp.sum(d * d, axis=-1), 0.0)
+    T = jnp.asarray(t1)
+    return jnp.stack(
+        [
+            jnp.trapezoid(pos, dx=dt) / T,
+            jnp.trapezoid(tilt, dx=dt) / T,
+            soft,
+            jnp.trapezoid(eff, dx=dt) / T,
+            jnp.trapezoid(ref, dx=dt) / T,
+        ]
+    )
+
+
+def _weights_vector(w: LossWeights) -> jnp.ndarray:
+    return jnp.stack([jnp.asarray(v, dtype=jnp.float64) for v in (w.position, w.tilt, w.margin, w.effort, w.reference)])
+
+
+class BatchLoss(NamedTuple):
+    """Per-sample details of one batch loss evaluation (arrays with a leading batch axis).
+
+    Attributes:
+        loss: masked mean of the per-sample losses (scalar).
+        per_sample: weighted loss of each sample (n,); NaN where untrusted.
+        terms: the terms (:data:`TERMS`) of each sample (n, 5); NaN where untrusted.
+        outcome: outcome index of each sample (n,).
+        trusted: (n,) bool.
+        n_trusted: number of trusted samples (scalar int).
+        reach_time: first saved time after which |e| ≤ ``reach_tol`` up to T (n,), s;
+            NaN if never or untrusted.
+        max_tilt: max over the saved times of max(|φ|, |θ|) (n,), rad; NaN if untrusted.
+        final_distance: |e| at T (n,), m.
+        num_steps: solver steps (n,).
+    """
+
+    loss: jax.Array
+    per_sample: jax.Array
+    terms: jax.Array
+    outcome: jax.Array
+    trusted: jax.Array
+    n_trusted: jax.Array
+    reach_time: jax.Array
+    max_tilt: jax.Array
+    final_distance: jax.Array
+    num_steps: jax.Array
+
+
+def batch_loss(
+    theta: jax.Array,
+    x0s: jax.Array,
+    params: Params,
+    t1,
+    settings: Settings = TUNE_SETTINGS,
+    weights: LossWeights = DEFAULT_WEIGHTS,
+    groups=("delta",),
+    reach_tol: float = 0.05,
+    ref_xs=None,
+) -> BatchLoss:
+    """Masked mean loss over a batch of initial states at gains exp(θ) (pure, jit/vmap-able).
+
+    Args:
+        theta: log gains (k,), see :func:`pack_gains`.
+        x0s: initial states (n, 12).
+        params: base parameters (the groups in ``groups`` are replaced by exp(θ)).
+        t1: horizon T, s.
+        settings, groups: static; ``weights`` is traced (changing it does not recompile).
+        reach_tol: radius for ``reach_time``, m.
+        ref_xs: reference trajectories (n, n_save, 12) for the ``reference`` term, or None.
+
+    Returns:
+        :class:`BatchLoss`; ``loss`` is 0 when no sample is trusted.
+    """
+    p = unpack_gains(theta, params, groups)
+    wv = _weights_vector(weights)
+    ts = jnp.linspace(0.0, t1, settings.n_save)
+
+    def one(x0, ref):
+        tr = simulate_batchable(x0, p, 0.0, t1, settings)
+        terms = trajectory_loss_terms(tr, p, t1, settings, weights.sharpness, ref)
+        ok = trusted(tr.outcome)
+        form = FORMULATIONS[settings.formulation]
+        dist = jnp.linalg.norm(jax.vmap(form.position_error, (0, None))(jnp.nan_to_num(tr.ys), p), axis=-1)
+        outside = (dist > reach_tol) | ~tr.valid
+        last_out = jnp.max(jnp.where(outside, jnp.arange(ts.shape[0]), -1))
+        reached = ok & (last_out < ts.shape[0] - 1)
+        reach = jnp.where(reached, ts[jnp.minimum(last_out + 1, ts.shape[0] - 1)], jnp.nan)
+        tilt = jnp.max(jnp.where(tr.valid[:, None], jnp.abs(jnp.nan_to_num(tr.xs[:, 3:5])), 0.0))
+        return terms, ok, tr.outcome, reach, jnp.where(ok, tilt, jnp.nan), tr.final_distance, tr.num_steps
+
+    terms, ok, outcome, reach, tilt, dist, steps = jax.vmap(one)(x0s, ref_xs)
+    per = terms @ wv
+    n_ok = jnp.sum(ok)
+    loss = jnp.sum(jnp.where(ok, per, 0.0)) / jnp.maximum(n_ok, 1)
+    nan = jnp.nan
+    return BatchLoss(
+        loss=loss,
+        per_sample=jnp.where(ok, per, nan),
+        terms=jnp.where(ok[:, None], terms, nan),
+        outcome=outcome,
+        trusted=ok,
+        n_trusted=n_ok,
+        reach_time=reach,
+        max_tilt=tilt,
+        final_distance=dist,
+        num_steps=steps,
+    )
+
+
+def loss_and_grad(
+    theta,
+    x0s,
+    params,
+    t1,
+    settings=TUNE_SETTINGS,
+    weights=DEFAULT_WEIGHTS,
+    groups=("delta",),
+    gradient="forward",
+    ref_xs=None,
+):
+    """:func:`batch_loss` and its gradient with respect to θ (pure; ``jit`` it with the
+    static arguments, or use :func:`tune`).
+
+    Args:
+        gradient: ``"forward"`` (``jax.jacfwd``, diffrax ``ForwardMode``; the default) or
+            ``"reverse"`` (``jax.grad``, diffrax ``RecursiveCheckpointAdjoint``).
+
+    Returns:
+        ``(BatchLoss, grad)``, grad of shape θ.shape.
+    """
+    if gradient == "forward":
+        s = settings._replace(adjoint="forward")
+
+        def f(th):
+            r = batch_loss(th, x0s, params, t1, s, weights, groups, ref_xs=ref_xs)
+            return r.loss, r
+
+        g, r = jax.jacfwd(f, has_aux=True)(theta)
+        return r, g
+    if gradient == "reverse":
+        s = settings._replace(adjoint="recursive")
+
+        def f(th):
+            r = batch_loss(th, x0s, params, t1, s, weights, groups, ref_xs=ref_xs)
+            return r.loss, r
+
+        (_, r), g = jax.value_and_grad(f, has_aux=True)(theta)
+        return r, g
+    raise ValueError(f"gradient must be 'forward' or 'reverse', got {gradient!r}")
+
+
+_STATIC = ("settings", "groups", "gradient")
+_loss_and_grad_jit = jax.jit(loss_and_grad, static_argnames=_STATIC)
+_batch_loss_jit = jax.jit(batch_loss, static_argnames=("settings", "groups", "reach_tol"))
+
+
+def _prepare(params, x0s, t1, settings, groups):
+    require_x64()
+    validate_params(params)
+    x0s = jnp.asarray(x0s, dtype=jnp.float64)
+    if x0s.ndim != 2 or x0s.shape[1] != 12:
+        raise ValueError(f"initial states must have shape (n, 12), got {x0s.shape}")
+    for x in np.asarray(x0s):
+        validate_state(x, params)
+    if not float(t1) > 0:
+        raise ValueError(f"t1 must be > 0, got {t1}")
+    return x0s, _check_groups(groups)
+
+
+def evaluate(params: Params, x0s, t1, settings=TUNE_SETTINGS, weights=DEFAULT_WEIGHTS, reach_tol=0.05) -> dict:
+    """Loss and held-out metrics of the gains in ``params`` over ``x0s`` (no gradient).
+
+    Returns:
+        dict with ``loss`` (masked mean), ``n``, ``n_trusted``, ``n_masked``, ``counts``
+        (per label), ``attracted`` (converged) with ``attracted_fraction`` and its Wilson
+        95 % ``attracted_ci`` over the trusted samples, ``reach_time_median`` (s, over the
+        samples that reached ``reach_tol``; None if none), ``n_reached``,
+        ``max_tilt_max``/``max_tilt_median`` (rad; includes the initial attitude),
+        ``tilt_rms_median`` (median of sqrt((1/T)∫(φ²+θ²)dt), rad), ``terms`` (masked means) and the
+        per-sample arrays under ``samples``.
+    """
+    x0s, groups = _prepare(params, x0s, t1, settings, ("delta",))
+    theta = pack_gains(params, groups)
+    r = _batch_loss_jit(theta, x0s, params, float(t1), settings=settings, weights=weights, reach_tol=reach_tol)
+    return _summary(r)
+
+
+def _summary(r: BatchLoss) -> dict:
+    o = np.asarray(r.outcome)
+    ok = np.asarray(r.trusted)
+    n, m = int(o.size), int(ok.sum())
+    k = int(np.sum(o == CONVERGED))
+    reach = np.asarray(r.reach_time)
+    tilt = np.asarray(r.max_tilt)
+    terms = np.asarray(r.terms)
+    lo, hi = wilson_interval(k, m)
+
+    def stat(f, a):
+        a = a[np.isfinite(a)]
+        return float(f(a)) if a.size else None
+
+    return {
+        "loss": float(r.loss) if m else None,
+        "n": n,
+        "n_trusted": m,
+        "n_masked": n - m,
+        "counts": {name: int(np.sum(o == i)) for i, name in enumerate(OUTCOMES) if np.any(o == i)},
+        "attracted": k,
+        "attracted_fraction": k / m if m else None,
+        "attracted_ci": [lo, hi],
+        "n_reached": int(np.isfinite(reach).sum()),
+        "reach_time_median": stat(np.median, reach),
+        "max_tilt_median": stat(np.median, tilt),
+        "max_tilt_max": stat(np.max, tilt),
+        "tilt_rms_median": stat(np.median, np.sqrt(terms[:, 1])),
+        "terms": {t: stat(np.mean, terms[:, i]) for i, t in enumerate(TERMS)},
+        "samples": {
+            "loss": np.asarray(r.per_sample).tolist(),
+            "outcome": [OUTCOMES[i] for i in o],
+            "reach_time": reach.tolist(),
+            "max_tilt": tilt.tolist(),
+            "num_steps": np.asarray(r.num_steps).tolist(),
+        },
+    }
+
+
+def check_gradient(
+    params: Params,
+    x0s,
+    t1,
+    settings=TUNE_SETTINGS,
+    weights=DEFAULT_WEIGHTS,
+    groups=("delta",),
+    step: float = 1e-3,
+    gradient: str = "forward",
+) -> dict:
+    """Compare the autodiff gradient of the batch loss with central finite differences.
+
+    Finite differences are taken in θ = log(gain) with steps ``step`` and ``step/10`` and
+    combined by Richardson extrapolation (error O(step⁴)). If the two differ by much more
+    than their truncation error the loss is not smooth at that scale (chatter, a step-count
+    change, a masked sample appearing) and the autodiff number should not be trusted either.
+
+    Returns:
+        dict with ``names``, ``grad``, ``fd`` (step), ``fd_small`` (step/10),
+        ``fd_richardson`` = (100·fd_small − fd)/99, ``rel_err`` = ‖grad − fd_richardson‖∞ /
+        ‖fd_richardson‖∞, ``fd_consistency`` = ‖fd − fd_small‖∞ / ‖fd_richardson‖∞ (both None
+        when no sample is trusted), the loss,
+        ``n_trusted`` and ``n`` (samples), and ``trusted_changed`` (whether any
+        perturbed evaluation masked a different set of samples).
+    """
+    x0s, groups = _prepare(params, x0s, t1, settings, groups)
+    theta = pack_gains(params, groups)
+    r, g = _loss_and_grad_jit(
+        theta, x0s, params, float(t1), settings=settings, weights=weights, groups=groups, gradient=gradient
+    )
+    base_ok = np.asarray(r.trusted)
+    changed = False
+
+    def fd(h):
+        nonlocal changed
+        out = np.zeros(theta.shape[0])
+        for i in range(theta.shape[0]):
+            vals = []
+            for sgn in (1.0, -1.0):
+                ri = _batch_loss_jit(
+                    theta.at[i].add(sgn * h), x0s, params, float(t1), settings=settings, weights=weights, groups=groups
+                )
+                changed |= bool(np.any(np.asarray(ri.trusted) != base_ok))
+                vals.append(float(ri.loss))
+            out[i] = (vals[0] - vals[1]) / (2 * h)
+        return out
+
+    f1, f2 = fd(step), fd(step / 10)
+    fr = (100.0 * f2 - f1) / 99.0
+    g = np.asarray(g)
+    scale = max(np.max(np.abs(fr)), 1e-300)
+    if int(r.n_trusted) == 0:  # nothing to differentiate: the loss is identically 0
+        err = cons = None
+    else:
+        err = float(np.max(np.abs(g - fr)) / scale)
+        cons = float(np.max(np.abs(f1 - f2)) / scale)
+    return {
+        "names": parameter_names(groups),
+        "loss": float(r.loss),
+        "grad": g.tolist(),
+        "fd": f1.tolist(),
+        "fd_small": f2.tolist(),
+        "fd_richardson": fr.tolist(),
+        "rel_err": err,
+        "fd_consistency": cons,
+        "n_trusted": int(r.n_trusted),
+        "n": int(x0s.shape[0]),
+        "trusted_changed": changed,
+        "step": step,
+    }
+
+
+def make_optimizer(
+    name: str = "adam", learning_rate: float = 0.1, schedule: str = "constant", steps: int = 30, clip=None
+):
+    """An optax optimiser for θ = log(gains).
+
+    Args:
+        name: ``adam``, ``sgd`` or ``adamw`` (optax names).
+        learning_rate: peak step in log-gain units (0.1 ≈ 10 % change per step).
+        schedule: ``constant``, ``cosine`` (decay to 0 over ``steps``) or ``exponential``
+            (×0.1 over ``steps``).
+        clip: clip the global gradient norm to this value first (None: no clipping).
+    """
+    if schedule == "constant":
+        lr = learning_rate
+    elif schedule == "cosine":
+        lr = optax.cosine_decay_schedule(learning_rate, max(steps, 1))
+    elif schedule == "exponential":
+        lr = optax.exponential_decay(learning_rate, max(steps, 1), 0.1)
+    else:
+        raise ValueError(f"schedule must be constant, cosine or exponential, got {schedule!r}")
+    makers = {"adam": optax.adam, "sgd": optax.sgd, "adamw": optax.adamw}
+    if name not in makers:
+        raise ValueError(f"optimizer must be one of {sorted(makers)}, got {name!r}")
+    opt = makers[name](lr)
+    return optax.chain(optax.clip_by_global_norm(clip), opt) if clip else opt
+
+
+class TuneResult(NamedTuple):
+    """Outcome of :func:`tune`.
+
+    Attributes:
+        initial_params, best_params, final_params: :class:`~lbcs_jax.Params` at the start,
+            at the best held-out step and after the last step.
+        best_step: step index of ``best_params``.
+        history: one dict per evaluated step (see :func:`tune`).
+        stopped: why the loop ended: ``steps``, ``early_stopping`` or ``no_trusted_samples``.
+        wall_time_s: total wall time, s.
+        groups: the tuned groups.
+    """
+
+    initial_params: Params
+    best_params: Params
+    final_params: Params
+    best_step: int
+    history: list
+    stopped: str
+    wall_time_s: float
+    groups: tuple
+
+    def gains(self, which: str = "best") -> dict:
+        """The tuned groups of ``initial``, ``best`` or ``final`` params as lists."""
+        p = {"initial": self.initial_params, "best": self.best_params, "final": self.final_params}[which]
+        return {g: np.asarray(getattr(p.gains, g)).tolist() for g in self.groups}
+
+
+def _fingerprint(params, train, val, meta) -> str:
+    # Identifies a tuning problem for resuming (the optimiser object itself is not hashed).
+    h = hashlib.sha256(repr(meta).encode())
+    for leaf in jax.tree_util.tree_leaves((params, train, val)):
+        h.update(np.asarray(leaf).tobytes())
+    return h.hexdigest()[:16]
+
+
+def _val_loss(row) -> float:
+    v = row["val"]["loss"]
+    return math.inf if v is None else v
+
+
+def _better(a: dict, b: dict | None, min_delta: float = 0.0) -> bool:
+    # Fewer masked held-out samples first (a gain set that makes hard starts fail must not
+    # win by dropping them from the mean), then a held-out loss lower by more than min_delta.
+    if b is None:
+        return True
+    if a["val"]["n_masked"] != b["val"]["n_masked"]:
+        return a["val"]["n_masked"] < b["val"]["n_masked"]
+    return _val_loss(a) < _val_loss(b) - min_delta
+
+
+def tune(
+    params: Params,
+    train_x0s,
+    val_x0s,
+    t1: float,
+    *,
+    groups=("delta",),
+    settings: Settings = TUNE_SETTINGS,
+    weights: LossWeights = DEFAULT_WEIGHTS,
+    optimizer=None,
+    steps: int = 30,
+    patience: int = 10,
+    min_delta: float = 0.0,
+    gradient: str = "forward",
+    checkpoint_dir=None,
+    checkpoint_every: int = 5,
+    progress: bool = True,
+    callback=None,
+    train_ref=None,
+    val_ref=None,
+) -> TuneResult:
+    """Tune the log gains of ``groups`` by gradient descent on the masked batch loss.
+
+    Each step evaluates, at the current gains θ_k: the training loss and its gradient
+    (:func:`loss_and_grad`) and the held-out metrics (:func:`evaluate`); then applies one
+    optimiser update (skipped, and recorded as such, if no training sample is trusted or
+    the gradient is not finite). ``steps`` updates give ``steps + 1`` history rows.
+
+    Args:
+        params: starting parameters (the tuned groups start at their values here).
+        train_x0s, val_x0s: training and held-out initial states, (n, 12) and (m, 12).
+        t1: horizon T, s.
+        groups: gain groups to tune, from :data:`TUNABLE_GROUPS`.
+        settings: numerics (:data:`TUNE_SETTINGS`); ``adjoint`` is set from ``gradient``.
+        weights: :class:`LossWeights`.
+        optimizer: an optax ``GradientTransformation``; default ``make_optimizer()``
+            (Adam, learning rate 0.1 in log-gain units).
+        steps: maximum number of updates.
+        patience: stop early when the best held-out row is this many steps old.
+        min_delta: a held-out loss must improve by more than this to count.
+        gradient: ``forward`` or ``reverse`` (see :func:`loss_and_grad`).
+        checkpoint_dir: if given, write ``checkpoint.npz`` + ``history.json`` there every
+            ``checkpoint_every`` steps and at the end, and resume from them when they match
+            this problem (a different problem raises ``ValueError``).
+        progress: show a tqdm bar with the losses.
+        callback: called as ``callback(row)`` after each history row.
+        train_ref, val_ref: reference trajectories (n, n_save, 12) for the ``reference``
+            loss term (natural coordinates on the settings' grid), or None.
+
+    Returns:
+        :class:`TuneResult`. Each history row has ``step``, ``gains`` (dict of lists),
+        ``train`` (loss, n_trusted, n_masked, counts), ``grad`` (list), ``grad_norm``,
+        ``val`` (:func:`evaluate` without per-sample arrays), ``skipped`` (reason or None),
+        ``wall_s`` (since the start).
+
+    The best row is the one with the fewest masked held-out samples, then the lowest held-out
+    loss (improvement > ``min_delta``).
+    """
+    t_start = time.perf_counter()
+    train, groups = _prepare(params, train_x0s, t1, settings, groups)
+    val, _ = _prepare(params, val_x0s, t1, settings, groups)
+    optimizer = optimizer if optimizer is not None else make_optimizer()
+    theta = pack_gains(params, groups)
+    opt_state = optimizer.init(theta)
+    t1 = float(t1)
+    history, best_theta = [], theta
+    fp = _fingerprint((params, train_ref, val_ref), train, val, (t1, groups, settings, weights, gradient))
+    ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
+    if ckpt is not None and (ckpt / "checkpoint.npz").exists():
+        theta, opt_state, history, best_theta = _load_checkpoint(ckpt, fp, opt_state)
+    best = _best_row(history, min_delta)
+    done = bool(history) and "stopped" in history[-1]
+    stopped = history[-1]["stopped"] if done else "steps"
+    k0 = history[-1]["step"] + 1 if history else 0
+    bar = None
+    if progress and not done:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps + 1, initial=min(k0, steps + 1), desc="tune", unit="step")
+    for k in range(k0, steps + 1) if not done else ():
+        r, g = _loss_and_grad_jit(
+            theta,
+            train,
+            params,
+            t1,
+            settings=settings,
+            weights=weights,
+            groups=groups,
+            gradient=gradient,
+            ref_xs=train_ref,
+        )
+        tr = _summary(r)
+        rv = _batch_loss_jit(theta, val, params, t1, settings=settings, weights=weights, groups=groups, ref_xs=val_ref)
+        vs = _summary(rv)
+        vs.pop("samples")
+        g = np.asarray(g)
+        skipped = None
+        if tr["n_trusted"] == 0:
+            skipped = "no trusted training sample"
+        elif not np.all(np.isfinite(g)):
+            skipped = "non-finite gradient"
+        row = {
+            "step": k,
+            "gains": _gains_dict(theta, params, groups),
+            "train": {key: tr[key] for key in ("loss", "n_trusted", "n_masked", "counts")},
+            "grad": [float(v) for v in g],
+            "grad_norm": float(np.linalg.norm(g)) if np.all(np.isfinite(g)) else None,
+            "val": vs,
+            "skipped": skipped,
+            "wall_s": time.perf_counter() - t_start,
+        }
+        history.append(row)
+        if _better(row, best, min_delta):
+            best, best_theta = row, theta
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(train=tr["loss"], val=vs["loss"], masked=tr["n_masked"] + vs["n_masked"])
+        if callback is not None:
+            callback(row)
+        if tr["n_trusted"] == 0 and vs["n_trusted"] == 0:
+            stopped = "no_trusted_samples"
+        elif k - best["step"] >= patience:
+            stopped = "early_stopping"
+        last = k == steps or stopped != "steps"
+        if last:
+            row["stopped"] = stopped
+        elif skipped is None:
+            updates, opt_state = optimizer.update(jnp.asarray(g), opt_state, theta)
+            theta = optax.apply_updates(theta, updates)
+        if ckpt is not None and (last or (k + 1) % checkpoint_every == 0):
+            _save_checkpoint(ckpt, fp, theta, opt_state, history, best_theta)
+        if last:
+            break
+    if bar is not None:
+        bar.close()
+    best = _best_row(history, min_delta)
+    return TuneResult(
+        initial_params=params,
+        best_params=unpack_gains(best_theta, params, groups),
+        final_params=unpack_gains(theta, params, groups),
+        best_step=best["step"] if best else 0,
+        history=history,
+        stopped=stopped,
+        wall_time_s=time.perf_counter() - t_start,
+        groups=groups,
+    )
+
+
+def _gains_dict(theta, params, groups) -> dict:
+    p = unpack_gains(theta, params, groups)
+    return {g: np.asarray(getattr(p.gains, g)).tolist() for g in groups}
+
+
+def _best_row(history, min_delta=0.0):
+    best = None
+    for row in history:
+        if _better(row, best, min_delta):
+            best = row
+    return best
+
+
+def _save_checkpoint(d: Path, fp, theta, opt_state, history, best_theta):
+    d.mkdir(parents=True, exist_ok=True)
+    leaves = jax.tree_util.tree_leaves(opt_state)
+    np.savez(
+        d / "checkpoint.npz",
+        fingerprint=fp,
+        theta=np.asarray(theta),
+        best_theta=np.asarray(best_theta),
+        **{f"opt_{i}": np.asarray(v) for i, v in enumerate(leaves)},
+    )
+    (d / "history.json").write_text(json.dumps(history, indent=1))
+
+
+def _load_checkpoint(d: Path, fp, opt_state_template):
+    z = np.load(d / "checkpoint.npz")
+    if str(z["fingerprint"]) != fp:
+        raise ValueError(f"{d} holds a checkpoint of a different tuning problem; use another directory")
+    leaves, treedef = jax.tree_util.tree_flatten(opt_state_template)
+    restored = [jnp.asarray(z[f"opt_{i}"], dtype=jnp.asarray(v).dtype) for i, v in enumerate(leaves)]
+    history = json.loads((d / "history.json").read_text())
+    return (
+        jnp.asarray(z["theta"]),
+        jax.tree_util.tree_unflatten(treedef, restored),
+        history,
+        jnp.asarray(z["best_theta"]),
+    )
