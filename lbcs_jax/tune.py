@@ -319,6 +319,13 @@ _loss_and_grad_jit = jax.jit(loss_and_grad, static_argnames=_STATIC)
 _batch_loss_jit = jax.jit(batch_loss, static_argnames=("settings", "groups", "reach_tol"))
 
 
+def _eval_batch(theta, x0s, params, t1, settings, weights, groups, reach_tol=0.05, ref_xs=None):
+    # One call signature for every forward-only evaluation, so they share one compilation.
+    return _batch_loss_jit(
+        theta, x0s, params, t1, settings=settings, weights=weights, groups=groups, reach_tol=reach_tol, ref_xs=ref_xs
+    )
+
+
 def _prepare(params, x0s, t1, settings, groups):
     require_x64()
     validate_params(params)
@@ -346,7 +353,7 @@ def evaluate(params: Params, x0s, t1, settings=TUNE_SETTINGS, weights=DEFAULT_WE
     """
     x0s, groups = _prepare(params, x0s, t1, settings, ("delta",))
     theta = pack_gains(params, groups)
-    r = _batch_loss_jit(theta, x0s, params, float(t1), settings=settings, weights=weights, reach_tol=reach_tol)
+    r = _eval_batch(theta, x0s, params, float(t1), settings, weights, groups, reach_tol)
     return _summary(r)
 
 
@@ -428,9 +435,7 @@ def check_gradient(
         for i in range(theta.shape[0]):
             vals = []
             for sgn in (1.0, -1.0):
-                ri = _batch_loss_jit(
-                    theta.at[i].add(sgn * h), x0s, params, float(t1), settings=settings, weights=weights, groups=groups
-                )
+                ri = _eval_batch(theta.at[i].add(sgn * h), x0s, params, float(t1), settings, weights, groups)
                 changed |= bool(np.any(np.asarray(ri.trusted) != base_ok))
                 vals.append(float(ri.loss))
             out[i] = (vals[0] - vals[1]) / (2 * h)
@@ -497,7 +502,8 @@ class TuneResult(NamedTuple):
         best_step: step index of ``best_params``.
         history: one dict per evaluated step (see :func:`tune`).
         stopped: why the loop ended: ``steps``, ``early_stopping`` or ``no_trusted_samples``.
-        wall_time_s: total wall time, s.
+        wall_time_s: total wall time, s, summed over resumed runs (each counted up to its
+            last checkpointed row).
         groups: the tuned groups.
     """
 
@@ -609,6 +615,8 @@ def tune(
     ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
     if ckpt is not None and (ckpt / "checkpoint.npz").exists():
         theta, opt_state, history, best_theta = _load_checkpoint(ckpt, fp, opt_state)
+        if history:  # wall time accumulates across resumes (up to the last checkpointed row)
+            t_start -= history[-1]["wall_s"]
     best = _best_row(history, min_delta)
     done = bool(history) and "stopped" in history[-1]
     stopped = history[-1]["stopped"] if done else "steps"
@@ -631,7 +639,7 @@ def tune(
             ref_xs=train_ref,
         )
         tr = _summary(r)
-        rv = _batch_loss_jit(theta, val, params, t1, settings=settings, weights=weights, groups=groups, ref_xs=val_ref)
+        rv = _eval_batch(theta, val, params, t1, settings, weights, groups, ref_xs=val_ref)
         vs = _summary(rv)
         vs.pop("samples")
         g = np.asarray(g)

@@ -18,7 +18,6 @@ Schema (every key optional unless marked; unknown keys are errors that name the 
 """
 
 import json
-import time
 import tomllib
 from pathlib import Path
 
@@ -153,7 +152,6 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     params, train, val = build_tune_inputs(cfg)
     o = cfg["optimizer"]
-    t = time.perf_counter()
     res = tune(
         params,
         train,
@@ -171,7 +169,6 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
         checkpoint_every=o["checkpoint_every"],
         progress=progress,
     )
-    wall = time.perf_counter() - t
     h = res.history
     best = next(r for r in h if r["step"] == res.best_step)
     result = {
@@ -180,7 +177,7 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
         "final": {"step": h[-1]["step"], **_row_summary(h[-1])},
         "steps": h[-1]["step"],
         "stopped": res.stopped,
-        "wall_time_s": wall,
+        "wall_time_s": res.wall_time_s,  # summed over resumes
         "history": h,
         "devices": [str(d) for d in jax.local_devices()],
         "config": {
