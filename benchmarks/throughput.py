@@ -1,18 +1,24 @@
 """Throughput benchmark: lbcs_jax's batched `sweep` against a loop of scipy `solve_ivp` calls.
 
-    python benchmarks/throughput.py                      # n = 100, both workloads, a few minutes
-    python benchmarks/throughput.py --n 4 --batch-sizes 1 4 --json out.json   # smoke size
+    python benchmarks/throughput.py --json benchmarks/last_run.json --plot benchmarks/last_run.png
+    python benchmarks/throughput.py --n 4 --scipy-n 2 --batch-sizes 1 4 --json out.json   # smoke size
 
-Workloads (same seeded starts, same horizon, rtol 1e-8 / atol 1e-10):
+Workloads (same seeded starts, same horizon 10 s, rtol 1e-8, atol 1e-10 for scipy / 1e-12 for diffrax):
 - ``benign``: Table 1 gains with δ3 = 100, starts on the vertical line through the target,
-  offsets uniform in [−1, 1] m, at rest, 10 s;
+  offsets uniform in [−1, 1] m, at rest;
 - ``stiff``: the same with Table 1's δ3 = 1000 (a 1 ms mode).
-(Lateral offsets are not used: with them every start stalls at the arrival, see docs/studies/roa.md.)
+(Lateral offsets are not used: with Table 1's δ1, δ2 every such start stalls at the arrival,
+docs/studies/roa.md.)
 
-Baseline: the closed loop (31) re-written in plain numpy (below, independent of lbcs_jax), one
-`solve_ivp` per sample, with LSODA, Radau and DOP853; the fastest that agrees is reported.
-lbcs_jax: `lbcs_jax.sweep` with natural coordinates (like the baseline) and the solver given by
-``--solver`` (default: both the package default Kvaerno5 and Tsit5).
+Both sides integrate the same closed loop (31) in the same coordinates, by default the package's
+default ``barrier`` coordinates (``--coords natural`` for the paper's; there the benign workload
+has no agreeing baseline: the velocities hug their bounds). Baseline: the closed loop re-written in
+plain numpy (below, independent of lbcs_jax), one `solve_ivp` per sample with LSODA, Radau and
+DOP853, on the first ``--scipy-n`` starts (its cost per trajectory does not depend on the batch);
+the fastest method whose answers are all finite is the reference. lbcs_jax: `lbcs_jax.sweep` at each
+batch (chunk) size on all ``--n`` starts, solvers per workload (``--solver``; default Tsit5 on
+benign, Tsit5 and Kvaerno5 on stiff). Agreement: max |x_end(lbcs_jax) − x_end(scipy)| over the
+baseline's starts.
 """
 
 import argparse
@@ -28,31 +34,24 @@ import numpy as np
 import lbcs_jax as lb
 
 
-def numpy_closed_loop(p):
-    """Eq. (31), sign-corrected, in numpy — written from the paper, not from lbcs_jax."""
+def _numpy_numerator(p):
+    """(e, angles, vel, S, D) -> (num, G) of eq. (31): num = (f1, f2, f3, g1, g2, g3) + δ·vel, in numpy,
+    written from the paper (sign-corrected), not from lbcs_jax."""
     l = float(p.physical.l)
     tau = np.asarray(p.target.tau)
-    amax, vmax = np.asarray(p.limits.angle_max), np.asarray(p.limits.vel_max)
-    xi, gam, dl, eps = (
-        np.asarray(p.gains.xi),
-        np.asarray(p.gains.gamma),
-        np.asarray(p.gains.delta),
-        float(p.gains.eps),
-    )
+    xi, dl, eps = np.asarray(p.gains.xi), np.asarray(p.gains.delta), float(p.gains.eps)
+    gam = np.asarray(p.gains.gamma)
 
-    def f(t, s):
-        x, y, z, ph, th, ps = s[:6]
-        vel = s[6:]
+    def num(e, ang, vel, S, D):
+        ph, th, ps = ang
+        x, y, z = e + tau
         cf, sf, ct, st, cp, sp = np.cos(ph), np.sin(ph), np.cos(th), np.sin(th), np.cos(ps), np.sin(ps)
-        e = np.array([x, y, z]) - tau
         a1 = x + l * ct * cp - (tau[0] + l)
         a2 = y + l * ct * sp - tau[1]
         a3 = z - l * st - tau[2]
         a4 = x + l * sf * st * cp - l * cf * sp - tau[0]
         a5 = y + l * cf * cp + l * sf * st * sp - (tau[1] + l)
         a6 = z + l * sf * ct - tau[2]
-        S = 0.5 * (amax - s[3:6]) * (amax + s[3:6])
-        D = 0.5 * (vmax - vel) * (vmax + vel)
         G = 0.5 * e @ e + eps**2
         B = np.sum(xi / S) + np.sum(gam / D)
         f1 = (1 + B) * e[0] + a1 + a4
@@ -66,11 +65,52 @@ def numpy_closed_loop(p):
             -l * a1 * ct * sp + l * a2 * ct * cp - l * a4 * (sf * st * sp + cf * cp) + l * a5 * (sf * st * cp - cf * sp)
         )
         g3 += xi[2] * G / S[2] ** 2 * ps
-        num = np.array([f1, f2, f3, g1, g2, g3]) + dl * vel
-        den = 1 + gam * G / D**2
-        return np.concatenate([vel, -num / den])
+        return np.array([f1, f2, f3, g1, g2, g3]) + dl * vel, G
+
+    return num
+
+
+def numpy_closed_loop(p):
+    """Eq. (31), sign-corrected, in numpy, natural coordinates x (12,)."""
+    tau = np.asarray(p.target.tau)
+    amax, vmax, gam = np.asarray(p.limits.angle_max), np.asarray(p.limits.vel_max), np.asarray(p.gains.gamma)
+    num_of = _numpy_numerator(p)
+
+    def f(t, s):
+        vel = s[6:]
+        S = 0.5 * (amax - s[3:6]) * (amax + s[3:6])
+        D = 0.5 * (vmax - vel) * (vmax + vel)
+        num, G = num_of(s[:3] - tau, s[3:6], vel, S, D)
+        return np.concatenate([vel, -num / (1 + gam * G / D**2)])
 
     return f
+
+
+def numpy_barrier_closed_loop(p):
+    """The same closed loop in the barrier coordinates y = (e, angles, η), vel = vmax·tanh η (12,):
+    η̇ = −num·vmax·D / (2(D² + γG)) with D = ½vmax² sech²η computed without cancellation."""
+    amax, vmax, gam = np.asarray(p.limits.angle_max), np.asarray(p.limits.vel_max), np.asarray(p.gains.gamma)
+    num_of = _numpy_numerator(p)
+
+    def f(t, y):
+        eta = y[6:]
+        vel = vmax * np.tanh(eta)
+        m = np.exp(-2.0 * np.abs(eta))
+        D = 0.5 * vmax**2 * 4.0 * m / (1.0 + m) ** 2
+        S = 0.5 * (amax - y[3:6]) * (amax + y[3:6])
+        num, G = num_of(y[:3], y[3:6], vel, S, D)
+        return np.concatenate([vel, -num * vmax * D / (2.0 * (D * D + gam * G))])
+
+    return f
+
+
+def to_barrier_np(x, p):
+    return np.concatenate([x[:3] - np.asarray(p.target.tau), x[3:6], np.arctanh(x[6:] / np.asarray(p.limits.vel_max))])
+
+
+def from_barrier_np(y, p):
+    vmax = np.asarray(p.limits.vel_max)
+    return np.concatenate([y[:3] + np.asarray(p.target.tau), y[3:6], vmax * np.tanh(y[6:])])
 
 
 def workload(name, n, seed=0):
@@ -81,20 +121,24 @@ def workload(name, n, seed=0):
     return sc.params, x0s, 10.0
 
 
-def run_scipy(params, x0s, t1, rtol, atol, method):
+def run_scipy(params, x0s, t1, rtol, atol, method, coords="barrier"):
+    """One solve_ivp per sample; returns final natural states (NaN where the solver failed)."""
     from scipy.integrate import solve_ivp
 
-    f = numpy_closed_loop(params)
+    if coords == "barrier":
+        f, to, back = numpy_barrier_closed_loop(params), to_barrier_np, from_barrier_np
+    else:
+        f, to, back = numpy_closed_loop(params), (lambda x, p: x), (lambda y, p: y)
     np.seterr(all="ignore")  # trial states outside D(L) give NaN; the solver then fails and we record it
     out, nfev = [], 0
     t = time.perf_counter()
     for x0 in x0s:
         try:
-            sol = solve_ivp(f, (0.0, t1), x0, method=method, rtol=rtol, atol=atol)
+            sol = solve_ivp(f, (0.0, t1), to(np.asarray(x0), params), method=method, rtol=rtol, atol=atol)
         except ValueError:  # e.g. Radau's finite-difference Jacobian stepping outside D(L): NaN
             out.append(np.full(12, np.nan))
             continue
-        out.append(sol.y[:, -1] if sol.success else np.full(12, np.nan))
+        out.append(back(sol.y[:, -1], params) if sol.success else np.full(12, np.nan))
         nfev += sol.nfev
     return np.array(out), time.perf_counter() - t, nfev / len(x0s)
 
@@ -128,18 +172,22 @@ def machine_flops():
     return 5 * 2 * 1024**3 / (time.perf_counter() - t)
 
 
+DEFAULT_SOLVERS = {"benign": ["tsit5"], "stiff": ["tsit5", "kvaerno5"]}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--n", type=int, default=1000, help="starts for lbcs_jax (default %(default)d)")
+    ap.add_argument("--scipy-n", type=int, default=40, help="starts for the scipy baseline (default %(default)d)")
     ap.add_argument("--workload", choices=("benign", "stiff", "both"), default="both")
-    ap.add_argument("--batch-sizes", type=int, nargs="*", default=[1, 10, 100])
-    ap.add_argument("--solver", choices=("default", "tsit5", "kvaerno5", "both"), default="both")
+    ap.add_argument("--batch-sizes", type=int, nargs="*", default=[1, 10, 100, 1000])
+    ap.add_argument("--solver", choices=("per-workload", "tsit5", "kvaerno5", "both"), default="per-workload")
+    ap.add_argument("--coords", choices=("barrier", "natural"), default="barrier")
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--atol", type=float, default=1e-10)
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args(argv)
-    solvers = {"default": [lb.Settings().solver], "both": ["kvaerno5", "tsit5"]}.get(args.solver, [args.solver])
     report = {
         "machine": {
             "python": sys.version.split()[0],
@@ -147,28 +195,32 @@ def main(argv=None):
             "devices": str(jax.devices()),
             "numpy_matmul_flops": machine_flops(),
         },
+        "settings": {"rtol": args.rtol, "atol": args.atol, "coords": args.coords, "n": args.n, "scipy_n": args.scipy_n},
         "workloads": {},
     }
     fpr = flops_per_rhs(lb.scenario(1).params)
     report["flops_per_rhs"] = fpr
     for wl in ["benign", "stiff"] if args.workload == "both" else [args.workload]:
         params, x0s, t1 = workload(wl, args.n)
-        row = {"n": args.n, "t1": t1, "scipy": {}, "jax": {}}
+        ns = min(args.scipy_n, args.n)
+        row = {"n": args.n, "scipy_n": ns, "t1": t1, "scipy": {}, "jax": {}}
         best = None
         for method in ("LSODA", "Radau", "DOP853"):
-            xf, wall, nfev = run_scipy(params, x0s, t1, args.rtol, args.atol, method)
-            row["scipy"][method] = {"traj_per_s": args.n / wall, "wall_s": wall, "rhs_evals_per_traj": nfev}
-            if np.all(np.isfinite(xf)) and (best is None or wall < row["scipy"][best]["wall_s"]):
+            xf, wall, nfev = run_scipy(params, x0s[:ns], t1, args.rtol, args.atol, method, args.coords)
+            ok = bool(np.all(np.isfinite(xf)))
+            row["scipy"][method] = {"traj_per_s": ns / wall, "wall_s": wall, "rhs_evals_per_traj": nfev, "all_ok": ok}
+            if ok and (best is None or wall < row["scipy"][best]["wall_s"]):
                 best, best_x = method, xf
         row["scipy_best"] = best
+        solvers = {"per-workload": DEFAULT_SOLVERS[wl], "both": ["tsit5", "kvaerno5"]}.get(args.solver, [args.solver])
         for solver in solvers:
             s = lb.Settings(
-                formulation="natural",
+                formulation=args.coords,
                 solver=solver,
                 rtol=args.rtol,
                 atol=args.atol * 1e-2,
                 n_save=11,
-                max_steps=200_000,
+                max_steps=500_000,
             )
             per = {}
             for b in args.batch_sizes:
@@ -181,26 +233,37 @@ def main(argv=None):
                     "wall_s": wall,
                     "first_call_s": time.perf_counter() - t - wall,
                     "steps_per_traj": float(np.mean(res.num_steps)),
+                    "max_steps_in_batch": int(np.max(res.num_steps)),
                     "labels": sorted(set(res.label)),
                 }
-            xj = final_states(params, x0s[: min(args.n, 8)], t1, s)
-            diff = float(np.max(np.abs(xj - best_x[: len(xj)])))
+            xj = final_states(params, x0s[:ns], t1, s)
+            diff = float(np.max(np.abs(xj - best_x))) if best is not None else float("nan")
             bestb = max(per, key=lambda b: per[b]["traj_per_s"])
             evals = per[bestb]["steps_per_traj"] * (7 if solver == "tsit5" else 20)  # ≈ RHS evaluations per step
             limit = report["machine"]["numpy_matmul_flops"] / (fpr * evals)
+            ref = row["scipy"][best]["traj_per_s"] if best is not None else float("nan")
             row["jax"][solver] = {
                 "by_batch": per,
                 "best_batch": bestb,
                 "max_abs_final_state_diff_vs_scipy": diff,
                 "agree": diff < 1e-5,
-                "ratio_vs_scipy_best": per[bestb]["traj_per_s"] / row["scipy"][best]["traj_per_s"],
+                "ratio_vs_scipy_best": per[bestb]["traj_per_s"] / ref,
                 "limit_traj_per_s_from_flops": limit,
                 "fraction_of_limit": per[bestb]["traj_per_s"] / limit,
             }
+        if "tsit5" in row["jax"] and "kvaerno5" in row["jax"]:
+            st = {
+                k: row["jax"][k]["by_batch"][row["jax"][k]["best_batch"]]["steps_per_traj"]
+                for k in ("tsit5", "kvaerno5")
+            }
+            row["steps_ratio_tsit5_over_kvaerno5"] = st["tsit5"] / st["kvaerno5"]
         report["workloads"][wl] = row
-        print(f"== {wl}: n={args.n}, t1={t1:g} s, rtol={args.rtol:g}")
+        print(f"== {wl}: n={args.n} (scipy: first {ns}), t1={t1:g} s, rtol={args.rtol:g}, {args.coords} coordinates")
         for m, v in row["scipy"].items():
-            print(f"  scipy {m:7s}: {v['traj_per_s']:9.2f} traj/s  {v['rhs_evals_per_traj']:9.0f} RHS evals/traj")
+            print(
+                f"  scipy {m:7s}: {v['traj_per_s']:9.2f} traj/s  {v['rhs_evals_per_traj']:9.0f} RHS evals/traj"
+                f"{'' if v['all_ok'] else '  (some samples failed)'}"
+            )
         for solver, v in row["jax"].items():
             b = v["best_batch"]
             p = v["by_batch"][b]
@@ -211,6 +274,8 @@ def main(argv=None):
                 f"max |Δx_end| {v['max_abs_final_state_diff_vs_scipy']:.1e}; "
                 f"{v['fraction_of_limit']:.1e} of the FLOP limit"
             )
+            for bb, q in sorted(v["by_batch"].items()):
+                print(f"      batch {bb:6d}: {q['traj_per_s']:9.2f} traj/s, max steps {q['max_steps_in_batch']}")
     report["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
         f"FLOPs per RHS evaluation: {fpr:.0f}; "

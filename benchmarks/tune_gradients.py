@@ -3,8 +3,8 @@
     python benchmarks/tune_gradients.py [--n 4] [--t1 15]
 
 Each mode runs in its own process (peak RSS is per process): compile time, time per gradient
-(mean of 3 after compiling), peak resident memory, and whether the gradient is finite and
-agrees with the other mode.
+(mean of 3 after compiling), the same for one loss evaluation without gradient, peak resident
+memory, whether the gradient is finite, and its largest relative difference from forward mode.
 """
 
 import argparse
@@ -20,7 +20,7 @@ def one(mode: str, n: int, t1: float) -> dict:
     import numpy as np
 
     import lbcs_jax as lb
-    from lbcs_jax.tune import _loss_and_grad_jit
+    from lbcs_jax.tune import _eval_batch, _loss_and_grad_jit
 
     p = lb.scenario(1, delta=(1000.0, 1000.0, 1000.0, 2.0, 1.0, 5.0)).params
     rng = np.random.default_rng(0)
@@ -38,8 +38,15 @@ def one(mode: str, n: int, t1: float) -> dict:
         r, g = _loss_and_grad_jit(th, x, p, t1, settings=lb.TUNE_SETTINGS, gradient=mode)
         g.block_until_ready()
         times.append(time.perf_counter() - t)
+    s = lb.TUNE_SETTINGS
+    _eval_batch(th, x, p, t1, s, lb.DEFAULT_WEIGHTS, ("delta",)).loss.block_until_ready()
+    t = time.perf_counter()
+    for _ in range(3):
+        _eval_batch(th, x, p, t1, s, lb.DEFAULT_WEIGHTS, ("delta",)).loss.block_until_ready()
+    per_loss = (time.perf_counter() - t) / 3
     return {
         "mode": mode,
+        "per_loss_s": per_loss,
         "n": n,
         "t1": t1,
         "compile_and_first_s": first,
@@ -65,11 +72,17 @@ def main(argv=None):
         cmd = [sys.executable, __file__, "--mode", mode, "--n", str(args.n), "--t1", str(args.t1)]
         out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
-    print(f"{'mode':8s} {'compile+1st s':>13s} {'s/gradient':>10s} {'steps':>7s} {'peak MB':>8s} finite")
+    import numpy as np
+
+    g0 = np.asarray(rows[0]["grad"], float)
+    for r in rows:
+        r["max_rel_diff_vs_forward"] = float(np.max(np.abs(np.asarray(r["grad"], float) - g0)) / np.max(np.abs(g0)))
+    print(f"{'mode':8s} {'compile+1st s':>13s} {'s/gradient':>10s} {'s/loss':>7s} {'steps':>6s} {'peak MB':>8s} finite")
     for r in rows:
         print(
-            f"{r['mode']:8s} {r['compile_and_first_s']:13.1f} {r['per_gradient_s']:10.2f} {r['mean_steps']:7.0f} "
-            f"{r['peak_rss_mb']:8.0f} {r['finite']}"
+            f"{r['mode']:8s} {r['compile_and_first_s']:13.1f} {r['per_gradient_s']:10.2f} {r['per_loss_s']:7.2f} "
+            f"{r['mean_steps']:6.0f} {r['peak_rss_mb']:8.0f} {r['finite']} (rel. diff vs forward "
+            f"{r['max_rel_diff_vs_forward']:.1e})"
         )
     print(json.dumps(rows))
 

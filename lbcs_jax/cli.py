@@ -128,6 +128,10 @@ def cmd_tune(args) -> int:
     from .tune_config import load_tune_config, run_gradient_check, run_tune_config
 
     cfg = load_tune_config(args.config)
+    if args.steps is not None and args.steps < 1:
+        raise ValueError(f"--steps must be >= 1, got {args.steps}")
+    if not args.fd_step > 0:
+        raise ValueError(f"--fd-step must be > 0, got {args.fd_step}")
     if args.steps is not None:
         cfg["optimizer"]["steps"] = args.steps
     if args.check_grad:
@@ -219,11 +223,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="tune gains (default δ) by gradient descent through the ODE solve, from a TOML config",
         description=(
             "Tune the gain groups named in CONFIG.toml (schema in lbcs_jax/tune_config.py and the README; example "
-            "studies/configs/tune_delta.toml) with optax on a batch of training starts, keeping the best gains "
-            "by held-out loss. Writes DIR/result.json (initial/best/final gains and losses, per-step history), "
+            "studies/configs/tune_delta.toml) with optax on a batch of training starts, keeping as best the step "
+            "with the fewest untrusted (masked) held-out starts, then the lowest held-out loss. "
+            "Writes DIR/result.json (initial/best/final gains and losses, per-step history), "
             "DIR/loss.png, DIR/gains.png, DIR/before_after.png and DIR/checkpoint/ (rerunning resumes). With "
             "--check-grad it only compares the autodiff gradient with finite differences at the initial gains "
-            "(DIR/grad_check.json; exit status 1 if they disagree)."
+            "(DIR/grad_check.json; exit status 1 if they disagree beyond --grad-tol, or if any training start is "
+            "untrusted or changes its label under the perturbations)."
         ),
     )
     p.add_argument("config", metavar="CONFIG.toml")

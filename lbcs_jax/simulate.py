@@ -372,5 +372,15 @@ def _check_settings(s: Settings) -> None:
         raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {s.solver!r}")
     if s.adjoint not in ADJOINTS:
         raise ValueError(f"adjoint must be one of {sorted(ADJOINTS)}, got {s.adjoint!r}")
+    for k in ("n_save", "max_steps"):
+        v = getattr(s, k)
+        if isinstance(v, bool) or not isinstance(v, int | np.integer):
+            raise ValueError(f"{k} must be an integer, got {v!r}")
     if s.n_save < 2 or s.max_steps < 1:
         raise ValueError("n_save must be >= 2 and max_steps >= 1")
+    for k in ("rtol", "atol", "lyap_rtol", "lyap_atol", "speed_tol", "rate_tol", "verify_atol", "verify_rtol"):
+        v = getattr(s, k)
+        if isinstance(v, bool) or not isinstance(v, int | float | np.floating) or not v >= 0:
+            raise ValueError(f"{k} must be a number >= 0, got {v!r}")
+    if not (s.rtol > 0 and s.atol > 0):
+        raise ValueError("rtol and atol must be > 0")

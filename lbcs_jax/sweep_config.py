@@ -78,6 +78,8 @@ def validate_sampler(smp: dict) -> dict:
     low, high = smp.get("low"), smp.get("high")
     _need(isinstance(low, list) and len(low) == len(coords), "sampler.low", "must list one value per coordinate")
     _need(isinstance(high, list) and len(high) == len(coords), "sampler.high", "must list one value per coordinate")
+    for key, vals in (("sampler.low", low), ("sampler.high", high)):
+        _need(all(isinstance(v, int | float) and not isinstance(v, bool) for v in vals), key, "must be numbers")
     _need(all(h > lo for lo, h in zip(low, high, strict=True)), "sampler.high", "empty sampler box: need high > low")
     out = {
         "kind": kind,

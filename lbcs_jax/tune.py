@@ -17,15 +17,16 @@ The integrals are trapezoid sums over the solver's saved grid (``Settings.n_save
 
 Untrustworthy samples (any label but ``converged``/``not_converged``) are masked: they add
 nothing to the loss or its gradient, they are counted in every report, and a step whose
-training batch has no trusted sample is skipped. Gradients are taken in forward mode
+training batch has no trusted sample ends the run (so does a non-finite gradient). Gradients are taken in forward mode
 (``jax.jacfwd`` with diffrax ``ForwardMode``) by default: a handful of parameters (6 for δ,
 at most 15), memory independent of the number of solver steps, no checkpoint
 recomputation, and a masked sample's (possibly non-finite) tangents are dropped by a
 ``select`` instead of being multiplied by zero. ``gradient="reverse"`` (diffrax
 ``RecursiveCheckpointAdjoint``) is available for comparison, but on this closed loop it
-returns NaN even when every sample is trusted (measured with diffrax 0.7.2: the backward
-pass meets 0·∞ somewhere in the solver's internals; the vector field's own VJP is finite);
-:func:`tune` then skips the step and says so. ``benchmarks/tune_gradients.py`` measures
+returns NaN even when every sample is trusted (measured with diffrax 0.7.2; the vector
+field's own VJP at states along the trajectory is finite, the cause is not identified — a
+plausible one is 0·∞ at trial states of rejected steps, which forward mode discards);
+:func:`tune` then stops with ``non_finite_gradient``. ``benchmarks/tune_gradients.py`` measures
 both modes (time per gradient, peak memory).
 
 Gradients are only meaningful where the loss is smooth. With the paper's Table 1 δ1, δ2 the
@@ -36,6 +37,7 @@ usable finite-difference step (docs/studies/tuning.md); :func:`check_gradient` r
 import hashlib
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -48,7 +50,7 @@ import optax
 from ._precision import require_x64
 from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
-from .simulate import CONVERGED, NOT_CONVERGED, OUTCOMES, Settings, simulate_batchable
+from .simulate import CONVERGED, NOT_CONVERGED, OUTCOMES, Settings, _check_settings, simulate_batchable
 from .sweep import wilson_interval
 
 TUNABLE_GROUPS = ("xi", "gamma", "delta")
@@ -336,6 +338,7 @@ def _prepare(params, x0s, t1, settings, groups):
         validate_state(x, params)
     if not float(t1) > 0:
         raise ValueError(f"t1 must be > 0, got {t1}")
+    _check_settings(settings)
     return x0s, _check_groups(groups)
 
 
@@ -421,6 +424,8 @@ def check_gradient(
         ``n_trusted`` and ``n`` (samples), and ``trusted_changed`` (whether any
         perturbed evaluation masked a different set of samples).
     """
+    if not step > 0:
+        raise ValueError(f"step must be > 0, got {step}")
     x0s, groups = _prepare(params, x0s, t1, settings, groups)
     theta = pack_gains(params, groups)
     r, g = _loss_and_grad_jit(
@@ -472,7 +477,8 @@ def make_optimizer(
     """An optax optimiser for θ = log(gains).
 
     Args:
-        name: ``adam``, ``sgd`` or ``adamw`` (optax names).
+        name: ``adam``, ``sgd`` or ``adamw`` (optax names; adamw's default weight decay 1e-4
+            acts on the log gains, i.e. pulls every gain towards 1).
         learning_rate: peak step in log-gain units (0.1 ≈ 10 % change per step).
         schedule: ``constant``, ``cosine`` (decay to 0 over ``steps``) or ``exponential``
             (×0.1 over ``steps``).
@@ -501,7 +507,9 @@ class TuneResult(NamedTuple):
             at the best held-out step and after the last step.
         best_step: step index of ``best_params``.
         history: one dict per evaluated step (see :func:`tune`).
-        stopped: why the loop ended: ``steps``, ``early_stopping`` or ``no_trusted_samples``.
+        stopped: why the loop ended: ``steps``, ``early_stopping``,
+            ``no_trusted_training_sample`` or ``non_finite_gradient`` (the last two: no update
+            was possible, the next step would have repeated this one).
         wall_time_s: total wall time, s, summed over resumed runs (each counted up to its
             last checkpointed row).
         groups: the tuned groups.
@@ -565,13 +573,15 @@ def tune(
     callback=None,
     train_ref=None,
     val_ref=None,
+    problem_id: str = "",
 ) -> TuneResult:
     """Tune the log gains of ``groups`` by gradient descent on the masked batch loss.
 
     Each step evaluates, at the current gains θ_k: the training loss and its gradient
     (:func:`loss_and_grad`) and the held-out metrics (:func:`evaluate`); then applies one
-    optimiser update (skipped, and recorded as such, if no training sample is trusted or
-    the gradient is not finite). ``steps`` updates give ``steps + 1`` history rows.
+    optimiser update. The run stops after row ``steps`` (``steps`` updates give
+    ``steps + 1`` rows), when the best row is ``patience`` rows old, or at once when no
+    training sample is trusted or the gradient is not finite.
 
     Args:
         params: starting parameters (the tuned groups start at their values here).
@@ -586,19 +596,26 @@ def tune(
         patience: stop early when the best held-out row is this many steps old.
         min_delta: a held-out loss must improve by more than this to count.
         gradient: ``forward`` or ``reverse`` (see :func:`loss_and_grad`).
-        checkpoint_dir: if given, write ``checkpoint.npz`` + ``history.json`` there every
-            ``checkpoint_every`` steps and at the end, and resume from them when they match
-            this problem (a different problem raises ``ValueError``).
+        checkpoint_dir: if given, write ``checkpoint.npz`` (gains, optimiser state and
+            history in one file, replaced atomically; ``history.json`` beside it is a readable
+            copy) every ``checkpoint_every`` steps and at the end, and resume from it when it
+            matches this problem (another problem raises ``ValueError``). A finished run is
+            returned as it is, except that one which used up its steps continues when asked
+            for more.
         progress: show a tqdm bar with the losses.
         callback: called as ``callback(row)`` after each history row.
         train_ref, val_ref: reference trajectories (n, n_save, 12) for the ``reference``
             loss term (natural coordinates on the settings' grid), or None.
+        problem_id: text that identifies what the checkpoint cannot see (the optimiser's
+            settings; ``lbcs tune`` passes its ``[optimizer]`` table): a checkpoint written
+            with another ``problem_id`` is refused.
 
     Returns:
-        :class:`TuneResult`. Each history row has ``step``, ``gains`` (dict of lists),
-        ``train`` (loss, n_trusted, n_masked, counts), ``grad`` (list), ``grad_norm``,
-        ``val`` (:func:`evaluate` without per-sample arrays), ``skipped`` (reason or None),
-        ``wall_s`` (since the start).
+        :class:`TuneResult`. Each history row has ``step``, ``theta`` (the log gains, list),
+        ``gains`` (dict of lists), ``train`` (loss, n_trusted, n_masked, counts), ``grad``
+        (list; None for non-finite entries), ``grad_norm``, ``val`` (:func:`evaluate`
+        without per-sample arrays), ``wall_s`` (since the start, summed over resumes); the
+        last row also has ``stopped``.
 
     The best row is the one with the fewest masked held-out samples, then the lowest held-out
     loss (improvement > ``min_delta``).
@@ -606,27 +623,37 @@ def tune(
     t_start = time.perf_counter()
     train, groups = _prepare(params, train_x0s, t1, settings, groups)
     val, _ = _prepare(params, val_x0s, t1, settings, groups)
+    if not (isinstance(steps, int) and steps >= 0):
+        raise ValueError(f"steps must be an integer >= 0, got {steps!r}")
+    if not (isinstance(patience, int) and patience >= 1) or not (
+        isinstance(checkpoint_every, int) and checkpoint_every >= 1
+    ):
+        raise ValueError("patience and checkpoint_every must be integers >= 1")
+    if gradient not in ("forward", "reverse"):
+        raise ValueError(f"gradient must be 'forward' or 'reverse', got {gradient!r}")
     optimizer = optimizer if optimizer is not None else make_optimizer()
     theta = pack_gains(params, groups)
     opt_state = optimizer.init(theta)
     t1 = float(t1)
-    history, best_theta = [], theta
-    fp = _fingerprint((params, train_ref, val_ref), train, val, (t1, groups, settings, weights, gradient))
+    history = []
+    meta = (t1, groups, settings, weights, gradient, min_delta, patience, problem_id)
+    fp = _fingerprint((params, train_ref, val_ref), train, val, meta)
     ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
     if ckpt is not None and (ckpt / "checkpoint.npz").exists():
-        theta, opt_state, history, best_theta = _load_checkpoint(ckpt, fp, opt_state)
+        theta, opt_state, history = _load_checkpoint(ckpt, fp, opt_state)
         if history:  # wall time accumulates across resumes (up to the last checkpointed row)
             t_start -= history[-1]["wall_s"]
-    best = _best_row(history, min_delta)
-    done = bool(history) and "stopped" in history[-1]
-    stopped = history[-1]["stopped"] if done else "steps"
+    stopped = history[-1].get("stopped") if history else None
+    if stopped == "steps" and steps > history[-1]["step"]:
+        history[-1].pop("stopped")  # a run that used up its steps continues when asked for more
+        stopped = None
     k0 = history[-1]["step"] + 1 if history else 0
     bar = None
-    if progress and not done:
+    if progress and stopped is None:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=steps + 1, initial=min(k0, steps + 1), desc="tune", unit="step")
-    for k in range(k0, steps + 1) if not done else ():
+    for k in range(k0, steps + 1) if stopped is None else ():
         r, g = _loss_and_grad_jit(
             theta,
             train,
@@ -643,53 +670,55 @@ def tune(
         vs = _summary(rv)
         vs.pop("samples")
         g = np.asarray(g)
-        skipped = None
-        if tr["n_trusted"] == 0:
-            skipped = "no trusted training sample"
-        elif not np.all(np.isfinite(g)):
-            skipped = "non-finite gradient"
+        finite = bool(np.all(np.isfinite(g)))
         row = {
             "step": k,
+            "theta": [float(v) for v in np.asarray(theta)],
             "gains": _gains_dict(theta, params, groups),
             "train": {key: tr[key] for key in ("loss", "n_trusted", "n_masked", "counts")},
-            "grad": [float(v) for v in g],
-            "grad_norm": float(np.linalg.norm(g)) if np.all(np.isfinite(g)) else None,
+            "grad": [float(v) if np.isfinite(v) else None for v in g],
+            "grad_norm": float(np.linalg.norm(g)) if finite else None,
             "val": vs,
-            "skipped": skipped,
             "wall_s": time.perf_counter() - t_start,
         }
         history.append(row)
-        if _better(row, best, min_delta):
-            best, best_theta = row, theta
+        best = _best_row(history, min_delta)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(train=tr["loss"], val=vs["loss"], masked=tr["n_masked"] + vs["n_masked"])
         if callback is not None:
             callback(row)
-        if tr["n_trusted"] == 0 and vs["n_trusted"] == 0:
-            stopped = "no_trusted_samples"
+        # Without a usable gradient the next step would repeat this one: stop and say why.
+        if tr["n_trusted"] == 0:
+            stopped = "no_trusted_training_sample"
+        elif not finite:
+            stopped = "non_finite_gradient"
         elif k - best["step"] >= patience:
             stopped = "early_stopping"
-        last = k == steps or stopped != "steps"
-        if last:
-            row["stopped"] = stopped
-        elif skipped is None:
+        elif k == steps:
+            stopped = "steps"
+        if tr["n_trusted"] > 0 and finite:
+            # Also after the last row, so that a checkpointed run can be continued.
             updates, opt_state = optimizer.update(jnp.asarray(g), opt_state, theta)
             theta = optax.apply_updates(theta, updates)
-        if ckpt is not None and (last or (k + 1) % checkpoint_every == 0):
-            _save_checkpoint(ckpt, fp, theta, opt_state, history, best_theta)
-        if last:
+        if stopped is not None:
+            row["stopped"] = stopped
+        if ckpt is not None and (stopped is not None or (k + 1) % checkpoint_every == 0):
+            _save_checkpoint(ckpt, fp, theta, opt_state, history)
+        if stopped is not None:
             break
     if bar is not None:
         bar.close()
+    if not history:
+        raise ValueError("no step was evaluated (steps < the checkpoint's last step?)")
     best = _best_row(history, min_delta)
     return TuneResult(
         initial_params=params,
-        best_params=unpack_gains(best_theta, params, groups),
-        final_params=unpack_gains(theta, params, groups),
-        best_step=best["step"] if best else 0,
+        best_params=unpack_gains(jnp.asarray(best["theta"]), params, groups),
+        final_params=unpack_gains(jnp.asarray(history[-1]["theta"]), params, groups),
+        best_step=best["step"],
         history=history,
-        stopped=stopped,
+        stopped=stopped or "steps",
         wall_time_s=time.perf_counter() - t_start,
         groups=groups,
     )
@@ -708,29 +737,27 @@ def _best_row(history, min_delta=0.0):
     return best
 
 
-def _save_checkpoint(d: Path, fp, theta, opt_state, history, best_theta):
+def _save_checkpoint(d: Path, fp, theta, opt_state, history):
+    # One file, replaced atomically: gains, optimiser state and history always belong together.
     d.mkdir(parents=True, exist_ok=True)
     leaves = jax.tree_util.tree_leaves(opt_state)
+    tmp = d / "checkpoint.tmp.npz"
     np.savez(
-        d / "checkpoint.npz",
+        tmp,
         fingerprint=fp,
         theta=np.asarray(theta),
-        best_theta=np.asarray(best_theta),
+        history=json.dumps(history),
         **{f"opt_{i}": np.asarray(v) for i, v in enumerate(leaves)},
     )
-    (d / "history.json").write_text(json.dumps(history, indent=1))
+    os.replace(tmp, d / "checkpoint.npz")
+    (d / "history.json").write_text(json.dumps(history, indent=1))  # for reading; resume uses the npz
 
 
 def _load_checkpoint(d: Path, fp, opt_state_template):
     z = np.load(d / "checkpoint.npz")
-    if str(z["fingerprint"]) != fp:
-        raise ValueError(f"{d} holds a checkpoint of a different tuning problem; use another directory")
     leaves, treedef = jax.tree_util.tree_flatten(opt_state_template)
+    n_opt = sum(1 for k in z.files if k.startswith("opt_"))
+    if str(z["fingerprint"]) != fp or n_opt != len(leaves):
+        raise ValueError(f"{d} holds a checkpoint of a different tuning problem; use another directory")
     restored = [jnp.asarray(z[f"opt_{i}"], dtype=jnp.asarray(v).dtype) for i, v in enumerate(leaves)]
-    history = json.loads((d / "history.json").read_text())
-    return (
-        jnp.asarray(z["theta"]),
-        jax.tree_util.tree_unflatten(treedef, restored),
-        history,
-        jnp.asarray(z["best_theta"]),
-    )
+    return jnp.asarray(z["theta"]), jax.tree_util.tree_unflatten(treedef, restored), json.loads(str(z["history"]))

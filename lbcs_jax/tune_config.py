@@ -24,7 +24,7 @@ from pathlib import Path
 import jax
 
 from .params import STATE_NAMES, make_params, scenario
-from .simulate import SOLVERS, Settings
+from .simulate import SOLVERS, Settings, _check_settings
 from .sweep_config import _need, _unknown, sample_states, validate_sampler
 from .tune import (
     DEFAULT_WEIGHTS,
@@ -49,6 +49,14 @@ _OPT_DEFAULTS = {
     "min_delta": 0.0,
     "checkpoint_every": 5,
 }
+
+
+def _number(v) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _integer(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
 
 
 def load_tune_config(path) -> dict:
@@ -89,15 +97,15 @@ def validate_tune_config(cfg: dict) -> dict:
         _need(isinstance(sec, dict), part, f"a [{part}] table with n is required")
         _unknown(sec, {"n", "seed"}, f"{part}.")
         n, sd = sec.get("n"), sec.get("seed", seed)
-        _need(isinstance(n, int) and n > 0, f"{part}.n", "must be a positive integer")
-        _need(isinstance(sd, int), f"{part}.seed", "must be an integer")
+        _need(_integer(n) and n > 0, f"{part}.n", "must be a positive integer")
+        _need(_integer(sd), f"{part}.seed", "must be an integer")
         out[part] = {"n": n, "seed": sd}
     _need(out["train"]["seed"] != out["heldout"]["seed"], "heldout.seed", "must differ from train.seed")
 
     loss = cfg.get("loss", {})
     _unknown(loss, set(LossWeights._fields) - {"reference"}, "loss.")
     for k, v in loss.items():
-        _need(isinstance(v, int | float) and v >= 0, f"loss.{k}", "must be a number >= 0")
+        _need(_number(v) and v >= 0, f"loss.{k}", "must be a number >= 0")
     _need(loss.get("sharpness", 1.0) > 0, "loss.sharpness", "must be > 0")
     out["loss"] = DEFAULT_WEIGHTS._replace(**{k: float(v) for k, v in loss.items()})
 
@@ -105,16 +113,12 @@ def validate_tune_config(cfg: dict) -> dict:
     _unknown(opt, _OPT, "optimizer.")
     o = {**_OPT_DEFAULTS, **opt}
     _need(o["name"] in ("adam", "sgd", "adamw"), "optimizer.name", "must be adam, sgd or adamw")
-    _need(
-        isinstance(o["learning_rate"], int | float) and o["learning_rate"] > 0,
-        "optimizer.learning_rate",
-        "must be > 0",
-    )
+    _need(_number(o["learning_rate"]) and o["learning_rate"] > 0, "optimizer.learning_rate", "must be > 0")
     _need(o["schedule"] in ("constant", "cosine", "exponential"), "optimizer.schedule", "constant|cosine|exponential")
-    _need(o["clip"] is None or o["clip"] > 0, "optimizer.clip", "must be > 0")
+    _need(o["clip"] is None or (_number(o["clip"]) and o["clip"] > 0), "optimizer.clip", "must be a number > 0")
     for k in ("steps", "patience", "checkpoint_every"):
-        _need(isinstance(o[k], int) and o[k] > 0, f"optimizer.{k}", "must be a positive integer")
-    _need(o["min_delta"] >= 0, "optimizer.min_delta", "must be >= 0")
+        _need(_integer(o[k]) and o[k] > 0, f"optimizer.{k}", "must be a positive integer")
+    _need(_number(o["min_delta"]) and o["min_delta"] >= 0, "optimizer.min_delta", "must be a number >= 0")
     out["optimizer"] = o
 
     params = cfg.get("params", {})
@@ -125,6 +129,10 @@ def validate_tune_config(cfg: dict) -> dict:
     if "solver" in st:
         _need(st["solver"] in SOLVERS, "settings.solver", f"must be one of {sorted(SOLVERS)}")
     out["settings"] = TUNE_SETTINGS._replace(**st)
+    try:
+        _check_settings(out["settings"])
+    except ValueError as exc:
+        raise ValueError(f"config key 'settings': {exc}") from exc
     try:
         scenario(out["scenario"], **params)
     except (ValueError, TypeError) as exc:
@@ -152,6 +160,7 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     params, train, val = build_tune_inputs(cfg)
     o = cfg["optimizer"]
+    problem = {k: v for k, v in o.items() if k != "steps"}  # more steps continue a finished run
     res = tune(
         params,
         train,
@@ -168,6 +177,7 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
         checkpoint_dir=out / "checkpoint",
         checkpoint_every=o["checkpoint_every"],
         progress=progress,
+        problem_id=json.dumps(problem, sort_keys=True),
     )
     h = res.history
     best = next(r for r in h if r["step"] == res.best_step)

@@ -4,10 +4,11 @@
    consistency as δ1 = δ2 sweep from Table 1's values up to 3000 (others at Table 1).
 2. The tuning run of studies/configs/tune_delta.toml (the same code as `lbcs tune`):
    before/after numbers on the held-out starts.
-3. A small Pareto sweep over the tilt weight: held-out reach time vs tilt after tuning.
+3. A small Pareto sweep over the loss weights (tilt, then margin): held-out reach time vs tilt
+   after tuning.
 
     python studies/tune_delta.py --out out_tune --doc docs/studies/tuning.md   # ~10 min on 2 cores
-    python studies/tune_delta.py --out /tmp/t --n 2 --steps 1 --scan 2 --pareto 0 1   # smoke size
+    python studies/tune_delta.py --out /tmp/t --n 2 --steps 1 --scan 2 --pareto 1 --pareto-margin   # smoke
 """
 
 import argparse
@@ -55,20 +56,33 @@ def scan(cfg, values, n_check):
     return rows
 
 
-def pareto(cfg, tilt_weights, steps, out):
+def start_check(cfg, n_check):
+    """Gradient check at the config's own starting gains."""
+    params, train, _ = build_tune_inputs(cfg)
+    c = lb.check_gradient(params, train[:n_check], cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
+    row = {k: c[k] for k in ("names", "grad", "fd_richardson", "rel_err", "fd_consistency", "n_trusted", "n")}
+    print(json.dumps(row), flush=True)
+    return row
+
+
+def pareto(cfg, weight_sets, steps, out):
     rows = []
-    for w in tilt_weights:
-        c = {**cfg, "loss": cfg["loss"]._replace(tilt=float(w))}
+    for ws in weight_sets:
+        c = {**cfg, "loss": cfg["loss"]._replace(**ws)}
         c["optimizer"] = {**cfg["optimizer"], "steps": steps}
-        r = run_tune_config(c, out / f"pareto_tilt{w:g}", progress=False)
+        name = "_".join(f"{k}{v:g}" for k, v in ws.items())
+        r = run_tune_config(c, out / f"pareto_{name}", progress=False)
         b = r["best"]
         rows.append(
             {
-                "tilt_weight": float(w),
+                "tilt_weight": c["loss"].tilt,
+                "margin_weight": c["loss"].margin,
+                "steps": steps,
                 "delta": b["gains"]["delta"],
                 "reach_time_median": b["reach_time_median"],
                 "tilt_rms_median": b["tilt_rms_median"],
                 "position_term": b["terms"]["position"],
+                "margin_term": b["terms"]["margin"],
                 "n_masked": b["n_masked"],
             }
         )
@@ -94,8 +108,9 @@ def figures(scan_rows, pareto_rows, out: Path):
         ax = fig.add_subplot(1, 1, 1)
         for r in pareto_rows:
             if r["reach_time_median"] is not None:
-                ax.plot(r["reach_time_median"], r["tilt_rms_median"], "o", color="C0")
-                ax.annotate(f"w_tilt={r['tilt_weight']:g}", (r["reach_time_median"], r["tilt_rms_median"]), fontsize=8)
+                xy = (r["reach_time_median"], r["tilt_rms_median"])
+                ax.plot(*xy, "o", color="C0")
+                ax.annotate(f"tilt {r['tilt_weight']:g}, margin {r['margin_weight']:g}", xy, fontsize=7)
         ax.set_xlabel("held-out median reach time to 5 cm (s)")
         ax.set_ylabel("held-out median RMS tilt over T (rad)")
         fig.savefig(out / "tuning_pareto.png", dpi=110)
@@ -103,6 +118,11 @@ def figures(scan_rows, pareto_rows, out: Path):
 
 def _checked(r):
     return f"{r['n_check_trusted']}/{r['n_check']}" if "n_check" in r else ""
+
+
+def _gains_list(cfg):
+    d = cfg["params"].get("delta", list(TABLE1_DELTA))
+    return "δ = (" + ", ".join(f"{v:g}" for v in d) + ")"
 
 
 def _gains(row):
@@ -113,7 +133,7 @@ def _f(v, fmt=".4g"):
     return "n/a" if v is None else format(v, fmt)
 
 
-def write_doc(path: Path, cfg, scan_rows, result, pareto_rows, wall):
+def write_doc(path: Path, cfg, scan_rows, check, result, pareto_rows, wall):
     i, b = result["initial"], result["best"]
     lines = [
         "# Tuning δ for the Table 1 set-up (issue 5)",
@@ -129,7 +149,8 @@ def write_doc(path: Path, cfg, scan_rows, result, pareto_rows, wall):
         "Training loss over δ1 = δ2 (δ3..δ6 at Table 1). `masked` counts starts whose trajectory is",
         "untrustworthy (chatter at the velocity bounds ends in `max_steps` at the 20 000-step cap).",
         "`rel_err` compares forward-mode autodiff with Richardson-extrapolated central differences in",
-        "log δ (steps 1e-3, 1e-4); `fd consistency` is how much those two differ (smooth: ≈1e-5).",
+        "log δ (steps 1e-3, 1e-4); `fd consistency` is how much those two differ relative to the",
+        "gradient (where the loss is smooth it is O(step²), well below 1e-3).",
         "",
         "| δ1 = δ2 | loss (trusted only) | masked | checked: trusted/n | rel_err | fd consistency |",
         "|---:|---:|---:|---:|---:|---:|",
@@ -143,6 +164,15 @@ def write_doc(path: Path, cfg, scan_rows, result, pareto_rows, wall):
         "",
         "![scan](tuning_scan.png)",
         "",
+    ]
+    if check:
+        lines += [
+            f"Gradient check at the tuning run's own start ({_gains_list(cfg)}; {check['n_trusted']}/{check['n']}"
+            f" starts trusted): rel_err {_f(check['rel_err'], '.1e')}, fd consistency"
+            f" {_f(check['fd_consistency'], '.1e')}.",
+            "",
+        ]
+    lines += [
         "The loss column averages the trusted starts only, so below ~600 its values are over different",
         "subsets and are not comparable with each other.",
         "",
@@ -177,19 +207,20 @@ def write_doc(path: Path, cfg, scan_rows, result, pareto_rows, wall):
     ]
     if pareto_rows:
         lines += [
-            "## 3. Reach time vs tilt (tilt weight sweep)",
+            "## 3. Reach time vs tilt (loss-weight sweep)",
             "",
-            "Each row is a separate tuning run from the same start with the tilt weight changed",
-            "(position weight 1). A larger tilt weight buys a lower RMS tilt with a slower approach:",
-            "the optimiser raises δ1..δ3 (more translational damping) as well as δ4, δ5.",
+            "Each row is a separate tuning run from the same start with one weight changed (position",
+            f"weight 1; at most {pareto_rows[0]['steps']} steps each).",
             "",
-            "| tilt weight | tuned δ | median reach time (s) | median RMS tilt (rad) | masked |",
-            "|---:|---|---:|---:|---:|",
+            "| tilt weight | margin weight | tuned δ | median reach time (s) | median RMS tilt (rad) "
+            "| margin term | masked |",
+            "|---:|---:|---|---:|---:|---:|---:|",
         ]
         for r in pareto_rows:
             lines.append(
-                f"| {r['tilt_weight']:g} | {', '.join(f'{v:.3g}' for v in r['delta'])} | "
-                f"{_f(r['reach_time_median'])} | {_f(r['tilt_rms_median'])} | {r['n_masked']} |"
+                f"| {r['tilt_weight']:g} | {r['margin_weight']:g} | {', '.join(f'{v:.3g}' for v in r['delta'])} | "
+                f"{_f(r['reach_time_median'])} | {_f(r['tilt_rms_median'])} | {_f(r['margin_term'])} "
+                f"| {r['n_masked']} |"
             )
         lines += ["", "![pareto](tuning_pareto.png)", ""]
     path.write_text("\n".join(lines))
@@ -204,6 +235,9 @@ def main(argv=None):
     ap.add_argument("--scan", type=int, default=9, help="number of δ1 = δ2 values in the scan")
     ap.add_argument("--n-check", type=int, default=4, help="starts in each gradient check (0: none)")
     ap.add_argument("--pareto", type=float, nargs="*", default=[0.0, 1.0, 10.0, 100.0], help="tilt weights")
+    ap.add_argument(
+        "--pareto-margin", type=float, nargs="*", default=[0.0, 0.1], help="margin weights (at the config's tilt)"
+    )
     ap.add_argument("--pareto-steps", type=int, default=15)
     ap.add_argument("--doc", default=None, help="write the markdown report here (figures beside it)")
     args = ap.parse_args(argv)
@@ -216,13 +250,17 @@ def main(argv=None):
         cfg["optimizer"]["steps"] = args.steps
     t0 = time.perf_counter()
     values = np.geomspace(float(TABLE1_DELTA[0]), 3000.0, args.scan)
-    scan_rows = scan(cfg, values, min(args.n_check, cfg["train"]["n"]))
+    n_check = min(args.n_check, cfg["train"]["n"])
+    scan_rows = scan(cfg, values, n_check)
+    check = start_check(cfg, n_check) if n_check else None
     result = run_tune_config(cfg, out / "tune_run", progress=False)
-    pareto_rows = pareto(cfg, args.pareto, args.pareto_steps, out) if args.pareto else []
+    sets = [{"tilt": w} for w in args.pareto] + [{"margin": w} for w in args.pareto_margin]
+    pareto_rows = pareto(cfg, sets, args.pareto_steps, out) if sets else []
     wall = time.perf_counter() - t0
     figures(scan_rows, pareto_rows, out)
     summary = {"scan": scan_rows, "tune": {k: result[k] for k in ("initial", "best", "final", "steps", "stopped")}}
     summary["pareto"] = pareto_rows
+    summary["start_check"] = check
     summary["wall_time_s"] = wall
     (out / "study.json").write_text(json.dumps(summary, indent=1, default=float))
     if args.doc:
@@ -236,7 +274,7 @@ def main(argv=None):
         (doc.parent / "tune_run").mkdir(exist_ok=True)
         for f in ("loss.png", "gains.png", "before_after.png"):
             shutil.copy(out / "tune_run" / f, doc.parent / "tune_run" / f)
-        write_doc(doc, cfg, scan_rows, result, pareto_rows, wall)
+        write_doc(doc, cfg, scan_rows, check, result, pareto_rows, wall)
     return summary
 
 

@@ -15,22 +15,30 @@ def test_numpy_baseline_is_the_closed_loop():
     from conftest import random_states
 
     import lbcs_jax as lb
+    from lbcs_jax.formulation import FORMULATIONS
 
     for n in (1, 2):
         p = lb.scenario(n).params
         f = throughput.numpy_closed_loop(p)
         for x in random_states(p, 10, seed=70 + n, tilt=0.5):
             np.testing.assert_allclose(f(0.0, x), np.asarray(lb.closed_loop(x, p)), rtol=1e-9, atol=1e-12)
+        fb = throughput.numpy_barrier_closed_loop(p)
+        vf = FORMULATIONS["barrier"].vector_field
+        for x in random_states(p, 10, seed=80 + n, tilt=0.5):
+            y = throughput.to_barrier_np(np.asarray(x), p)
+            np.testing.assert_allclose(throughput.from_barrier_np(y, p), x, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(fb(0.0, y), np.asarray(vf(y, p)), rtol=1e-9, atol=1e-12)
 
 
 def test_throughput_smoke(tmp_path):
     out = tmp_path / "b.json"
-    throughput.main(["--n", "2", "--batch-sizes", "1", "2", "--solver", "tsit5", "--json", str(out)])
+    throughput.main(["--n", "2", "--scipy-n", "2", "--batch-sizes", "1", "2", "--solver", "tsit5", "--json", str(out)])
     d = json.loads(out.read_text())
     assert d["flops_per_rhs"] > 0 and d["machine"]["numpy_matmul_flops"] > 0 and d["peak_rss_MiB"] > 0
     for wl in ("benign", "stiff"):
         row = d["workloads"][wl]
         assert set(row["scipy"]) == {"LSODA", "Radau", "DOP853"} and row["scipy_best"] in row["scipy"]
+        assert all(v["all_ok"] for v in row["scipy"].values())  # barrier coordinates: every method succeeds
         j = row["jax"]["tsit5"]
         assert j["agree"] and j["max_abs_final_state_diff_vs_scipy"] < 1e-5
         assert math.isfinite(j["ratio_vs_scipy_best"]) and j["ratio_vs_scipy_best"] > 0

@@ -54,6 +54,7 @@ def test_tune_study_smoke(tmp_path):
             "0",
             "--pareto",
             "1",
+            "--pareto-margin",
             "--pareto-steps",
             "1",
             "--doc",

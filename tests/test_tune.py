@@ -91,6 +91,43 @@ def test_masking_drops_untrusted_samples_exactly(benign):
     assert ev["n_masked"] == 1 and ev["counts"]["max_steps"] == 1
 
 
+def test_masking_drops_non_finite_tangents(benign):
+    # A start whose state is NaN: its tangents are NaN too. Multiplying them by a zero weight
+    # would poison the sum (0·NaN = NaN); the mask must drop them.
+    x0s = starts(2, 0, benign)
+    bad = x0s[0].copy()
+    bad[0] = np.nan
+    s = SETTINGS._replace(max_steps=2000)
+    th = lb.pack_gains(benign)
+    r_all, g_all = _loss_and_grad_jit(th, jnp.asarray(np.vstack([bad, x0s])), benign, T, settings=s)
+    r_ok, g_ok = _loss_and_grad_jit(th, jnp.asarray(x0s), benign, T, settings=s)
+    assert not bool(r_all.trusted[0]) and int(r_all.n_trusted) == int(r_ok.n_trusted)
+    assert np.all(np.isfinite(g_all))
+    np.testing.assert_allclose(g_all, g_ok, rtol=1e-12, atol=1e-15)
+
+
+def test_early_stopping_prefers_fewer_masked(benign):
+    # An over-large first step (Adam moves every log gain by ±lr) drives δ1, δ2 from 1000 to
+    # ~135, where starts chatter and are masked: the best row must stay the initial one, and
+    # patience 1 stops the run there.
+    tr, va = starts(3, 0, benign), starts(3, 1, benign)
+    res = lb.tune(
+        benign,
+        tr,
+        va,
+        T,
+        settings=SETTINGS,
+        optimizer=lb.make_optimizer(learning_rate=2.0),
+        patience=1,
+        steps=5,
+        progress=False,
+    )
+    assert res.stopped == "early_stopping" and len(res.history) == 2 and res.best_step == 0
+    h = res.history
+    assert h[1]["val"]["n_masked"] > h[0]["val"]["n_masked"] or h[1]["val"]["loss"] >= h[0]["val"]["loss"]
+    np.testing.assert_allclose(res.best_params.gains.delta, benign.gains.delta, rtol=1e-14)
+
+
 def test_tuning_recovers_known_gains(benign):
     # Reference trajectories from known gains; start from perturbed gains; the reference
     # term alone has its minimum (0) at the known gains.
@@ -127,15 +164,17 @@ def test_study_config_loss_decreases_without_recompiling():
     cfg = load_tune_config(Path(__file__).parents[1] / "studies" / "configs" / "tune_delta.toml")
     cfg["train"]["n"] = cfg["heldout"]["n"] = 2
     params, tr, va = build_tune_inputs(cfg)
-    before = _loss_and_grad_jit._cache_size()
+    before = _loss_and_grad_jit._cache_size(), _batch_loss_jit._cache_size()
     kw = dict(settings=cfg["settings"], progress=False, optimizer=lb.make_optimizer(learning_rate=0.1))
     res = lb.tune(params, tr, va, cfg["t1"], weights=cfg["loss"], steps=3, **kw)
-    assert _loss_and_grad_jit._cache_size() - before <= 1  # one trace for all steps
+    # One trace of the gradient and one of the held-out evaluation for all steps.
+    assert _loss_and_grad_jit._cache_size() - before[0] <= 1 and _batch_loss_jit._cache_size() - before[1] <= 1
     losses = [r["train"]["loss"] for r in res.history]
     assert len(losses) == 4 and losses[1] < losses[0] and losses[2] < losses[0]
     # Weights are traced values, not static: new weights do not recompile either.
     lb.tune(params, tr, va, cfg["t1"], weights=cfg["loss"]._replace(tilt=5.0), steps=1, **kw)
-    assert _loss_and_grad_jit._cache_size() - before <= 1
+    lb.evaluate(params, va, cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
+    assert _loss_and_grad_jit._cache_size() - before[0] <= 1 and _batch_loss_jit._cache_size() - before[1] <= 1
 
 
 def test_checkpoint_resume_is_identical(benign, tmp_path):
@@ -171,7 +210,13 @@ def test_checkpoint_resume_is_identical(benign, tmp_path):
     assert [r["train"]["loss"] for r in resumed.history] == [r["train"]["loss"] for r in full.history]
     # A finished run is final: asking again returns it without new steps.
     again = lb.tune(benign, tr, va, T, settings=SETTINGS, steps=4, progress=False, checkpoint_dir=d)
-    assert len(again.history) == 5 and again.stopped == "steps"
+    assert len(again.history) == 5 and again.stopped == "steps" and again.wall_time_s >= resumed.history[-1]["wall_s"]
+    # ... and one that used up its steps continues when asked for more.
+    more = lb.tune(benign, tr, va, T, settings=SETTINGS, steps=5, progress=False, checkpoint_dir=d)
+    assert [r["step"] for r in more.history] == [0, 1, 2, 3, 4, 5]
+    assert [r["train"]["loss"] for r in more.history[:5]] == [r["train"]["loss"] for r in full.history]
+    with pytest.raises(ValueError, match="different tuning problem"):
+        lb.tune(benign, tr, va, T, settings=SETTINGS, steps=5, progress=False, checkpoint_dir=d, problem_id="sgd")
     with pytest.raises(ValueError, match="different tuning problem"):
         lb.tune(benign, tr[::-1], va, T, settings=SETTINGS, steps=4, progress=False, checkpoint_dir=d)
 
@@ -242,3 +287,13 @@ def test_config_errors_name_the_key(tmp_path):
         validate_tune_config({**base, "groups": ["kappa"]})
     with pytest.raises(ValueError, match="'optimizer.learning_rate'"):
         validate_tune_config({**base, "optimizer": {"learning_rate": -1.0}})
+    for bad, key in (
+        ({"settings": {"formulation": "nope"}}, "'settings'"),
+        ({"settings": {"n_save": 1}}, "'settings'"),
+        ({"train": {"n": True}}, "'train.n'"),
+        ({"optimizer": {"clip": "a"}}, "'optimizer.clip'"),
+        ({"optimizer": {"steps": 0}}, "'optimizer.steps'"),
+        ({"sampler": {"coords": ["x"], "low": ["a"], "high": [1.0]}}, "'sampler.low'"),
+    ):
+        with pytest.raises(ValueError, match=key):
+            validate_tune_config({**base, **bad})
