@@ -100,6 +100,15 @@ def validate_sampler(smp: dict) -> dict:
     return out
 
 
+def validate_start_tables(cfg: dict) -> tuple[dict, dict]:
+    """The ``[state]`` and (required) ``[sampler]`` tables, shared by ``lbcs sweep`` and ``lbcs tune``."""
+    state = cfg.get("state", {})
+    _unknown(state, set(STATE_NAMES), "state.")
+    smp = cfg.get("sampler")
+    _need(isinstance(smp, dict), "sampler", "a [sampler] table is required")
+    return {k: float(v) for k, v in state.items()}, validate_sampler(smp)
+
+
 def validate_config(cfg: dict) -> dict:
     _unknown(cfg, _TOP, "")
     out = {
@@ -117,13 +126,7 @@ def validate_config(cfg: dict) -> dict:
     _need(isinstance(out["chunk_size"], int) and out["chunk_size"] > 0, "chunk_size", "must be a positive integer")
     _need(isinstance(out["verify"], bool), "verify", "must be true or false")
 
-    state = cfg.get("state", {})
-    _unknown(state, set(STATE_NAMES), "state.")
-    out["state"] = {k: float(v) for k, v in state.items()}
-
-    smp = cfg.get("sampler")
-    _need(isinstance(smp, dict), "sampler", "a [sampler] table is required")
-    out["sampler"] = validate_sampler(smp)
+    out["state"], out["sampler"] = validate_start_tables(cfg)
     coords = out["sampler"]["coords"]
     if out["sampler"]["kind"] == "grid":
         out["n"] = out["sampler"]["num"][0] * out["sampler"]["num"][1]

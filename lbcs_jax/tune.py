@@ -295,25 +295,19 @@ def loss_and_grad(
     Returns:
         ``(BatchLoss, grad)``, grad of shape θ.shape.
     """
+    if gradient not in ("forward", "reverse"):
+        raise ValueError(f"gradient must be 'forward' or 'reverse', got {gradient!r}")
+    s = settings._replace(adjoint="forward" if gradient == "forward" else "recursive")
+
+    def f(th):
+        r = batch_loss(th, x0s, params, t1, s, weights, groups, ref_xs=ref_xs)
+        return r.loss, r
+
     if gradient == "forward":
-        s = settings._replace(adjoint="forward")
-
-        def f(th):
-            r = batch_loss(th, x0s, params, t1, s, weights, groups, ref_xs=ref_xs)
-            return r.loss, r
-
         g, r = jax.jacfwd(f, has_aux=True)(theta)
-        return r, g
-    if gradient == "reverse":
-        s = settings._replace(adjoint="recursive")
-
-        def f(th):
-            r = batch_loss(th, x0s, params, t1, s, weights, groups, ref_xs=ref_xs)
-            return r.loss, r
-
+    else:
         (_, r), g = jax.value_and_grad(f, has_aux=True)(theta)
-        return r, g
-    raise ValueError(f"gradient must be 'forward' or 'reverse', got {gradient!r}")
+    return r, g
 
 
 _STATIC = ("settings", "groups", "gradient")

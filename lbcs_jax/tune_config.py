@@ -23,9 +23,9 @@ from pathlib import Path
 
 import jax
 
-from .params import STATE_NAMES, make_params, scenario
+from .params import make_params, scenario
 from .simulate import SOLVERS, Settings, _check_settings
-from .sweep_config import _need, _unknown, sample_states, validate_sampler
+from .sweep_config import _need, _unknown, sample_states, validate_start_tables
 from .tune import (
     DEFAULT_WEIGHTS,
     TUNABLE_GROUPS,
@@ -84,12 +84,7 @@ def validate_tune_config(cfg: dict) -> dict:
     )
     _need(out["gradient"] in ("forward", "reverse"), "gradient", "must be 'forward' or 'reverse'")
 
-    state = cfg.get("state", {})
-    _unknown(state, set(STATE_NAMES), "state.")
-    out["state"] = {k: float(v) for k, v in state.items()}
-    smp = cfg.get("sampler")
-    _need(isinstance(smp, dict), "sampler", "a [sampler] table is required")
-    out["sampler"] = validate_sampler(smp)
+    out["state"], out["sampler"] = validate_start_tables(cfg)
     _need(out["sampler"]["kind"] != "grid", "sampler.kind", "tuning draws random starts: grid is not supported")
 
     for part, seed in (("train", 0), ("heldout", 1)):
