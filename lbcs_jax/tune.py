@@ -50,8 +50,8 @@ import optax
 from ._precision import require_x64
 from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
-from .simulate import CONVERGED, NOT_CONVERGED, OUTCOMES, Settings, _check_settings, simulate_batchable
-from .sweep import wilson_interval
+from .simulate import OUTCOMES, Settings, _check_settings, simulate_batchable
+from .sweep import RESOLVED, roa_summary
 
 TUNABLE_GROUPS = ("xi", "gamma", "delta")
 """Gain groups :func:`tune` can tune (each with all its entries)."""
@@ -123,7 +123,7 @@ def parameter_names(groups=("delta",)) -> list[str]:
 def trusted(outcome) -> jax.Array:
     """Whether an outcome can be used: ``converged`` or ``not_converged`` (reached t1 inside
     D(L) with L non-increasing)."""
-    return (outcome == CONVERGED) | (outcome == NOT_CONVERGED)
+    return jnp.isin(outcome, jnp.asarray(RESOLVED))
 
 
 def trajectory_loss_terms(
@@ -147,10 +147,11 @@ def trajectory_loss_terms(
     form = FORMULATIONS[settings.formulation]
     ok = traj.valid
     # Safe values where the solve did not reach: keeps the arithmetic (and its tangents) finite.
-    ys = jnp.where(ok[:, None], traj.ys, form.to_internal(jnp.zeros(12).at[:3].set(params.target.tau), params))
+    x_safe = jnp.zeros(12).at[:3].set(params.target.tau)
+    ys = jnp.where(ok[:, None], traj.ys, form.to_internal(x_safe, params))
+    xs = jnp.where(ok[:, None], traj.xs, x_safe)  # traj.xs is from_internal(traj.ys) where reached
     dt = t1 / (settings.n_save - 1)
     e = jax.vmap(form.position_error, (0, None))(ys, params)
-    xs = jax.vmap(form.from_internal, (0, None))(ys, params)
     pos = jnp.where(ok, jnp.sum(e * e, axis=-1), 0.0)
     tilt = jnp.where(ok, xs[:, 3] ** 2 + xs[:, 4] ** 2, 0.0)
     acc = jax.vmap(form.accelerations, (0, None))(ys, params)
@@ -355,14 +356,11 @@ def evaluate(params: Params, x0s, t1, settings=TUNE_SETTINGS, weights=DEFAULT_WE
 
 
 def _summary(r: BatchLoss) -> dict:
-    o = np.asarray(r.outcome)
-    ok = np.asarray(r.trusted)
-    n, m = int(o.size), int(ok.sum())
-    k = int(np.sum(o == CONVERGED))
+    roa = roa_summary(r)  # counts, attracted fraction and its Wilson interval, as for sweeps
+    n, m, k = roa["n"], roa["n_resolved"], roa["n_attracted"]
     reach = np.asarray(r.reach_time)
     tilt = np.asarray(r.max_tilt)
     terms = np.asarray(r.terms)
-    lo, hi = wilson_interval(k, m)
 
     def stat(f, a):
         a = a[np.isfinite(a)]
@@ -373,10 +371,10 @@ def _summary(r: BatchLoss) -> dict:
         "n": n,
         "n_trusted": m,
         "n_masked": n - m,
-        "counts": {name: int(np.sum(o == i)) for i, name in enumerate(OUTCOMES) if np.any(o == i)},
+        "counts": {name: c for name, c in roa["counts"].items() if c},
         "attracted": k,
-        "attracted_fraction": k / m if m else None,
-        "attracted_ci": [lo, hi],
+        "attracted_fraction": roa["roa_fraction"],
+        "attracted_ci": [roa["ci_low"], roa["ci_high"]],
         "n_reached": int(np.isfinite(reach).sum()),
         "reach_time_median": stat(np.median, reach),
         "max_tilt_median": stat(np.median, tilt),
@@ -385,7 +383,7 @@ def _summary(r: BatchLoss) -> dict:
         "terms": {t: stat(np.mean, terms[:, i]) for i, t in enumerate(TERMS)},
         "samples": {
             "loss": np.asarray(r.per_sample).tolist(),
-            "outcome": [OUTCOMES[i] for i in o],
+            "outcome": [OUTCOMES[i] for i in np.asarray(r.outcome)],
             "reach_time": reach.tolist(),
             "max_tilt": tilt.tolist(),
             "num_steps": np.asarray(r.num_steps).tolist(),
