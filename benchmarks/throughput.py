@@ -3,7 +3,7 @@
     python benchmarks/throughput.py --json benchmarks/last_run.json --plot benchmarks/last_run.png
     python benchmarks/throughput.py --n 4 --scipy-n 2 --batch-sizes 1 4 --json out.json   # smoke size
 
-Workloads (same seeded starts, same horizon 10 s, rtol 1e-8, atol 1e-10 for scipy / 1e-12 for diffrax):
+Workloads (same seeded starts, same horizon 10 s, rtol 1e-8 and atol 1e-10 on both sides):
 - ``benign``: Table 1 gains with δ3 = 100, starts on the vertical line through the target,
   offsets uniform in [−1, 1] m, at rest;
 - ``stiff``: the same with Table 1's δ3 = 1000 (a 1 ms mode).
@@ -15,11 +15,20 @@ default ``barrier`` coordinates (``--coords natural`` for the paper's; there the
 has no agreeing baseline: the velocities hug their bounds). Baseline: the closed loop re-written in
 plain numpy (below, independent of lbcs_jax), one `solve_ivp` per sample with LSODA, Radau and
 DOP853, on the first ``--scipy-n`` starts (its cost per trajectory does not depend on the batch);
-the fastest method whose answers are all finite is the reference. lbcs_jax: `lbcs_jax.sweep` at each
-batch (chunk) size on all ``--n`` starts, solvers per workload (``--solver``; default Tsit5 on
-benign, Tsit5 and Kvaerno5 on stiff). Agreement: max |x_end(lbcs_jax) − x_end(scipy)| over the
-baseline's starts.
-"""
+the fastest method whose answers are all finite is the baseline. lbcs_jax: `lbcs_jax.sweep` with
+its default workers (one chunk per CPU core at once) at each batch (chunk) size, solvers per
+workload (``--solver``; default Dopri8 and Tsit5 on benign; Tsit5, the default explicit solver,
+and Kvaerno5 with a PI step controller and Newton tolerances 1e-5/1e-7 on stiff — see
+``SOLVER_SETTINGS``). Batch sizes below 100 run on the first max(100, 10·batch) starts only
+(their rate per trajectory is what is measured). Compilation is timed separately, on a 1 ms horizon
+(the horizon is traced, so the same executable serves the real run).
+
+Accuracy: both sides' final states on the baseline's starts are compared with each other
+(``max_abs_final_state_diff_vs_scipy``) and with a reference (lbcs_jax Dopri8, rtol 1e-12,
+atol 1e-14): ``max_err_vs_reference`` for each, so "equal accuracy" is measured, not assumed.
+Where lbcs_jax is the more accurate at equal tolerances, the fastest scipy method is rerun with
+tolerances tightened ×1/10 (up to ×1/1000) until its error is no larger
+(``scipy_at_equal_accuracy``, ``ratio_at_equal_accuracy``; ``--no-match-accuracy`` skips this)."""
 
 import argparse
 import json
@@ -144,11 +153,13 @@ def run_scipy(params, x0s, t1, rtol, atol, method, coords="barrier"):
 
 
 def run_jax(params, x0s, t1, settings, chunk):
-    res = lb.sweep(x0s[:chunk], params, t1, settings, chunk_size=chunk, progress=False)  # compile
+    """(rows, wall s, compile s): compile on a 1 ms horizon (t1 is traced: same executable), then run."""
+    t = time.perf_counter()
+    lb.sweep(x0s[:chunk], params, 1e-3, settings, chunk_size=chunk, progress=False, workers=1)
+    compile_s = time.perf_counter() - t
     t = time.perf_counter()
     res = lb.sweep(x0s, params, t1, settings, chunk_size=chunk, progress=False)
-    wall = time.perf_counter() - t
-    return res, wall
+    return res, time.perf_counter() - t, compile_s
 
 
 def final_states(params, x0s, t1, settings):
@@ -172,19 +183,36 @@ def machine_flops():
     return 5 * 2 * 1024**3 / (time.perf_counter() - t)
 
 
-DEFAULT_SOLVERS = {"benign": ["tsit5"], "stiff": ["tsit5", "kvaerno5"]}
+# RHS evaluations per step (FSAL counted once; for Kvaerno5: 4 implicit stages × ~2 chord
+# iterations + 1 explicit + 12 for the Jacobian by forward mode — a rough count).
+EVALS_PER_STEP = {"tsit5": 6, "dopri8": 12, "kvaerno5": 21}
+DEFAULT_SOLVERS = {"benign": ["dopri8", "tsit5"], "stiff": ["tsit5", "kvaerno5"]}
+SOLVER_SETTINGS = {
+    "tsit5": {},
+    "dopri8": {},
+    # Plain integral control and Newton tolerances as tight as the step's reject ~half of
+    # Kvaerno5's steps here; a PI controller and looser Newton tolerances do not (README).
+    "kvaerno5": {"pcoeff": 0.3, "icoeff": 0.4, "newton_rtol": 1e-5, "newton_atol": 1e-7},
+}
+REFERENCE = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14}
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=1000, help="starts for lbcs_jax (default %(default)d)")
-    ap.add_argument("--scipy-n", type=int, default=40, help="starts for the scipy baseline (default %(default)d)")
+    ap.add_argument("--scipy-n", type=int, default=20, help="starts for the scipy baseline (default %(default)d)")
     ap.add_argument("--workload", choices=("benign", "stiff", "both"), default="both")
     ap.add_argument("--batch-sizes", type=int, nargs="*", default=[1, 10, 100, 1000])
-    ap.add_argument("--solver", choices=("per-workload", "tsit5", "kvaerno5", "both"), default="per-workload")
+    ap.add_argument("--solver", choices=("per-workload", "tsit5", "dopri8", "kvaerno5", "all"), default="per-workload")
     ap.add_argument("--coords", choices=("barrier", "natural"), default="barrier")
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--atol", type=float, default=1e-10)
+    ap.add_argument(
+        "--no-match-accuracy",
+        dest="match_accuracy",
+        action="store_false",
+        help="skip rerunning the fastest scipy method at tighter tolerances until its error matches lbcs_jax's",
+    )
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args(argv)
@@ -195,7 +223,16 @@ def main(argv=None):
             "devices": str(jax.devices()),
             "numpy_matmul_flops": machine_flops(),
         },
-        "settings": {"rtol": args.rtol, "atol": args.atol, "coords": args.coords, "n": args.n, "scipy_n": args.scipy_n},
+        "settings": {
+            "rtol": args.rtol,
+            "atol": args.atol,
+            "coords": args.coords,
+            "n": args.n,
+            "scipy_n": args.scipy_n,
+            "workers": lb.default_workers(),
+            "solver_settings": SOLVER_SETTINGS,
+            "reference": REFERENCE,
+        },
         "workloads": {},
     }
     fpr = flops_per_rhs(lb.scenario(1).params)
@@ -212,26 +249,25 @@ def main(argv=None):
             if ok and (best is None or wall < row["scipy"][best]["wall_s"]):
                 best, best_x = method, xf
         row["scipy_best"] = best
-        solvers = {"per-workload": DEFAULT_SOLVERS[wl], "both": ["tsit5", "kvaerno5"]}.get(args.solver, [args.solver])
+        solvers = {"per-workload": DEFAULT_SOLVERS[wl], "all": ["tsit5", "dopri8", "kvaerno5"]}.get(
+            args.solver, [args.solver]
+        )
+        base = lb.Settings(formulation=args.coords, rtol=args.rtol, atol=args.atol, n_save=11, max_steps=500_000)
+        ref_x = final_states(params, x0s[:ns], t1, base._replace(**REFERENCE))
+        row["scipy_max_err_vs_reference"] = float(np.max(np.abs(best_x - ref_x))) if best else float("nan")
         for solver in solvers:
-            s = lb.Settings(
-                formulation=args.coords,
-                solver=solver,
-                rtol=args.rtol,
-                atol=args.atol * 1e-2,
-                n_save=11,
-                max_steps=500_000,
-            )
+            s = base._replace(solver=solver, **SOLVER_SETTINGS[solver])
             per = {}
             for b in args.batch_sizes:
                 if b > args.n:
                     continue
-                t = time.perf_counter()
-                res, wall = run_jax(params, x0s, t1, s, b)
+                m = args.n if b >= 100 else min(args.n, max(100, 10 * b))
+                res, wall, compile_s = run_jax(params, x0s[:m], t1, s, b)
                 per[b] = {
-                    "traj_per_s": args.n / wall,
+                    "n": m,
+                    "traj_per_s": m / wall,
                     "wall_s": wall,
-                    "first_call_s": time.perf_counter() - t - wall,
+                    "compile_s": compile_s,
                     "steps_per_traj": float(np.mean(res.num_steps)),
                     "max_steps_in_batch": int(np.max(res.num_steps)),
                     "labels": sorted(set(res.label)),
@@ -239,13 +275,15 @@ def main(argv=None):
             xj = final_states(params, x0s[:ns], t1, s)
             diff = float(np.max(np.abs(xj - best_x))) if best is not None else float("nan")
             bestb = max(per, key=lambda b: per[b]["traj_per_s"])
-            evals = per[bestb]["steps_per_traj"] * (7 if solver == "tsit5" else 20)  # ≈ RHS evaluations per step
+            evals = per[bestb]["steps_per_traj"] * EVALS_PER_STEP[solver]
             limit = report["machine"]["numpy_matmul_flops"] / (fpr * evals)
             ref = row["scipy"][best]["traj_per_s"] if best is not None else float("nan")
             row["jax"][solver] = {
+                "settings": {k: getattr(s, k) for k in ("solver", "rtol", "atol", *SOLVER_SETTINGS[solver])},
                 "by_batch": per,
                 "best_batch": bestb,
                 "max_abs_final_state_diff_vs_scipy": diff,
+                "max_err_vs_reference": float(np.max(np.abs(xj - ref_x))),
                 "agree": diff < 1e-5,
                 "ratio_vs_scipy_best": per[bestb]["traj_per_s"] / ref,
                 "limit_traj_per_s_from_flops": limit,
@@ -257,6 +295,27 @@ def main(argv=None):
                 for k in ("tsit5", "kvaerno5")
             }
             row["steps_ratio_tsit5_over_kvaerno5"] = st["tsit5"] / st["kvaerno5"]
+        if best is not None and args.match_accuracy:
+            # Equal accuracy, measured: tighten scipy's tolerances (×1/10 each) until its error
+            # against the reference is no larger than each lbcs_jax solver's, at most 3 times.
+            tight = {1: (row["scipy"][best]["traj_per_s"], row["scipy_max_err_vs_reference"])}
+            for v in row["jax"].values():
+                k = 1
+                while tight[k][1] > v["max_err_vs_reference"] and k < 1000:
+                    k *= 10
+                    if k not in tight:
+                        xf, wall, _ = run_scipy(params, x0s[:ns], t1, args.rtol / k, args.atol / k, best, args.coords)
+                        tight[k] = (ns / wall, float(np.max(np.abs(xf - ref_x))))
+                rate, err = tight[k]
+                v["scipy_at_equal_accuracy"] = {
+                    "method": best,
+                    "rtol": args.rtol / k,
+                    "atol": args.atol / k,
+                    "traj_per_s": rate,
+                    "max_err_vs_reference": err,
+                    "reached": err <= v["max_err_vs_reference"],
+                }
+                v["ratio_at_equal_accuracy"] = v["by_batch"][v["best_batch"]]["traj_per_s"] / rate
         report["workloads"][wl] = row
         print(f"== {wl}: n={args.n} (scipy: first {ns}), t1={t1:g} s, rtol={args.rtol:g}, {args.coords} coordinates")
         for m, v in row["scipy"].items():
@@ -269,11 +328,20 @@ def main(argv=None):
             p = v["by_batch"][b]
             print(
                 f"  lbcs_jax {solver:8s}: {p['traj_per_s']:9.2f} traj/s at batch {b} "
-                f"({p['steps_per_traj']:.0f} steps/traj, compile+first {p['first_call_s']:.1f} s); "
+                f"({p['steps_per_traj']:.0f} steps/traj, compile {p['compile_s']:.1f} s); "
                 f"×{v['ratio_vs_scipy_best']:.2f} vs scipy {best}; "
-                f"max |Δx_end| {v['max_abs_final_state_diff_vs_scipy']:.1e}; "
+                f"max |Δx_end| {v['max_abs_final_state_diff_vs_scipy']:.1e} (error vs reference "
+                f"{v['max_err_vs_reference']:.1e}, scipy's {row['scipy_max_err_vs_reference']:.1e}); "
                 f"{v['fraction_of_limit']:.1e} of the FLOP limit"
             )
+            if "scipy_at_equal_accuracy" in v:
+                e = v["scipy_at_equal_accuracy"]
+                print(
+                    f"      at equal accuracy: scipy {e['method']} at rtol {e['rtol']:g}: "
+                    f"{e['traj_per_s']:.2f} traj/s, "
+                    f"error {e['max_err_vs_reference']:.1e}{'' if e['reached'] else ' (not reached)'}; "
+                    f"×{v['ratio_at_equal_accuracy']:.1f}"
+                )
             for bb, q in sorted(v["by_batch"].items()):
                 print(f"      batch {bb:6d}: {q['traj_per_s']:9.2f} traj/s, max steps {q['max_steps_in_batch']}")
     report["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -50,6 +50,7 @@ from .simulate import OUTCOMES, SOLVERS, Settings, Trajectory, simulate, simulat
 from .sweep import (
     SweepResult,
     broadcast_params,
+    default_workers,
     grid_2d,
     place,
     roa_radius,
@@ -113,6 +114,7 @@ __all__ = [
     "commanded_accelerations",
     "controls",
     "controls_defined",
+    "default_workers",
     "domain_margins",
     "evaluate",
     "grid_2d",

@@ -112,7 +112,7 @@ def cmd_sweep(args) -> int:
     from .sweep_config import load_config, run_config
 
     cfg = load_config(args.config)
-    summary = run_config(cfg, args.out, progress=not args.no_progress)
+    summary = run_config(cfg, args.out, progress=not args.no_progress, workers=args.workers)
     frac = summary["roa_fraction"]
     shown = "n/a" if frac is None else f"{frac:.4f} [{summary['ci_low']:.4f}, {summary['ci_high']:.4f}]"
     print(f"n={summary['n']} attracted fraction of resolved samples: {shown}; unresolved: {summary['n_unresolved']}")
@@ -216,6 +216,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("config", metavar="CONFIG.toml")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="K",
+        help="chunks run at once (default: one per CPU core, at most 8; 1 on an accelerator)",
+    )
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser(

@@ -60,6 +60,16 @@ class Settings(NamedTuple):
             hug their bounds) or ``"natural"`` (the paper's coordinates, for reference).
         solver: key of :data:`SOLVERS`.
         rtol, atol: step-size controller tolerances (diffrax ``PIDController``).
+        pcoeff, icoeff: the ``PIDController``'s proportional and integral coefficients.
+            The default (0, 1) is diffrax's plain integral controller. (0.3, 0.4), a PI
+            controller, cuts the rejected steps of Kvaerno5 on the stiff δ3 = 1000 closed
+            loop from ~47 % to ~3 % (benchmarks/throughput.py, README "Performance").
+        newton_rtol, newton_atol: tolerances of the implicit solvers' Newton (chord)
+            iteration, diffrax ``VeryChord``; ``None`` uses ``rtol``/``atol`` (diffrax's
+            default). Tolerances as tight as the step's make the chord iteration report
+            divergence from round-off, which rejects the step: with 1e-5/1e-7 Kvaerno5 needs
+            ~20× fewer steps on the stiff workload at the same verified accuracy. Ignored by
+            explicit solvers.
         max_steps: cap on solver steps; reaching it gives the ``max_steps`` label.
         n_save: number of equally spaced output times in [t0, t1].
         lyap_rtol, lyap_atol: a rise of L above its running minimum of more than
@@ -77,6 +87,10 @@ class Settings(NamedTuple):
     solver: str = "kvaerno5"
     rtol: float = 1e-10
     atol: float = 1e-12
+    pcoeff: float = 0.0
+    icoeff: float = 1.0
+    newton_rtol: float | None = None
+    newton_atol: float | None = None
     max_steps: int = 200_000
     n_save: int = 601
     lyap_rtol: float = 1e-6
@@ -156,6 +170,23 @@ def _stop_condition(t, y, args, **kwargs):
 
 DEFAULT_SETTINGS = Settings()
 
+IMPLICIT_SOLVERS = ("kvaerno3", "kvaerno5")
+
+
+def make_solver(settings: Settings):
+    """The diffrax solver of ``settings`` (with its Newton tolerances for implicit ones)."""
+    cls = SOLVERS[settings.solver]
+    if settings.solver in IMPLICIT_SOLVERS and (settings.newton_rtol is not None or settings.newton_atol is not None):
+        rtol = settings.rtol if settings.newton_rtol is None else settings.newton_rtol
+        atol = settings.atol if settings.newton_atol is None else settings.newton_atol
+        return cls(root_finder=diffrax.VeryChord(rtol=rtol, atol=atol))
+    return cls()
+
+
+def make_controller(settings: Settings) -> diffrax.PIDController:
+    """The step-size controller of ``settings``."""
+    return diffrax.PIDController(rtol=settings.rtol, atol=settings.atol, pcoeff=settings.pcoeff, icoeff=settings.icoeff)
+
 
 def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings = DEFAULT_SETTINGS) -> Trajectory:
     """Pure core of :func:`simulate`: no validation, safe under ``jit`` and ``vmap``.
@@ -172,7 +203,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     s = settings
     form = FORMULATIONS[s.formulation]
     args = (params, form)
-    solver = SOLVERS[s.solver]()
+    solver = make_solver(s)
     ts = jnp.linspace(t0, t1, s.n_save)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
@@ -183,7 +214,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         y0=form.to_internal(x0, params),
         args=args,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=diffrax.PIDController(rtol=s.rtol, atol=s.atol),
+        stepsize_controller=make_controller(s),
         event=diffrax.Event(_stop_condition),
         max_steps=s.max_steps,
         adjoint=ADJOINTS[s.adjoint](),
@@ -384,3 +415,13 @@ def _check_settings(s: Settings) -> None:
             raise ValueError(f"{k} must be a number >= 0, got {v!r}")
     if not (s.rtol > 0 and s.atol > 0):
         raise ValueError("rtol and atol must be > 0")
+    for k in ("pcoeff", "icoeff"):
+        v = getattr(s, k)
+        if isinstance(v, bool) or not isinstance(v, int | float | np.floating) or not 0 <= v <= 2:
+            raise ValueError(f"{k} must be a number in [0, 2], got {v!r}")
+    if not s.icoeff > 0:
+        raise ValueError("icoeff must be > 0 (with icoeff = 0 the step size never adapts to the error)")
+    for k in ("newton_rtol", "newton_atol"):
+        v = getattr(s, k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float | np.floating) or not v > 0):
+            raise ValueError(f"{k} must be None or a number > 0, got {v!r}")

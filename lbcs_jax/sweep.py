@@ -26,6 +26,7 @@ from .simulate import (
     NOT_CONVERGED,
     OUTCOMES,
     Settings,
+    _check_settings,
     simulate_batchable,
     verification_partner,
     verify_trajectories,
@@ -168,6 +169,7 @@ def sweep(
     out_dir=None,
     progress: bool = True,
     max_chunks: int | None = None,
+    workers: int | None = None,
 ) -> SweepResult:
     """Simulate every sample and return one :class:`SweepResult` row each (numpy arrays).
 
@@ -188,7 +190,10 @@ def sweep(
             The inputs are checked against ``out_dir/chunks/inputs.npz``.
         progress: show a tqdm progress bar with samples/s.
         max_chunks: stop after computing this many new chunks (to test interruption);
-            then the returned rows cover only the finished chunks.
+            then the returned rows cover only the chunks before the first one left out.
+        workers: chunks computed at once in threads (default :func:`default_workers`:
+            one per CPU core on a CPU backend, 1 on an accelerator). The rows do not depend
+            on it.
 
     Returns:
         :class:`SweepResult` with n rows (fewer if ``max_chunks`` stopped early).
@@ -210,6 +215,9 @@ def sweep(
     if np.shape(pb.gains.eps) != (n,):
         raise ValueError(f"params batch has {np.shape(pb.gains.eps)} samples, x0s has {n}")
     vs = verification_partner(settings) if verify is True else (verify or None)
+    _check_settings(settings)
+    if vs is not None:
+        _check_settings(vs)
     if chunk_size < 1:
         raise ValueError("chunk_size must be >= 1")
     n_chunks = math.ceil(n / chunk_size)
@@ -219,42 +227,82 @@ def sweep(
         chunk_dir.mkdir(parents=True, exist_ok=True)
         _check_inputs(chunk_dir, x0s, pb, t1, settings, vs, chunk_size)
     sharding = _device_sharding(chunk_size)
-    rows, done_new = [], 0
+    workers = default_workers(sharding) if workers is None else workers
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    rows: dict[int, SweepResult] = {}
+    todo = []
+    for c in range(n_chunks):
+        path = chunk_dir / f"chunk_{c:05d}.npz" if chunk_dir else None
+        if path is not None and path.exists():
+            with np.load(path) as z:
+                rows[c] = SweepResult(*(z[f] for f in SweepResult._fields))
+        elif max_chunks is not None and len(todo) >= max_chunks:
+            break  # rows then cover only the chunks before this one
+        else:
+            todo.append(c)
+    covered = max(list(rows) + todo, default=-1) + 1
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=n, unit="sample", desc="sweep", smoothing=0.1)
-    t_start = time.perf_counter()
-    for c in range(n_chunks):
+        bar = tqdm(total=min(n, covered * chunk_size), unit="sample", desc="sweep", smoothing=0.1)
+        bar.update(sum(len(r.outcome) for r in rows.values()))
+
+    def compute(c):
         lo, hi = c * chunk_size, min((c + 1) * chunk_size, n)
-        path = chunk_dir / f"chunk_{c:05d}.npz" if chunk_dir else None
-        if path is not None and path.exists():
-            with np.load(path) as z:
-                rows.append(SweepResult(*(z[f] for f in SweepResult._fields)))
-        else:
-            if max_chunks is not None and done_new >= max_chunks:
-                break
-            idx = np.minimum(np.arange(lo, lo + chunk_size), n - 1)  # pad with the last sample
-            xc, pc = jnp.asarray(x0s[idx]), _take(pb, idx)
-            if sharding is not None:
-                xc, pc = jax.device_put((xc, pc), sharding)
-            res = _sweep_rows_jit(xc, pc, t1, settings=settings, verify=vs)
-            res = SweepResult(*(np.asarray(a)[: hi - lo] for a in res))
-            if path is not None:
-                tmp = path.with_suffix(".tmp.npz")
-                np.savez(tmp, **res._asdict())
-                tmp.replace(path)  # atomic: an interrupted write leaves no half chunk
-            rows.append(res)
-            done_new += 1
+        idx = np.minimum(np.arange(lo, lo + chunk_size), n - 1)  # pad with the last sample
+        xc, pc = jnp.asarray(x0s[idx]), _take(pb, idx)
+        if sharding is not None:
+            xc, pc = jax.device_put((xc, pc), sharding)
+        res = _sweep_rows_jit(xc, pc, t1, settings=settings, verify=vs)
+        res = SweepResult(*(np.asarray(a)[: hi - lo] for a in res))
+        if chunk_dir is not None:
+            path = chunk_dir / f"chunk_{c:05d}.npz"
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, **res._asdict())
+            tmp.replace(path)  # atomic: an interrupted write leaves no half chunk
+        return c, res
+
+    t_start, done = time.perf_counter(), 0
+
+    def finished(c, res):
+        nonlocal done
+        rows[c] = res
+        done += len(res.outcome)
         if bar is not None:
-            bar.update(hi - lo)
-            bar.set_postfix(samples_per_s=f"{(hi) / (time.perf_counter() - t_start):.1f}")
+            bar.update(len(res.outcome))
+            bar.set_postfix(samples_per_s=f"{done / (time.perf_counter() - t_start):.1f}")
+
+    if workers == 1 or len(todo) < 2:
+        for c in todo:
+            finished(*compute(c))
+    else:
+        # Chunks run concurrently: JAX releases the GIL while a compiled call runs, and one
+        # vmapped solve keeps about one core busy (README "Performance"). Results do not depend
+        # on the number of workers. The first chunk runs alone so that it compiles once.
+        from concurrent.futures import ThreadPoolExecutor, as_completed
+
+        finished(*compute(todo[0]))
+        with ThreadPoolExecutor(workers) as ex:
+            for fut in as_completed([ex.submit(compute, c) for c in todo[1:]]):
+                finished(*fut.result())
     if bar is not None:
         bar.close()
     if not rows:
         return SweepResult(*(np.zeros((0,)) for _ in SweepResult._fields))
-    return SweepResult(*(np.concatenate([getattr(r, f) for r in rows]) for f in SweepResult._fields))
+    ordered = [rows[c] for c in sorted(rows) if c < covered]
+    return SweepResult(*(np.concatenate([getattr(r, f) for r in ordered]) for f in SweepResult._fields))
+
+
+def default_workers(sharding=None) -> int:
+    """Chunks :func:`sweep` runs at once by default: one per CPU core (at most 8) on a CPU
+    backend; 1 on an accelerator or when a chunk is sharded over several devices."""
+    import os
+
+    if sharding is not None or jax.default_backend() != "cpu":
+        return 1
+    return max(1, min(8, os.cpu_count() or 1))
 
 
 def _check_inputs(chunk_dir: Path, x0s, pb, t1, settings, vs, chunk_size):

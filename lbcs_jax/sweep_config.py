@@ -208,7 +208,7 @@ def build_inputs(cfg: dict):
     return sc, base, vals, x0s, pb
 
 
-def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None) -> dict:
+def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, workers: int | None = None) -> dict:
     """Run a validated config; write samples.npz, summary.json, summary.csv and figures."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -224,6 +224,7 @@ def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None) -> di
         out_dir=out,
         progress=progress,
         max_chunks=max_chunks,
+        workers=workers,
     )
     wall = time.perf_counter() - t
     complete = len(res.outcome) == len(x0s)

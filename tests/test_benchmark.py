@@ -41,7 +41,10 @@ def test_throughput_smoke(tmp_path):
         assert all(v["all_ok"] for v in row["scipy"].values())  # barrier coordinates: every method succeeds
         j = row["jax"]["tsit5"]
         assert j["agree"] and j["max_abs_final_state_diff_vs_scipy"] < 1e-5
+        # accuracy is measured against an independent tight reference, for both sides
+        assert 0 <= j["max_err_vs_reference"] < 1e-5 and 0 <= row["scipy_max_err_vs_reference"] < 1e-5
         assert math.isfinite(j["ratio_vs_scipy_best"]) and j["ratio_vs_scipy_best"] > 0
         assert 0 < j["fraction_of_limit"] < 1
         for b in ("1", "2"):
-            assert j["by_batch"][b]["traj_per_s"] > 0 and j["by_batch"][b]["steps_per_traj"] > 0
+            q = j["by_batch"][b]
+            assert q["traj_per_s"] > 0 and q["steps_per_traj"] > 0 and q["compile_s"] > 0 and q["n"] == 2

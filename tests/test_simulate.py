@@ -111,6 +111,47 @@ def test_bad_settings_are_refused(sc1):
         lb.simulate(sc1.x0, sc1.params, 1.0, solver="euler")
     with pytest.raises(ValueError, match="t1 must be > t0"):
         lb.simulate(sc1.x0, sc1.params, 0.0)
+    for bad, msg in (
+        ({"pcoeff": -0.1}, "pcoeff"),
+        ({"icoeff": 0.0}, "icoeff must be > 0"),
+        ({"newton_rtol": 0.0}, "newton_rtol"),
+        ({"newton_atol": "1e-7"}, "newton_atol"),
+    ):
+        with pytest.raises(ValueError, match=msg):
+            lb.simulate(sc1.x0, sc1.params, 1.0, **bad)
+    with pytest.raises(ValueError, match="solver must be one of"):
+        lb.sweep(np.asarray(sc1.x0)[None], sc1.params, 1.0, lb.Settings(solver="euler"), progress=False)
+
+
+def test_make_solver_passes_the_newton_tolerances():
+    from lbcs_jax.simulate import make_controller, make_solver
+
+    kv = make_solver(lb.Settings(solver="kvaerno5", atol=1e-11, newton_rtol=1e-5))
+    assert (kv.root_finder.rtol, kv.root_finder.atol) == (1e-5, 1e-11)  # atol falls back to the step's
+    default = make_solver(lb.Settings(solver="kvaerno5")).root_finder
+    assert "stepsize_controller" in str(default.rtol)  # diffrax's default: the step's tolerances
+    assert not hasattr(make_solver(lb.Settings(solver="tsit5", newton_rtol=1e-5)), "root_finder")
+    c = make_controller(lb.Settings(pcoeff=0.3, icoeff=0.4, rtol=1e-7))
+    assert (c.pcoeff, c.icoeff, c.rtol) == (0.3, 0.4, 1e-7)
+
+
+def test_pi_control_and_loose_newton_cut_kvaerno5_steps_at_equal_accuracy():
+    # Table 1's δ3 = 1000 (a 1 ms mode), a vertical start: the stiff benchmark workload.
+    sc = lb.scenario(1)
+    x0 = np.zeros(12)
+    x0[:3] = np.asarray(sc.params.target.tau) + np.array([0.0, 0.0, 0.7])
+    base = dict(rtol=1e-8, atol=1e-10, n_save=11, max_steps=50_000)
+    ref = lb.simulate(x0, sc.params, 10.0, solver="dopri8", rtol=1e-12, atol=1e-14, n_save=11)
+    plain = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **base)
+    tuned = lb.simulate(
+        x0, sc.params, 10.0, solver="kvaerno5", pcoeff=0.3, icoeff=0.4, newton_rtol=1e-5, newton_atol=1e-7, **base
+    )
+    assert ref.label == plain.label == tuned.label
+    err = {k: float(np.max(np.abs(np.asarray(t.ys) - np.asarray(ref.ys)))) for k, t in (("p", plain), ("t", tuned))}
+    assert err["t"] < 1e-7 and err["t"] < 10 * err["p"] + 1e-9  # the same accuracy class
+    # measured: 1140 steps (537 rejected) against 140 (4 rejected)
+    assert 4 * int(tuned.num_steps) < int(plain.num_steps)
+    assert int(tuned.num_rejected) < 0.1 * int(tuned.num_steps) < int(plain.num_rejected)
 
 
 def test_cli_simulate_writes_three_files(tmp_path, capsys):

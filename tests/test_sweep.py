@@ -75,6 +75,16 @@ def test_interrupt_and_resume_is_bit_identical(sc1, tmp_path):
         sweep(x0s[:4], sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "b")
 
 
+def test_workers_do_not_change_the_rows(sc1):
+    x0s = vertical_starts(sc1.params, np.linspace(-0.8, 0.8, 5))
+    one = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=1)
+    three = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=3)
+    for f in one._fields:
+        np.testing.assert_array_equal(getattr(one, f), getattr(three, f), err_msg=f)
+    with pytest.raises(ValueError, match="workers"):
+        sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=0)
+
+
 def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
     x0s = vertical_starts(sc1.params, [-0.6, -0.2, 0.3, 0.7])
     one = sweep(x0s, sc1.params, T1, S, chunk_size=4, progress=False)
