@@ -186,6 +186,44 @@ def machine_flops():
 # RHS evaluations per step (FSAL counted once; for Kvaerno5: 4 implicit stages × ~2 chord
 # iterations + 1 explicit + 12 for the Jacobian by forward mode — a rough count).
 EVALS_PER_STEP = {"tsit5": 6, "dopri8": 12, "kvaerno5": 21}
+
+
+def markdown_table(report) -> str:
+    """The README's "Performance" table from a report (tests/test_docs.py checks they match)."""
+    names = {"tsit5": "Tsit5", "dopri8": "Dopri8", "kvaerno5": "Kvaerno5 (PI, Newton 1e-5/1e-7)"}
+    lines = [
+        "| workload | lbcs_jax solver | steps/traj | lbcs_jax traj/s at batch "
+        + " / ".join(str(b) for b in report["settings"].get("batch_sizes", [1, 10, 100, 1000]))
+        + " | scipy LSODA / Radau / DOP853 traj/s | ratio at equal tolerances | "
+        "error vs reference, lbcs_jax / scipy (m) | ratio at equal accuracy |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for wl, row in report["workloads"].items():
+        sp = " / ".join(
+            (f"**{v['traj_per_s']:.2f}**" if m == row["scipy_best"] else f"{v['traj_per_s']:.2f}")
+            for m, v in row["scipy"].items()
+        )
+        for solver, v in row["jax"].items():
+            bb, per = int(v["best_batch"]), {int(b): q for b, q in v["by_batch"].items()}  # JSON keys are str
+            rates = " / ".join(
+                (f"**{q['traj_per_s']:.1f}**" if b == bb else f"{q['traj_per_s']:.1f}") for b, q in sorted(per.items())
+            )
+            eq = v.get("scipy_at_equal_accuracy")
+            eq_txt = "n/a"
+            if eq is not None:
+                bound, note = ("", "") if eq["reached"] else ("≥ ", ", still less accurate")
+                eq_txt = (
+                    f"{bound}{v['ratio_at_equal_accuracy']:.1f}× (scipy {eq['method']} at rtol "
+                    f"{eq['rtol']:g}: {eq['max_err_vs_reference']:.1e}{note})"
+                )
+            lines.append(
+                f"| {wl} | {names.get(solver, solver)} | {per[bb]['steps_per_traj']:.0f} | {rates} | {sp} "
+                f"| {v['ratio_vs_scipy_best']:.1f}× | {v['max_err_vs_reference']:.1e} / "
+                f"{row['scipy_max_err_vs_reference']:.1e} | {eq_txt} |"
+            )
+    return "\n".join(lines)
+
+
 DEFAULT_SOLVERS = {"benign": ["dopri8", "tsit5"], "stiff": ["tsit5", "kvaerno5"]}
 SOLVER_SETTINGS = {
     "tsit5": {},
@@ -230,6 +268,7 @@ def main(argv=None):
             "n": args.n,
             "scipy_n": args.scipy_n,
             "workers": lb.default_workers(),
+            "batch_sizes": args.batch_sizes,
             "solver_settings": SOLVER_SETTINGS,
             "reference": REFERENCE,
         },
@@ -350,6 +389,7 @@ def main(argv=None):
         f"numpy matmul: {report['machine']['numpy_matmul_flops'] / 1e9:.1f} GFLOP/s;"
         f" peak RSS {report['peak_rss_MiB']:.0f} MiB"
     )
+    print(markdown_table(report))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2, default=str)

@@ -26,3 +26,17 @@ def test_readme_documents_every_outcome_and_the_test_command():
     ci = (README.parent / ".ci" / "run").read_text()
     cmd = "python -m pytest -q"
     assert cmd in text and cmd in ci
+
+
+def test_readme_performance_table_is_the_last_benchmark_run():
+    import json
+    import sys
+
+    sys.path.insert(0, str(README.parent / "benchmarks"))
+    import throughput
+
+    report = json.loads((README.parent / "benchmarks" / "last_run.json").read_text())
+    assert throughput.markdown_table(report) in README.read_text(), (
+        "README 'Performance' table differs from benchmarks/last_run.json: paste `python -c` output of "
+        "throughput.markdown_table (printed at the end of every benchmark run)"
+    )
