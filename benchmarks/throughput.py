@@ -26,9 +26,10 @@ and Kvaerno5 with a PI step controller and Newton tolerances 1e-5/1e-7 on stiff 
 Accuracy: both sides' final states on the baseline's starts are compared with each other
 (``max_abs_final_state_diff_vs_scipy``) and with a reference (lbcs_jax Dopri8, rtol 1e-12,
 atol 1e-14): ``max_err_vs_reference`` for each, so "equal accuracy" is measured, not assumed.
-Where lbcs_jax is the more accurate at equal tolerances, the fastest scipy method is rerun with
-tolerances tightened ×1/10 (up to ×1/1000) until its error is no larger
-(``scipy_at_equal_accuracy``, ``ratio_at_equal_accuracy``; ``--no-match-accuracy`` skips this)."""
+Where lbcs_jax is the more accurate at equal tolerances, LSODA and DOP853 are rerun with
+tolerances tightened ×1/10 (up to ×1/1000) until their error is no larger, and the fastest run
+that gets there is the baseline (``scipy_at_equal_accuracy``, ``ratio_at_equal_accuracy``, every
+run in ``scipy_tightened``; ``--no-match-accuracy`` skips this)."""
 
 import argparse
 import json
@@ -195,7 +196,7 @@ def markdown_table(report) -> str:
         "| workload | lbcs_jax solver | steps/traj | lbcs_jax traj/s at batch "
         + " / ".join(str(b) for b in report["settings"].get("batch_sizes", [1, 10, 100, 1000]))
         + " | scipy LSODA / Radau / DOP853 traj/s | ratio at equal tolerances | "
-        "error vs reference, lbcs_jax / scipy (m) | ratio at equal accuracy |",
+        "error vs reference, lbcs_jax / fastest scipy (m) | ratio at equal accuracy |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for wl, row in report["workloads"].items():
@@ -281,10 +282,12 @@ def main(argv=None):
         ns = min(args.scipy_n, args.n)
         row = {"n": args.n, "scipy_n": ns, "t1": t1, "scipy": {}, "jax": {}}
         best = None
+        scipy_x = {}
         for method in ("LSODA", "Radau", "DOP853"):
             xf, wall, nfev = run_scipy(params, x0s[:ns], t1, args.rtol, args.atol, method, args.coords)
             ok = bool(np.all(np.isfinite(xf)))
             row["scipy"][method] = {"traj_per_s": ns / wall, "wall_s": wall, "rhs_evals_per_traj": nfev, "all_ok": ok}
+            scipy_x[method] = xf
             if ok and (best is None or wall < row["scipy"][best]["wall_s"]):
                 best, best_x = method, xf
         row["scipy_best"] = best
@@ -335,26 +338,39 @@ def main(argv=None):
             }
             row["steps_ratio_tsit5_over_kvaerno5"] = st["tsit5"] / st["kvaerno5"]
         if best is not None and args.match_accuracy:
-            # Equal accuracy, measured: tighten scipy's tolerances (×1/10 each) until its error
-            # against the reference is no larger than each lbcs_jax solver's, at most 3 times.
-            tight = {1: (row["scipy"][best]["traj_per_s"], row["scipy_max_err_vs_reference"])}
+            # Equal accuracy, measured: rerun LSODA and DOP853 (Radau: 5x slower than both at the
+            # base tolerance here, left out for time) with tolerances x1/10, x1/100, x1/1000 until
+            # the error against the reference is no larger than each lbcs_jax solver's; the
+            # fastest run that gets there is the baseline ("≥" if none does: the tightest runs).
+            runs = {}  # (method, k) -> (traj/s, error)
+            for m in ("LSODA", "DOP853"):
+                if row["scipy"][m]["all_ok"]:
+                    runs[m, 1] = (row["scipy"][m]["traj_per_s"], float(np.max(np.abs(scipy_x[m] - ref_x))))
             for v in row["jax"].values():
-                k = 1
-                while tight[k][1] > v["max_err_vs_reference"] and k < 1000:
-                    k *= 10
-                    if k not in tight:
-                        xf, wall, _ = run_scipy(params, x0s[:ns], t1, args.rtol / k, args.atol / k, best, args.coords)
-                        tight[k] = (ns / wall, float(np.max(np.abs(xf - ref_x))))
-                rate, err = tight[k]
+                target = v["max_err_vs_reference"]
+                for m in sorted({m for m, _ in runs}):
+                    k = 1
+                    while runs[m, k][1] > target and k < 1000:
+                        k *= 10
+                        if (m, k) not in runs:
+                            xf, wall, _ = run_scipy(params, x0s[:ns], t1, args.rtol / k, args.atol / k, m, args.coords)
+                            runs[m, k] = (ns / wall, float(np.max(np.abs(xf - ref_x))))
+                reached = [(r, m, k, e) for (m, k), (r, e) in runs.items() if e <= target]
+                pick = max(reached) if reached else max((r, m, k, e) for (m, k), (r, e) in runs.items() if k == 1000)
+                rate, m, k, err = pick
                 v["scipy_at_equal_accuracy"] = {
-                    "method": best,
+                    "method": m,
                     "rtol": args.rtol / k,
                     "atol": args.atol / k,
                     "traj_per_s": rate,
                     "max_err_vs_reference": err,
-                    "reached": err <= v["max_err_vs_reference"],
+                    "reached": bool(reached),
                 }
                 v["ratio_at_equal_accuracy"] = v["by_batch"][v["best_batch"]]["traj_per_s"] / rate
+            row["scipy_tightened"] = {
+                f"{m} rtol {args.rtol / k:g}": {"traj_per_s": r, "max_err_vs_reference": e}
+                for (m, k), (r, e) in sorted(runs.items())
+            }
         report["workloads"][wl] = row
         print(f"== {wl}: n={args.n} (scipy: first {ns}), t1={t1:g} s, rtol={args.rtol:g}, {args.coords} coordinates")
         for m, v in row["scipy"].items():

@@ -61,15 +61,19 @@ class Settings(NamedTuple):
         solver: key of :data:`SOLVERS`.
         rtol, atol: step-size controller tolerances (diffrax ``PIDController``).
         pcoeff, icoeff: the ``PIDController``'s proportional and integral coefficients.
-            The default (0, 1) is diffrax's plain integral controller. (0.3, 0.4), a PI
-            controller, cuts the rejected steps of Kvaerno5 on the stiff δ3 = 1000 closed
-            loop from ~47 % to ~3 % (benchmarks/throughput.py, README "Performance").
+            The default (0, 1) is diffrax's plain integral controller; (0.3, 0.4) is a PI
+            controller.
         newton_rtol, newton_atol: tolerances of the implicit solvers' Newton (chord)
-            iteration, diffrax ``VeryChord``; ``None`` uses ``rtol``/``atol`` (diffrax's
-            default). Tolerances as tight as the step's make the chord iteration report
-            divergence from round-off, which rejects the step: with 1e-5/1e-7 Kvaerno5 needs
-            ~20× fewer steps on the stiff workload at the same verified accuracy. Ignored by
-            explicit solvers.
+            iteration. With both ``None`` (default) diffrax's default is used: the step's
+            ``rtol``/``atol`` and the controller's RMS norm. Setting either uses
+            ``VeryChord(rtol, atol)`` with its own (max) norm, the unset one falling back to
+            the step's. Ignored by explicit solvers.
+
+    On the stiff δ3 = 1000 workload (rtol 1e-8) Kvaerno5 with the defaults rejects ~47 % of
+    its steps: the chord iteration, asked for the step's own tolerance, reports divergence
+    from round-off. PI (0.3, 0.4) together with Newton 1e-5/1e-7 takes ~8× fewer steps than
+    that, ~3 % rejected, ~20× fewer than Tsit5, at the same error against a tight reference
+    (benchmarks/throughput.py, README "Performance").
         max_steps: cap on solver steps; reaching it gives the ``max_steps`` label.
         n_save: number of equally spaced output times in [t0, t1].
         lyap_rtol, lyap_atol: a rise of L above its running minimum of more than
@@ -304,7 +308,8 @@ def verification_partner(settings: Settings) -> Settings:
     """Default second integration for ``verify=True``: the other solver family
     (implicit Kvaerno5 ↔ explicit Tsit5) at 10× tighter tolerances, same formulation and grid."""
     other = "tsit5" if settings.solver.startswith("kvaerno") else "kvaerno5"
-    return settings._replace(solver=other, rtol=settings.rtol / 10, atol=settings.atol / 10)
+    tighter = {k: getattr(settings, k) / 10 for k in ("newton_rtol", "newton_atol") if getattr(settings, k) is not None}
+    return settings._replace(solver=other, rtol=settings.rtol / 10, atol=settings.atol / 10, **tighter)
 
 
 def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> Trajectory:

@@ -220,6 +220,8 @@ def sweep(
         _check_settings(vs)
     if chunk_size < 1:
         raise ValueError("chunk_size must be >= 1")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
     n_chunks = math.ceil(n / chunk_size)
     chunk_dir = None
     if out_dir is not None:
@@ -228,8 +230,6 @@ def sweep(
         _check_inputs(chunk_dir, x0s, pb, t1, settings, vs, chunk_size)
     sharding = _device_sharding(chunk_size)
     workers = default_workers(sharding) if workers is None else workers
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
     rows: dict[int, SweepResult] = {}
     todo = []
     for c in range(n_chunks):
@@ -274,21 +274,30 @@ def sweep(
             bar.update(len(res.outcome))
             bar.set_postfix(samples_per_s=f"{done / (time.perf_counter() - t_start):.1f}")
 
-    if workers == 1 or len(todo) < 2:
-        for c in todo:
-            finished(*compute(c))
-    else:
-        # Chunks run concurrently: JAX releases the GIL while a compiled call runs, and one
-        # vmapped solve keeps about one core busy (README "Performance"). Results do not depend
-        # on the number of workers. The first chunk runs alone so that it compiles once.
-        from concurrent.futures import ThreadPoolExecutor, as_completed
+    try:
+        if workers == 1 or len(todo) < 2:
+            for c in todo:
+                finished(*compute(c))
+        else:
+            # Chunks run concurrently: JAX releases the GIL while a compiled call runs, and one
+            # vmapped solve keeps about one core busy (README "Performance"). Results do not depend
+            # on the number of workers. The first chunk runs alone so that it compiles once.
+            from concurrent.futures import ThreadPoolExecutor, as_completed
 
-        finished(*compute(todo[0]))
-        with ThreadPoolExecutor(workers) as ex:
-            for fut in as_completed([ex.submit(compute, c) for c in todo[1:]]):
-                finished(*fut.result())
-    if bar is not None:
-        bar.close()
+            finished(*compute(todo[0]))
+            ex = ThreadPoolExecutor(workers)
+            try:
+                for fut in as_completed([ex.submit(compute, c) for c in todo[1:]]):
+                    finished(*fut.result())
+            except BaseException:
+                # An error or Ctrl-C: drop the queued chunks instead of waiting for them (the ones
+                # running finish and are written; a rerun resumes from there).
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
+            ex.shutdown()
+    finally:
+        if bar is not None:
+            bar.close()
     if not rows:
         return SweepResult(*(np.zeros((0,)) for _ in SweepResult._fields))
     ordered = [rows[c] for c in sorted(rows) if c < covered]
@@ -296,13 +305,15 @@ def sweep(
 
 
 def default_workers(sharding=None) -> int:
-    """Chunks :func:`sweep` runs at once by default: one per CPU core (at most 8) on a CPU
-    backend; 1 on an accelerator or when a chunk is sharded over several devices."""
+    """Chunks :func:`sweep` runs at once by default: one per CPU core this process may use
+    (at most 8) on a CPU backend; 1 on an accelerator or when a chunk is sharded over several
+    devices."""
     import os
 
     if sharding is not None or jax.default_backend() != "cpu":
         return 1
-    return max(1, min(8, os.cpu_count() or 1))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(8, cores or 1))
 
 
 def _check_inputs(chunk_dir: Path, x0s, pb, t1, settings, vs, chunk_size):

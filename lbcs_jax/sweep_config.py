@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 from .params import STATE_NAMES, make_params, scenario
-from .simulate import OUTCOMES, SOLVERS, Settings
+from .simulate import OUTCOMES, SOLVERS, Settings, _check_settings
 from .sweep import (
     broadcast_params,
     grid_2d,
@@ -148,6 +148,10 @@ def validate_config(cfg: dict) -> dict:
     if "solver" in st:
         _need(st["solver"] in SOLVERS, "settings.solver", f"must be one of {sorted(SOLVERS)}")
     out["settings"] = Settings()._replace(**st)
+    try:
+        _check_settings(out["settings"])
+    except ValueError as exc:
+        raise ValueError(f"config key 'settings': {exc}") from exc
 
     rays = cfg.get("rays")
     if rays is not None:

@@ -85,6 +85,21 @@ def test_workers_do_not_change_the_rows(sc1):
         sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=0)
 
 
+def test_threaded_interrupt_and_resume_cover_a_contiguous_prefix(sc1, tmp_path):
+    x0s = vertical_starts(sc1.params, np.linspace(-0.8, 0.8, 8))
+    full = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=1)
+    d = tmp_path / "t"
+    part = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=d, max_chunks=2, workers=2)
+    assert len(part.outcome) == 4  # chunks 0 and 1, the second one computed in the pool
+    (d / "chunks" / "chunk_00000.npz").unlink()  # as if an interrupted threaded run finished chunk 1 only
+    again = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=d, max_chunks=1, workers=2)
+    assert len(again.outcome) == 4  # recomputed chunk 0, loaded chunk 1, stopped before chunk 2
+    np.testing.assert_array_equal(again.outcome, full.outcome[:4])
+    rest = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=d, workers=2)
+    for f in full._fields:
+        np.testing.assert_array_equal(getattr(full, f), getattr(rest, f), err_msg=f)
+
+
 def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
     x0s = vertical_starts(sc1.params, [-0.6, -0.2, 0.3, 0.7])
     one = sweep(x0s, sc1.params, T1, S, chunk_size=4, progress=False)
@@ -158,6 +173,7 @@ BASE_CFG = {"scenario": 1, "t1": 5.0, "n": 4, "sampler": {"coords": ["z"], "low"
         ({"sampler": {"coords": ["z"], "low": [0.5], "high": [0.5]}}, r"'sampler.high': empty sampler box"),
         ({"sampler": {"coords": ["height"], "low": [0], "high": [1]}}, r"'sampler.coords': unknown state name"),
         ({"settings": {"solver": "euler"}}, r"'settings.solver'"),
+        ({"settings": {"newton_rtol": -1e-5}}, r"config key 'settings': newton_rtol"),
         ({"n": 0}, r"config key 'n'"),
     ],
 )
