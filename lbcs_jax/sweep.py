@@ -11,6 +11,7 @@ exception for the batch.
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -241,7 +242,7 @@ def sweep(
             break  # rows then cover only the chunks before this one
         else:
             todo.append(c)
-    covered = max(list(rows) + todo, default=-1) + 1
+    covered = len(rows) + len(todo)  # chunks 0 .. covered − 1, loaded or to compute
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -300,7 +301,7 @@ def sweep(
             bar.close()
     if not rows:
         return SweepResult(*(np.zeros((0,)) for _ in SweepResult._fields))
-    ordered = [rows[c] for c in sorted(rows) if c < covered]
+    ordered = [rows[c] for c in sorted(rows)]
     return SweepResult(*(np.concatenate([getattr(r, f) for r in ordered]) for f in SweepResult._fields))
 
 
@@ -308,8 +309,6 @@ def default_workers(sharding=None) -> int:
     """Chunks :func:`sweep` runs at once by default: one per CPU core this process may use
     (at most 8) on a CPU backend; 1 on an accelerator or when a chunk is sharded over several
     devices."""
-    import os
-
     if sharding is not None or jax.default_backend() != "cpu":
         return 1
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
