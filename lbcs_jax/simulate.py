@@ -67,13 +67,12 @@ class Settings(NamedTuple):
             iteration. With both ``None`` (default) diffrax's default is used: the step's
             ``rtol``/``atol`` and the controller's RMS norm. Setting either uses
             ``VeryChord(rtol, atol)`` with its own (max) norm, the unset one falling back to
-            the step's. Ignored by explicit solvers.
-
-    On the stiff δ3 = 1000 workload (rtol 1e-8) Kvaerno5 with the defaults rejects ~47 % of
-    its steps: the chord iteration, asked for the step's own tolerance, reports divergence
-    from round-off. PI (0.3, 0.4) together with Newton 1e-5/1e-7 takes ~8× fewer steps than
-    that, ~3 % rejected, ~20× fewer than Tsit5, at the same error against a tight reference
-    (benchmarks/throughput.py, README "Performance").
+            the step's. Ignored by explicit solvers. On the stiff δ3 = 1000 workload
+            (rtol 1e-8) Kvaerno5 with the defaults rejects ~47 % of its steps: the chord
+            iteration, asked for the step's own tolerance, reports divergence from round-off.
+            PI (0.3, 0.4) with Newton 1e-5/1e-7 takes ~8× fewer steps than that (~3 %
+            rejected), ~20× fewer than Tsit5, at the same error against a tight reference
+            (benchmarks/throughput.py, README "Performance").
         max_steps: cap on solver steps; reaching it gives the ``max_steps`` label.
         n_save: number of equally spaced output times in [t0, t1].
         lyap_rtol, lyap_atol: a rise of L above its running minimum of more than
@@ -307,7 +306,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
 def verification_partner(settings: Settings) -> Settings:
     """Default second integration for ``verify=True``: the other solver family
     (implicit Kvaerno5 ↔ explicit Tsit5) at 10× tighter tolerances, same formulation and grid."""
-    other = "tsit5" if settings.solver.startswith("kvaerno") else "kvaerno5"
+    other = "tsit5" if settings.solver in IMPLICIT_SOLVERS else "kvaerno5"
     tighter = {k: getattr(settings, k) / 10 for k in ("newton_rtol", "newton_atol") if getattr(settings, k) is not None}
     return settings._replace(solver=other, rtol=settings.rtol / 10, atol=settings.atol / 10, **tighter)
 
@@ -401,6 +400,10 @@ def simulate(
     return _verify_jit(traj, other, params, sa=s, sb=sb)
 
 
+def _is_number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int | float | np.floating)
+
+
 def _check_settings(s: Settings) -> None:
     if s.formulation not in FORMULATIONS:
         raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {s.formulation!r}")
@@ -416,17 +419,17 @@ def _check_settings(s: Settings) -> None:
         raise ValueError("n_save must be >= 2 and max_steps >= 1")
     for k in ("rtol", "atol", "lyap_rtol", "lyap_atol", "speed_tol", "rate_tol", "verify_atol", "verify_rtol"):
         v = getattr(s, k)
-        if isinstance(v, bool) or not isinstance(v, int | float | np.floating) or not v >= 0:
+        if not _is_number(v) or not v >= 0:
             raise ValueError(f"{k} must be a number >= 0, got {v!r}")
     if not (s.rtol > 0 and s.atol > 0):
         raise ValueError("rtol and atol must be > 0")
     for k in ("pcoeff", "icoeff"):
         v = getattr(s, k)
-        if isinstance(v, bool) or not isinstance(v, int | float | np.floating) or not 0 <= v <= 2:
+        if not _is_number(v) or not 0 <= v <= 2:
             raise ValueError(f"{k} must be a number in [0, 2], got {v!r}")
     if not s.icoeff > 0:
         raise ValueError("icoeff must be > 0 (with icoeff = 0 the step size never adapts to the error)")
     for k in ("newton_rtol", "newton_atol"):
         v = getattr(s, k)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float | np.floating) or not v > 0):
+        if v is not None and (not _is_number(v) or not v > 0):
             raise ValueError(f"{k} must be None or a number > 0, got {v!r}")
