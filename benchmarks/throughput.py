@@ -16,12 +16,15 @@ has no agreeing baseline: the velocities hug their bounds). Baseline: the closed
 plain numpy (below, independent of lbcs_jax), one `solve_ivp` per sample with LSODA, Radau and
 DOP853, on the first ``--scipy-n`` starts (its cost per trajectory does not depend on the batch);
 the fastest method whose answers are all finite is the baseline. lbcs_jax: `lbcs_jax.sweep` with
-its default workers (one chunk per CPU core at once) at each batch (chunk) size, solvers per
+its default workers (one chunk per CPU core at once) and lanes (``--lanes``; 16 persistent lanes per
+chunk) at each batch (chunk) size, solvers per
 workload (``--solver``; default Dopri8 and Tsit5 on benign; Tsit5, the default explicit solver,
 and Kvaerno5 with a PI step controller and Newton tolerances 1e-5/1e-7 on stiff — see
 ``SOLVER_SETTINGS``). Batch sizes below 100 run on the first max(100, 10·batch) starts only
 (their rate per trajectory is what is measured). Compilation is timed separately, on a 1 ms horizon
-(the horizon is traced, so the same executable serves the real run).
+(the horizon is traced, so the same executable serves the real run). For comparison each solver also
+runs with ``lanes=None`` (one vmapped ``diffeqsolve`` per chunk of 100, every sample stepping until the
+chunk's slowest is done): ``lockstep_traj_per_s``.
 
 Accuracy: both sides' final states on the baseline's starts are compared with each other
 (``max_abs_final_state_diff_vs_scipy``) and with a reference (lbcs_jax Dopri8, rtol 1e-12,
@@ -153,13 +156,13 @@ def run_scipy(params, x0s, t1, rtol, atol, method, coords="barrier"):
     return np.array(out), time.perf_counter() - t, nfev / len(x0s)
 
 
-def run_jax(params, x0s, t1, settings, chunk):
+def run_jax(params, x0s, t1, settings, chunk, lanes):
     """(rows, wall s, compile s): compile on a 1 ms horizon (t1 is traced: same executable), then run."""
     t = time.perf_counter()
-    lb.sweep(x0s[:chunk], params, 1e-3, settings, chunk_size=chunk, progress=False, workers=1)
+    lb.sweep(x0s[:chunk], params, 1e-3, settings, chunk_size=chunk, lanes=lanes, progress=False, workers=1)
     compile_s = time.perf_counter() - t
     t = time.perf_counter()
-    res = lb.sweep(x0s, params, t1, settings, chunk_size=chunk, progress=False)
+    res = lb.sweep(x0s, params, t1, settings, chunk_size=chunk, lanes=lanes, progress=False)
     return res, time.perf_counter() - t, compile_s
 
 
@@ -195,9 +198,9 @@ def markdown_table(report) -> str:
     lines = [
         "| workload | lbcs_jax solver | steps/traj | lbcs_jax traj/s at batch "
         + " / ".join(str(b) for b in report["settings"].get("batch_sizes", [1, 10, 100, 1000]))
-        + " | scipy LSODA / Radau / DOP853 traj/s | ratio at equal tolerances | "
+        + " | lockstep vmap traj/s (chunk 100) | scipy LSODA / Radau / DOP853 traj/s | ratio at equal tolerances | "
         "error vs reference, lbcs_jax / fastest scipy (m) | ratio at equal accuracy |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for wl, row in report["workloads"].items():
         sp = " / ".join(
@@ -218,7 +221,8 @@ def markdown_table(report) -> str:
                     f"{eq['rtol']:g}: {eq['max_err_vs_reference']:.1e}{note})"
                 )
             lines.append(
-                f"| {wl} | {names.get(solver, solver)} | {per[bb]['steps_per_traj']:.0f} | {rates} | {sp} "
+                f"| {wl} | {names.get(solver, solver)} | {per[bb]['steps_per_traj']:.0f} | {rates} "
+                f"| {v['lockstep_traj_per_s']:.1f} | {sp} "
                 f"| {v['ratio_vs_scipy_best']:.1f}× | {v['max_err_vs_reference']:.1e} / "
                 f"{row['scipy_max_err_vs_reference']:.1e} | {eq_txt} |"
             )
@@ -241,7 +245,8 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=1000, help="starts for lbcs_jax (default %(default)d)")
     ap.add_argument("--scipy-n", type=int, default=20, help="starts for the scipy baseline (default %(default)d)")
     ap.add_argument("--workload", choices=("benign", "stiff", "both"), default="both")
-    ap.add_argument("--batch-sizes", type=int, nargs="*", default=[1, 10, 100, 1000])
+    ap.add_argument("--batch-sizes", type=int, nargs="*", default=[1, 10, 100, 500, 1000])
+    ap.add_argument("--lanes", type=int, default=16, help="sweep's lanes per chunk (default %(default)d)")
     ap.add_argument("--solver", choices=("per-workload", "tsit5", "dopri8", "kvaerno5", "all"), default="per-workload")
     ap.add_argument("--coords", choices=("barrier", "natural"), default="barrier")
     ap.add_argument("--rtol", type=float, default=1e-8)
@@ -270,6 +275,7 @@ def main(argv=None):
             "scipy_n": args.scipy_n,
             "workers": lb.default_workers(),
             "batch_sizes": args.batch_sizes,
+            "lanes": args.lanes,
             "solver_settings": SOLVER_SETTINGS,
             "reference": REFERENCE,
         },
@@ -304,7 +310,7 @@ def main(argv=None):
                 if b > args.n:
                     continue
                 m = args.n if b >= 100 else min(args.n, max(100, 10 * b))
-                res, wall, compile_s = run_jax(params, x0s[:m], t1, s, b)
+                res, wall, compile_s = run_jax(params, x0s[:m], t1, s, b, args.lanes)
                 per[b] = {
                     "n": m,
                     "traj_per_s": m / wall,
@@ -314,6 +320,8 @@ def main(argv=None):
                     "max_steps_in_batch": int(np.max(res.num_steps)),
                     "labels": sorted(set(res.label)),
                 }
+            lock_chunk = min(100, args.n)
+            _, lock_wall, _ = run_jax(params, x0s, t1, s, lock_chunk, None)
             xj = final_states(params, x0s[:ns], t1, s)
             diff = float(np.max(np.abs(xj - best_x))) if best is not None else float("nan")
             bestb = max(per, key=lambda b: per[b]["traj_per_s"])
@@ -324,6 +332,8 @@ def main(argv=None):
                 "settings": {k: getattr(s, k) for k in ("solver", "rtol", "atol", *SOLVER_SETTINGS[solver])},
                 "by_batch": per,
                 "best_batch": bestb,
+                "lockstep_traj_per_s": args.n / lock_wall,
+                "lockstep_chunk": lock_chunk,
                 "max_abs_final_state_diff_vs_scipy": diff,
                 "max_err_vs_reference": float(np.max(np.abs(xj - ref_x))),
                 "agree": diff < 1e-5,
@@ -387,7 +397,8 @@ def main(argv=None):
                 f"×{v['ratio_vs_scipy_best']:.2f} vs scipy {best}; "
                 f"max |Δx_end| {v['max_abs_final_state_diff_vs_scipy']:.1e} (error vs reference "
                 f"{v['max_err_vs_reference']:.1e}, scipy's {row['scipy_max_err_vs_reference']:.1e}); "
-                f"{v['fraction_of_limit']:.1e} of the FLOP limit"
+                f"{v['fraction_of_limit']:.1e} of the FLOP limit; lockstep vmap (chunk {v['lockstep_chunk']}): "
+                f"{v['lockstep_traj_per_s']:.2f} traj/s"
             )
             if "scipy_at_equal_accuracy" in v:
                 e = v["scipy_at_equal_accuracy"]

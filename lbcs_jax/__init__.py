@@ -14,6 +14,7 @@ from .controller import (
     controls_defined,
     lyapunov_partials,
 )
+from .lanes import lane_solve
 from .lyapunov import (
     angle_barriers,
     attractive_potential,
@@ -46,7 +47,7 @@ from .params import (
     validate_params,
     validate_state,
 )
-from .simulate import OUTCOMES, SOLVERS, Settings, Trajectory, simulate, simulate_batchable
+from .simulate import OUTCOMES, SOLVERS, Settings, Trajectory, label_solution, simulate, simulate_batchable
 from .sweep import (
     SweepResult,
     broadcast_params,
@@ -119,6 +120,8 @@ __all__ = [
     "evaluate",
     "grid_2d",
     "in_domain",
+    "label_solution",
+    "lane_solve",
     "loss_and_grad",
     "lyapunov",
     "lyapunov_grad",

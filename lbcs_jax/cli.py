@@ -221,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=None,
         metavar="K",
-        help="chunks run at once (default: one per CPU core, at most 8; 1 on an accelerator)",
+        help="chunks run at once (default: one per CPU core, at most 8; one per device on an accelerator)",
     )
     p.set_defaults(func=cmd_sweep)
 

@@ -11,9 +11,13 @@ over initial states and per-sample parameters.
 from typing import NamedTuple
 
 import diffrax
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+# diffrax's marker for "take the root finder's tolerance from the step-size controller" (not re-exported).
+from diffrax._root_finder import use_stepsize_tol
 
 from ._precision import as_f64, require_x64
 from .formulation import FORMULATIONS
@@ -177,13 +181,28 @@ IMPLICIT_SOLVERS = ("kvaerno3", "kvaerno5")
 
 
 def make_solver(settings: Settings):
-    """The diffrax solver of ``settings`` (with its Newton tolerances for implicit ones)."""
+    """The diffrax solver of ``settings`` (with its Newton tolerances for implicit ones).
+
+    Root-finder tolerances left to diffrax's ``use_stepsize_tol`` are filled in from
+    :func:`make_controller` here, as ``diffeqsolve`` would do, so that the solver also works on
+    diffrax's step API (:mod:`lbcs_jax.lanes`).
+    """
     cls = SOLVERS[settings.solver]
-    if settings.solver in IMPLICIT_SOLVERS and (settings.newton_rtol is not None or settings.newton_atol is not None):
+    if settings.solver not in IMPLICIT_SOLVERS:
+        return cls()
+    if settings.newton_rtol is not None or settings.newton_atol is not None:
         rtol = settings.rtol if settings.newton_rtol is None else settings.newton_rtol
         atol = settings.atol if settings.newton_atol is None else settings.newton_atol
-        return cls(root_finder=diffrax.VeryChord(rtol=rtol, atol=atol))
-    return cls()
+        solver = cls(root_finder=diffrax.VeryChord(rtol=rtol, atol=atol))
+    else:
+        solver = cls()
+    ctrl = make_controller(settings)
+    rf = solver.root_finder
+    unset = [a for a in ("rtol", "atol", "norm") if getattr(rf, a) is use_stepsize_tol]
+    if unset:
+        rf = eqx.tree_at(lambda r: [getattr(r, a) for a in unset], rf, [getattr(ctrl, a) for a in unset])
+        solver = eqx.tree_at(lambda sv: sv.root_finder, solver, rf)
+    return solver
 
 
 def make_controller(settings: Settings) -> diffrax.PIDController:
@@ -225,7 +244,47 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     )
     # Two sub-saves: the grid (unreached entries are filled with inf) and the stop state.
     (ts_grid, t_last), (ys_grid, y_last) = sol.ts, sol.ys
-    t_end, y_end = t_last[0], y_last[0]
+    st = sol.stats
+    return label_solution(
+        ts,
+        ts_grid,
+        ys_grid,
+        t_last[0],
+        y_last[0],
+        sol.result._value,
+        (st["num_steps"], st["num_accepted_steps"], st["num_rejected_steps"]),
+        params,
+        s,
+    )
+
+
+_R = diffrax.RESULTS
+_SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED = (
+    int(_R.successful._value),
+    int(_R.max_steps_reached._value),
+    int(_R.event_occurred._value),
+)
+
+
+def label_solution(
+    ts, ts_saved, ys_saved, t_end, y_end, result, stats, params: Params, settings: Settings
+) -> Trajectory:
+    """Label one integration and compute its integrity checks (pure; shared by :func:`simulate_batchable`
+    and the persistent-lane engine of :mod:`lbcs_jax.lanes`).
+
+    Args:
+        ts: the save grid (n_save,), s.
+        ts_saved: the times the integrator saved (n_save,): ``ts`` where reached, ``inf`` after the stop.
+        ys_saved: internal states at ``ts_saved`` (n_save, 12).
+        t_end, y_end: where the integration stopped (scalar, (12,) internal).
+        result: diffrax ``RESULTS`` code (int scalar): successful, max_steps_reached, event_occurred
+            (the stop condition: outside D(L) or non-finite) or a solver failure.
+        stats: (num_steps, num_accepted, num_rejected).
+        params: :class:`~lbcs_jax.Params`; settings: :class:`Settings`.
+    """
+    s = settings
+    form = FORMULATIONS[s.formulation]
+    ts_grid, ys_grid = ts_saved, ys_saved
     valid = jnp.isfinite(ts_grid) & (ts_grid <= t_end)
     ys = jnp.where(valid[:, None], ys_grid, jnp.nan)
     xs = jax.vmap(form.from_internal, (0, None))(ys, params)
@@ -246,9 +305,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     first_excess = jnp.argmax(excess)
     any_excess = jnp.any(excess)
 
-    R = diffrax.RESULTS
-    result = sol.result
-    event = result == R.event_occurred
+    event = result == _EVENT_OCCURRED
     finite_end = jnp.all(jnp.isfinite(y_end)) & jnp.isfinite(t_end)
     left = ~jnp.all(form.margins(y_end, params) > 0) | jnp.any(valid & ~inside)
     e_end = form.position_error(y_end, params)
@@ -258,14 +315,14 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         & (jnp.max(jnp.abs(x_end[6:9])) <= s.speed_tol)
         & (jnp.max(jnp.abs(x_end[9:12])) <= s.rate_tol)
     )
-    reached_t1 = result == R.successful
+    reached_t1 = result == _SUCCESSFUL
 
     outcome = jnp.select(
         [
             ~finite_end,
             left,
             any_excess,  # a rise of L before a stall makes the reached part wrong too
-            result == R.max_steps_reached,
+            result == _MAX_STEPS_REACHED,
             ~(reached_t1 | event),
             at_target,
         ],
@@ -279,7 +336,6 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         [ts[first_excess], jnp.minimum(first_outside, t_end), jnp.nan],
         default=t_end,
     )
-    st = sol.stats
     nan = jnp.full((), jnp.nan)
     return Trajectory(
         ts=ts_out,
@@ -294,10 +350,10 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         final_distance=dist,
         max_L_rise=max_rise,
         min_margin=min_margin,
-        num_steps=st["num_steps"],
-        num_accepted=st["num_accepted_steps"],
-        num_rejected=st["num_rejected_steps"],
-        solver_result=result._value,
+        num_steps=stats[0],
+        num_accepted=stats[1],
+        num_rejected=stats[2],
+        solver_result=result,
         parted_at=nan,
         verify_max_diff=nan,
     )

@@ -1,17 +1,19 @@
 """Monte-Carlo sweeps: batched simulation over initial states and per-sample parameters,
 region-of-attraction (ROA) estimates with confidence intervals, chunked, resumable and
-sharded over the local JAX devices.
+spread over the local JAX devices.
 
-The batch runs as one ``jit``-compiled ``vmap`` of :func:`~lbcs_jax.simulate_batchable`
-per fixed-shape chunk (one compilation serves every chunk); each sample is reduced to a row
-of :class:`SweepResult` inside the compiled function, so memory grows with the number of
-samples, not with the trajectories. A failing sample is a label in its row, never an
-exception for the batch.
+Each fixed-shape chunk is one compiled call (one compilation serves every chunk): by default
+:func:`~lbcs_jax.lanes.lane_solve` with persistent lanes (a lane whose sample is done takes the
+next one), or with ``lanes=None`` one ``vmap`` of :func:`~lbcs_jax.simulate_batchable`. Each
+sample is reduced to a row of :class:`SweepResult` inside the compiled function, so memory grows
+with the number of samples (and the save grid of one chunk), not with all the trajectories. A
+failing sample is a label in its row, never an exception for the batch.
 """
 
 import json
 import math
 import os
+import threading
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -21,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .formulation import FORMULATIONS
+from .lanes import lane_solve
 from .params import STATE_NAMES, Params, validate_params, validate_state
 from .simulate import (
     CONVERGED,
@@ -114,8 +117,16 @@ def _reduce(traj, params, settings: Settings) -> SweepResult:
     )
 
 
-def sweep_rows(x0s, params_batch: Params, t1, settings: Settings, verify: Settings | None = None) -> SweepResult:
-    """Pure batched core: one :class:`SweepResult` row per sample (vmapped, jit-able).
+def sweep_rows(
+    x0s,
+    params_batch: Params,
+    t1,
+    settings: Settings,
+    verify: Settings | None = None,
+    lanes: int | None = None,
+    n_valid=None,
+) -> SweepResult:
+    """Pure batched core: one :class:`SweepResult` row per sample (jit-able).
 
     Args:
         x0s: initial states (n, 12), natural coordinates, inside D(L).
@@ -123,7 +134,18 @@ def sweep_rows(x0s, params_batch: Params, t1, settings: Settings, verify: Settin
         t1: horizon, s (scalar).
         settings: :class:`~lbcs_jax.Settings` (static).
         verify: optional second :class:`~lbcs_jax.Settings` (static); see ``simulate(verify=...)``.
+        lanes: ``None``: one vmapped :func:`~lbcs_jax.simulate_batchable` (every sample steps
+            until the slowest is done). An int: :func:`~lbcs_jax.lanes.lane_solve` with that many
+            lanes, each refilled with the next sample when its own is done (static).
+        n_valid: with ``lanes``, only the first ``n_valid`` samples are integrated (may be traced);
+            the rows after it are padding.
     """
+    if lanes is not None:
+        tr = lane_solve(x0s, params_batch, t1, settings, lanes, n_valid)
+        if verify is not None:
+            other = lane_solve(x0s, params_batch, t1, verify, lanes, n_valid)
+            tr = jax.vmap(verify_trajectories, (0, 0, 0, None, None))(tr, other, params_batch, settings, verify)
+        return jax.vmap(_reduce, (0, 0, None))(tr, params_batch, settings)
 
     def one(x0, p):
         tr = simulate_batchable(x0, p, 0.0, t1, settings)
@@ -135,7 +157,7 @@ def sweep_rows(x0s, params_batch: Params, t1, settings: Settings, verify: Settin
     return jax.vmap(one)(x0s, params_batch)
 
 
-_sweep_rows_jit = jax.jit(sweep_rows, static_argnames=("settings", "verify"))
+_sweep_rows_jit = jax.jit(sweep_rows, static_argnames=("settings", "verify", "lanes"))
 
 
 def broadcast_params(params: Params, n: int) -> Params:
@@ -166,7 +188,8 @@ def sweep(
     settings: Settings | None = None,
     *,
     verify: bool | Settings = False,
-    chunk_size: int = 64,
+    chunk_size: int = 256,
+    lanes: int | None = 16,
     out_dir=None,
     progress: bool = True,
     max_chunks: int | None = None,
@@ -182,10 +205,18 @@ def sweep(
         settings: :class:`~lbcs_jax.Settings` (default ``Settings()``).
         verify: ``True`` or a :class:`~lbcs_jax.Settings` to verify every sample with a
             second integration (twice the cost); unconfirmed answers become ``unresolved``.
-        chunk_size: samples per compiled call; the last chunk is padded to this size so one
-            compilation serves all. With several local devices (GPUs, or CPU devices forced
-            by ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) each chunk is sharded
-            over them when ``chunk_size`` is divisible by their number.
+        chunk_size: samples per compiled call (and per file with ``out_dir``); the last chunk is
+            padded to this size so one compilation serves all (padding is not integrated with
+            ``lanes``). Memory per chunk grows as chunk_size × n_save × 12 × 8 bytes.
+        lanes: integrations at once inside a chunk (:func:`~lbcs_jax.lanes.lane_solve`): a lane
+            whose sample is done takes the next sample of its chunk, so no lane idles until the
+            chunk's last samples; it pays when ``chunk_size`` is several times ``lanes``
+            (README "Performance"). ``None``: the chunk is one vmapped
+            :func:`~lbcs_jax.simulate_batchable`, every sample stepping until the chunk's slowest
+            is done; with several local devices (GPUs, or CPU devices forced by
+            ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) each chunk is then sharded
+            over them when ``chunk_size`` is divisible by their number. Otherwise chunks go to
+            the devices in turn.
         out_dir: if given, each chunk is written to ``out_dir/chunks/chunk_XXXXX.npz`` as it
             finishes and chunks already there are loaded instead of recomputed (resume).
             The inputs are checked against ``out_dir/chunks/inputs.npz``.
@@ -219,8 +250,9 @@ def sweep(
     _check_settings(settings)
     if vs is not None:
         _check_settings(vs)
-    if chunk_size < 1:
-        raise ValueError("chunk_size must be >= 1")
+    for name, v in (("chunk_size", chunk_size), ("lanes", 1 if lanes is None else lanes)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
+            raise ValueError(f"{name} must be a positive integer, got {v!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     n_chunks = math.ceil(n / chunk_size)
@@ -228,8 +260,9 @@ def sweep(
     if out_dir is not None:
         chunk_dir = Path(out_dir) / "chunks"
         chunk_dir.mkdir(parents=True, exist_ok=True)
-        _check_inputs(chunk_dir, x0s, pb, t1, settings, vs, chunk_size)
-    sharding = _device_sharding(chunk_size)
+        _check_inputs(chunk_dir, x0s, pb, t1, settings, vs, chunk_size, lanes)
+    sharding = _device_sharding(chunk_size) if lanes is None else None
+    devices = jax.local_devices()
     workers = default_workers(sharding) if workers is None else workers
     rows: dict[int, SweepResult] = {}
     todo = []
@@ -250,13 +283,28 @@ def sweep(
         bar = tqdm(total=min(n, covered * chunk_size), unit="sample", desc="sweep", smoothing=0.1)
         bar.update(sum(len(r.outcome) for r in rows.values()))
 
+    compiled, compile_lock = {}, threading.Lock()
+
+    def run_chunk(c, xc, pc, n_valid):
+        # Compiled ahead of time, once per device, under a lock: concurrent first calls of a jit
+        # function would each compile it; this way the other workers wait for the one compilation.
+        dyn = (xc, pc, jnp.asarray(t1, jnp.float64))
+        kw = {} if lanes is None else {"n_valid": jnp.asarray(n_valid, jnp.int32)}
+        key = c % len(devices) if sharding is None else 0
+        with compile_lock:
+            if key not in compiled:
+                compiled[key] = _sweep_rows_jit.lower(*dyn, settings=settings, verify=vs, lanes=lanes, **kw).compile()
+        return compiled[key](*dyn, **kw)
+
     def compute(c):
         lo, hi = c * chunk_size, min((c + 1) * chunk_size, n)
         idx = np.minimum(np.arange(lo, lo + chunk_size), n - 1)  # pad with the last sample
         xc, pc = jnp.asarray(x0s[idx]), _take(pb, idx)
         if sharding is not None:
             xc, pc = jax.device_put((xc, pc), sharding)
-        res = _sweep_rows_jit(xc, pc, t1, settings=settings, verify=vs)
+        elif len(devices) > 1:
+            xc, pc = jax.device_put((xc, pc), devices[c % len(devices)])
+        res = run_chunk(c, xc, pc, hi - lo)
         res = SweepResult(*(np.asarray(a)[: hi - lo] for a in res))
         if chunk_dir is not None:
             path = chunk_dir / f"chunk_{c:05d}.npz"
@@ -281,14 +329,13 @@ def sweep(
                 finished(*compute(c))
         else:
             # Chunks run concurrently: JAX releases the GIL while a compiled call runs, and one
-            # vmapped solve keeps about one core busy (README "Performance"). Results do not depend
-            # on the number of workers. The first chunk runs alone so that it compiles once.
+            # chunk keeps about one core busy (README "Performance"). Results do not depend on the
+            # number of workers.
             from concurrent.futures import ThreadPoolExecutor, as_completed
 
-            finished(*compute(todo[0]))
             ex = ThreadPoolExecutor(workers)
             try:
-                for fut in as_completed([ex.submit(compute, c) for c in todo[1:]]):
+                for fut in as_completed([ex.submit(compute, c) for c in todo]):
                     finished(*fut.result())
             except BaseException:
                 # An error or Ctrl-C: drop the queued chunks instead of waiting for them (the ones
@@ -307,19 +354,27 @@ def sweep(
 
 def default_workers(sharding=None) -> int:
     """Chunks :func:`sweep` runs at once by default: one per CPU core this process may use
-    (at most 8) on a CPU backend; 1 on an accelerator or when a chunk is sharded over several
-    devices."""
-    if sharding is not None or jax.default_backend() != "cpu":
+    (at most 8) on a CPU backend; one per device on an accelerator; 1 when a chunk is sharded
+    over several devices."""
+    if sharding is not None:
         return 1
+    if jax.default_backend() != "cpu":
+        return len(jax.local_devices())
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return max(1, min(8, cores or 1))
 
 
-def _check_inputs(chunk_dir: Path, x0s, pb, t1, settings, vs, chunk_size):
+def _check_inputs(chunk_dir: Path, x0s, pb, t1, settings, vs, chunk_size, lanes):
     """Refuse to resume into a folder that holds a different sweep."""
     leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(pb)]
     meta = json.dumps(
-        {"t1": float(t1), "settings": settings._asdict(), "verify": vs and vs._asdict(), "chunk_size": chunk_size}
+        {
+            "t1": float(t1),
+            "settings": settings._asdict(),
+            "verify": vs and vs._asdict(),
+            "chunk_size": chunk_size,
+            "lanes": lanes,
+        }
     )
     f = chunk_dir / "inputs.npz"
     if f.exists():

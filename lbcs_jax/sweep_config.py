@@ -33,6 +33,7 @@ _TOP = {
     "n",
     "seed",
     "chunk_size",
+    "lanes",
     "verify",
     "state",
     "sampler",
@@ -116,7 +117,8 @@ def validate_config(cfg: dict) -> dict:
         "t1": float(cfg.get("t1", 60.0)),
         "n": cfg.get("n", 64),
         "seed": cfg.get("seed", 0),
-        "chunk_size": cfg.get("chunk_size", 32),
+        "chunk_size": cfg.get("chunk_size", 256),
+        "lanes": cfg.get("lanes", 16),
         "verify": cfg.get("verify", False),
     }
     _need(out["scenario"] in (1, 2), "scenario", "must be 1 or 2")
@@ -124,6 +126,11 @@ def validate_config(cfg: dict) -> dict:
     _need(isinstance(out["n"], int) and out["n"] > 0, "n", "must be a positive integer")
     _need(isinstance(out["seed"], int), "seed", "must be an integer")
     _need(isinstance(out["chunk_size"], int) and out["chunk_size"] > 0, "chunk_size", "must be a positive integer")
+    _need(
+        isinstance(out["lanes"], int) and not isinstance(out["lanes"], bool) and out["lanes"] > 0,
+        "lanes",
+        "must be a positive integer",
+    )
     _need(isinstance(out["verify"], bool), "verify", "must be true or false")
 
     out["state"], out["sampler"] = validate_start_tables(cfg)
@@ -225,6 +232,7 @@ def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, worke
         cfg["settings"],
         verify=cfg["verify"],
         chunk_size=cfg["chunk_size"],
+        lanes=cfg["lanes"],
         out_dir=out,
         progress=progress,
         max_chunks=max_chunks,

@@ -45,24 +45,7 @@ def test_throughput_smoke(tmp_path):
         assert 0 <= j["max_err_vs_reference"] < 1e-5 and 0 <= row["scipy_max_err_vs_reference"] < 1e-5
         assert math.isfinite(j["ratio_vs_scipy_best"]) and j["ratio_vs_scipy_best"] > 0
         assert 0 < j["fraction_of_limit"] < 1
+        assert j["lockstep_traj_per_s"] > 0 and j["lockstep_chunk"] == 2
         for b in ("1", "2"):
             q = j["by_batch"][b]
             assert q["traj_per_s"] > 0 and q["steps_per_traj"] > 0 and q["compile_s"] > 0 and q["n"] == 2
-
-
-def test_persistent_lanes_prototype_matches_simulate():
-    """Refilled lanes give the final states of one-by-one runs (fewer lanes than samples)."""
-    import jax.numpy as jnp
-    import numpy as np
-    import persistent_lanes
-
-    import lbcs_jax as lb
-
-    params, x0s, _ = throughput.workload("stiff", 5)
-    s = lb.Settings(solver="tsit5", rtol=1e-8, atol=1e-10, n_save=11, max_steps=20_000)
-    ys, ks, ok, _ = persistent_lanes.persistent_lanes(jnp.asarray(x0s), params, 1.0, s, lanes=2)()
-    assert np.all(np.asarray(ok))
-    for i, x0 in enumerate(x0s):
-        tr = lb.simulate(x0, params, 1.0, settings=s)
-        np.testing.assert_allclose(np.asarray(ys[i]), np.asarray(tr.x_end), rtol=1e-7, atol=1e-8)
-        assert abs(int(ks[i]) - int(tr.num_steps)) <= 0.05 * int(tr.num_steps) + 2

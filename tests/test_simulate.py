@@ -128,8 +128,11 @@ def test_make_solver_passes_the_newton_tolerances():
 
     kv = make_solver(lb.Settings(solver="kvaerno5", atol=1e-11, newton_rtol=1e-5))
     assert (kv.root_finder.rtol, kv.root_finder.atol) == (1e-5, 1e-11)  # atol falls back to the step's
-    default = make_solver(lb.Settings(solver="kvaerno5")).root_finder
-    assert "stepsize_controller" in str(default.rtol)  # diffrax's default: the step's tolerances
+    # diffrax's default, filled in as diffeqsolve would: the step's tolerances and the controller's norm
+    default = make_solver(lb.Settings(solver="kvaerno5", rtol=1e-9, atol=1e-11)).root_finder
+    ctrl = make_controller(lb.Settings(rtol=1e-9, atol=1e-11))
+    assert (default.rtol, default.atol, default.norm) == (1e-9, 1e-11, ctrl.norm)
+    assert make_solver(lb.Settings(solver="kvaerno5", newton_atol=1e-7)).root_finder.norm is not ctrl.norm
     assert not hasattr(make_solver(lb.Settings(solver="tsit5", newton_rtol=1e-5)), "root_finder")
     c = make_controller(lb.Settings(pcoeff=0.3, icoeff=0.4, rtol=1e-7))
     assert (c.pcoeff, c.icoeff, c.rtol) == (0.3, 0.4, 1e-7)

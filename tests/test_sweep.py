@@ -175,6 +175,7 @@ BASE_CFG = {"scenario": 1, "t1": 5.0, "n": 4, "sampler": {"coords": ["z"], "low"
         ({"settings": {"solver": "euler"}}, r"'settings.solver'"),
         ({"settings": {"newton_rtol": -1e-5}}, r"config key 'settings': newton_rtol"),
         ({"n": 0}, r"config key 'n'"),
+        ({"lanes": 0}, r"config key 'lanes'"),
     ],
 )
 def test_bad_configs_name_the_key(patch, pattern):

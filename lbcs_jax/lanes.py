@@ -1,0 +1,223 @@
+"""Persistent-lane ensemble integration: a fixed number of lanes, each refilled with the next
+sample as soon as its integration ends.
+
+A vmapped ``diffeqsolve`` steps every sample of a batch until the slowest one reaches t1: on the
+benign benchmark workload the slowest sample of 100 takes ~3× the mean number of steps, so most
+lanes idle most of the time. :func:`lane_solve` runs ``lanes`` integrations at once in one
+device-side ``lax.while_loop`` built on diffrax's step API (``solver.step``,
+``PIDController.adapt_step_size``, ``solver.interpolation_cls``); a lane whose sample is done writes
+its save grid, final state, result and step counts into per-sample buffers and takes the next
+unstarted sample. It reproduces the book-keeping of diffrax's own loop (``_integrate.py``) for the
+options :func:`~lbcs_jax.simulate_batchable` uses: a NaN error estimate rejects the step, a next step
+within 100 ulp of t1 is clipped to t1, a failed solver step counts only if accepted, the stop
+condition is checked after every step (``event_occurred``), the grid is interpolated on accepted
+steps, and the loop stops at ``max_steps`` steps (``max_steps_reached``). The labels and checks are
+then computed for all samples at once by :func:`~lbcs_jax.simulate.label_solution`, the same
+function ``simulate`` uses. Forward only: not for differentiation.
+"""
+
+from typing import NamedTuple
+
+import diffrax
+import jax
+import jax.numpy as jnp
+from diffrax._term import WrapTerm  # what diffeqsolve wraps its terms in (not re-exported)
+
+from .formulation import FORMULATIONS
+from .params import Params
+from .simulate import (
+    _EVENT_OCCURRED,
+    _MAX_STEPS_REACHED,
+    _SUCCESSFUL,
+    Settings,
+    Trajectory,
+    _stop_condition,
+    _vector_field,
+    label_solution,
+    make_controller,
+    make_solver,
+)
+
+
+class _Lane(NamedTuple):
+    t: jax.Array  # start of the next step
+    tnext: jax.Array  # its proposed end
+    y: jax.Array
+    solver_state: object
+    controller_state: object
+    result: jax.Array  # diffrax RESULTS code
+    num_steps: jax.Array
+    num_accepted: jax.Array
+    num_rejected: jax.Array
+    grid_index: jax.Array  # next save time to fill
+    sample: jax.Array  # sample index; >= n_valid: idle
+    params: Params
+
+
+def _where(mask, a, b):
+    """Per-lane select on pytrees whose leaves have a leading lane axis."""
+    return jax.tree_util.tree_map(lambda u, v: jnp.where(mask.reshape((-1,) + (1,) * (u.ndim - 1)), u, v), a, b)
+
+
+def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 64, n_valid=None) -> Trajectory:
+    """Integrate every sample from t = 0 to ``t1``, ``lanes`` at a time, and label each (pure, jit-able).
+
+    Args:
+        x0s: initial states (n, 12), natural coordinates, inside D(L).
+        params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
+        t1: horizon, s (scalar; may be traced).
+        settings: :class:`~lbcs_jax.Settings` (static).
+        lanes: integrations at once (static); at most n are used.
+        n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
+            after it are padding: never integrated, labelled ``nonfinite`` (``t_end`` NaN).
+
+    Returns:
+        :class:`~lbcs_jax.Trajectory` with a leading axis n, as ``jax.vmap(simulate_batchable)``
+        would give (``parted_at``, ``verify_max_diff`` NaN).
+    """
+    s = settings
+    form = FORMULATIONS[s.formulation]
+    n = x0s.shape[0]
+    lanes = max(1, min(int(lanes), n))
+    n_valid = n if n_valid is None else n_valid
+    # diffeqsolve wraps its terms for the direction of time; wrapped, the controller's initial
+    # step is diffrax's fixed 0.01 s instead of its heuristic, so wrap the same way to match it.
+    term = WrapTerm(diffrax.ODETerm(_vector_field), jnp.asarray(1))
+    solver = make_solver(s)
+    ctrl = make_controller(s).wrap(1)
+    order = solver.error_order(term)
+    t0 = jnp.zeros((), jnp.float64)
+    t1 = jnp.asarray(t1, jnp.float64)
+    ts = jnp.linspace(t0, t1, s.n_save)
+    clip_floor = t1
+    for _ in range(100):  # diffrax: a next step ending within 100 ulp of t1 is clipped to t1
+        clip_floor = jnp.nextafter(clip_floor, -jnp.inf)
+
+    def start(i):
+        j = jnp.minimum(i, n - 1)
+        p = jax.tree_util.tree_map(lambda a: a[j], params_batch)
+        args = (p, form)
+        y0 = form.to_internal(x0s[j], p)
+        tnext, cs = ctrl.init(term, t0, t1, y0, None, args, solver.func, order)
+        tnext = jnp.minimum(tnext, t1)
+        ss = solver.init(term, t0, tnext, y0, args)
+        zero = jnp.zeros((), jnp.int32)
+        return _Lane(t0, tnext, y0, ss, cs, zero + _SUCCESSFUL, zero, zero, zero, zero, jnp.asarray(i), p)
+
+    def step(lane: _Lane):
+        args = (lane.params, form)
+        y1, err, dense, ss1, sres = solver.step(term, lane.t, lane.tnext, lane.y, args, lane.solver_state, False)
+        err = jax.tree_util.tree_map(lambda e: jnp.where(jnp.isnan(e), jnp.inf, e), err)
+        keep, tprev, tnext, _, cs, cres = ctrl.adapt_step_size(
+            lane.t, lane.tnext, lane.y, y1, args, err, order, lane.controller_state
+        )
+        tprev = jnp.minimum(tprev, t1)
+        tnext = jnp.where(tnext > clip_floor, jnp.where(keep, t1, tprev + 0.5 * (t1 - tprev)), tnext)
+        y = jnp.where(keep, y1, lane.y)
+        ss = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), ss1, lane.solver_state)
+        sres = jnp.where(keep, sres._value, _SUCCESSFUL)
+        res = jnp.where(lane.result == _SUCCESSFUL, sres, lane.result)
+        res = jnp.where(res == _SUCCESSFUL, cres._value, res)
+        res = jnp.where(_stop_condition(tprev, y, args), _EVENT_OCCURRED, res)
+        new = lane._replace(
+            t=tprev,
+            tnext=tnext,
+            y=y,
+            solver_state=ss,
+            controller_state=cs,
+            result=res.astype(jnp.int32),
+            num_steps=lane.num_steps + 1,
+            num_accepted=lane.num_accepted + keep,
+            num_rejected=lane.num_rejected + ~keep,
+        )
+        return new, keep, dense
+
+    def interpolate(ta, tb, dense, t):
+        return solver.interpolation_cls(t0=ta, t1=tb, **dense).evaluate(t)
+
+    start_v, step_v, interp_v = jax.vmap(start), jax.vmap(step), jax.vmap(interpolate)
+    idle = n  # buffer row that idle and padding lanes write to
+
+    def _mirror_idle(lane):
+        # An idle lane still computes (vmap), so it copies an active lane and then steps exactly as
+        # that twin does: some solver branches are decided over all lanes at once (the FSAL
+        # first-stage evaluation), and a stale idle lane would keep forcing them (measured: final
+        # states moved by 1e-14 m with Kvaerno5). Its results are never written.
+        active = lane.sample < n_valid
+        twin = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[jnp.argmax(active)], a.shape), lane)
+        return _where(active, lane, twin)._replace(sample=lane.sample)
+
+    def body(c):
+        lane, ptr, out = c
+        active = lane.sample < n_valid
+        new, keep, dense = step_v(lane)
+        lane_before, lane = lane, new  # idle lanes step as their twin does (_mirror_idle)
+        keep = keep & active
+
+        # Save-grid times inside the accepted step [t, tnext] (diffrax's SaveAt(ts) loop).
+        def save_needed(gi):
+            return keep & (gi < s.n_save) & (ts[jnp.minimum(gi, s.n_save - 1)] <= lane_before.tnext)
+
+        def save_body(sc):
+            gi, ts_o, ys_o = sc
+            need = save_needed(gi)
+            g = jnp.minimum(gi, s.n_save - 1)
+            yg = interp_v(lane_before.t, lane_before.tnext, dense, ts[g])
+            row = jnp.where(need, lane.sample, idle)
+            return gi + need, ts_o.at[row, g].set(ts[g]), ys_o.at[row, g].set(yg)
+
+        gi, ts_o, ys_o = jax.lax.while_loop(
+            lambda sc: jnp.any(save_needed(sc[0])), save_body, (lane.grid_index, out["ts"], out["ys"])
+        )
+        lane = lane._replace(grid_index=gi)
+        out = dict(out, ts=ts_o, ys=ys_o)
+
+        running = (lane.t < t1) & (lane.result == _SUCCESSFUL)
+        done = active & (~running | (lane.num_steps >= s.max_steps))
+        result = jnp.where(running, _MAX_STEPS_REACHED, lane.result)  # only read where done
+        row = jnp.where(done, lane.sample, idle)
+        out = dict(
+            out,
+            t_end=out["t_end"].at[row].set(lane.t),
+            y_end=out["y_end"].at[row].set(lane.y),
+            result=out["result"].at[row].set(result),
+            stats=out["stats"].at[row].set(jnp.stack([lane.num_steps, lane.num_accepted, lane.num_rejected], -1)),
+        )
+
+        def refill(args):
+            lane, ptr = args
+            nxt = ptr + jnp.cumsum(done) - 1
+            takes = done & (nxt < n_valid)
+            lane = _where(takes, start_v(jnp.where(takes, nxt, 0)), lane)
+            lane = lane._replace(sample=jnp.where(takes, nxt, jnp.where(done, idle, lane.sample)))
+            return _mirror_idle(lane), ptr + jnp.sum(done)
+
+        lane, ptr = jax.lax.cond(jnp.any(done), refill, lambda a: a, (lane, ptr))
+        return lane, ptr, out
+
+    out = {
+        "ts": jnp.full((n + 1, s.n_save), jnp.inf),
+        "ys": jnp.full((n + 1, s.n_save, 12), jnp.inf),
+        "t_end": jnp.full(n + 1, jnp.nan),  # NaN: padding rows are labelled nonfinite
+        "y_end": jnp.zeros((n + 1, 12)),
+        "result": jnp.zeros(n + 1, jnp.int32),
+        "stats": jnp.zeros((n + 1, 3), jnp.int32),
+    }
+    first = start_v(jnp.arange(lanes))
+    # Padding samples (>= n_valid) never start: their rows keep t_end = NaN and an empty grid.
+    first = _mirror_idle(first._replace(sample=jnp.where(first.sample < n_valid, first.sample, idle)))
+    _, _, out = jax.lax.while_loop(lambda c: jnp.any(c[0].sample < n_valid), body, (first, jnp.asarray(lanes), out))
+    out = {k: v[:n] for k, v in out.items()}
+    st = out["stats"]
+    label = jax.vmap(label_solution, (None, 0, 0, 0, 0, 0, 0, 0, None))
+    return label(
+        ts,
+        out["ts"],
+        out["ys"],
+        out["t_end"],
+        out["y_end"],
+        out["result"],
+        (st[:, 0], st[:, 1], st[:, 2]),
+        params_batch,
+        s,
+    )

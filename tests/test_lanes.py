@@ -1,0 +1,103 @@
+"""Persistent lanes (lbcs_jax.lanes): the same labels and values as vmapped diffeqsolve runs,
+whatever the number of lanes, and idle lanes that cannot perturb the working ones."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import lbcs_jax as lb
+from lbcs_jax.lanes import lane_solve
+from lbcs_jax.sweep import _take, broadcast_params, place, set_param_column, sweep
+
+_vmapped = jax.jit(jax.vmap(lb.simulate_batchable, (0, 0, None, None, None)), static_argnums=4)
+_lanes = jax.jit(lane_solve, static_argnames=("settings", "lanes"))
+
+
+def mixed_batch(p, x0_far):
+    """Five samples that end in different ways (measured with Tsit5 over 20 s)."""
+    bad = p._replace(gains=p.gains._replace(delta=p.gains.delta.at[0].set(-0.1)))  # anti-damped x channel
+    easy = np.zeros(12)
+    easy[:3] = np.asarray(p.target.tau) - np.array([0.0, 0.0, 0.5])
+    higher = easy.copy()
+    higher[2] += 0.8
+    anti = easy.copy()
+    anti[6] = 0.2
+    x0s = np.stack([easy, np.asarray(x0_far), anti, higher, np.asarray(x0_far)])
+    pb = jax.tree_util.tree_map(lambda *a: jnp.stack(a), p, p, bad, p, p)
+    return jnp.asarray(x0s), pb
+
+
+@pytest.mark.parametrize(
+    "settings, expected",
+    [
+        # 7599 and 7363 steps for the two easy starts: a cap between them splits them.
+        (
+            lb.Settings(solver="tsit5", n_save=41, max_steps=7480),
+            ["max_steps", "not_converged", "lyapunov_increase", "converged", "not_converged"],
+        ),
+        # The paper's coordinates at rtol 1e-3 step the far start out of D(L) within 2 ms.
+        (
+            lb.Settings(solver="tsit5", n_save=41, formulation="natural", rtol=1e-3, atol=1e-6),
+            ["converged", "left_domain", "lyapunov_increase", "converged", "left_domain"],
+        ),
+    ],
+)
+def test_lanes_give_the_labels_and_values_of_vmapped_simulate(sc1, settings, expected):
+    x0s, pb = mixed_batch(sc1.params, sc1.x0)
+    ref = _vmapped(x0s, pb, 0.0, 20.0, settings)
+    assert list(ref.label) == expected  # the batch really mixes outcomes
+    for lanes in (1, 2, 5):
+        tr = _lanes(x0s, pb, 20.0, settings=settings, lanes=lanes)
+        assert list(tr.label) == expected, lanes
+        np.testing.assert_array_equal(np.asarray(tr.solver_result), np.asarray(ref.solver_result))
+        # Where the step cap stops a run, its end depends on the step sequence (below).
+        capped = np.asarray(ref.outcome) == lb.OUTCOMES.index("max_steps")
+        for f in ("t_end", "event_time"):
+            a, b = np.asarray(getattr(tr, f)), np.asarray(getattr(ref, f))
+            np.testing.assert_allclose(a[~capped], b[~capped], rtol=1e-9, err_msg=f)
+            np.testing.assert_allclose(a[capped], b[capped], rtol=0.02, err_msg=f)
+        np.testing.assert_array_equal(np.asarray(tr.valid)[~capped], np.asarray(ref.valid)[~capped])
+        # Rounding differs between the kernels, so the step sequences differ by a few steps.
+        steps, ref_steps = np.asarray(tr.num_steps), np.asarray(ref.num_steps)
+        assert np.all(np.abs(steps - ref_steps) <= 0.02 * ref_steps + 2), (steps, ref_steps)
+        assert np.all(np.asarray(tr.num_accepted) + np.asarray(tr.num_rejected) == steps)
+        v = np.asarray(ref.valid) & np.asarray(tr.valid)
+        np.testing.assert_allclose(np.asarray(tr.xs)[v], np.asarray(ref.xs)[v], rtol=1e-6, atol=1e-6)
+        assert np.isnan(np.asarray(tr.xs)[~np.asarray(tr.valid)]).all()
+
+
+def test_padding_rows_are_not_integrated_and_say_so(sc1):
+    s = lb.Settings(solver="tsit5", n_save=11)
+    x0s = jnp.asarray(place(np.zeros(12), ["z"], [[-0.5], [0.3], [0.1]], sc1.params))
+    tr = _lanes(x0s, broadcast_params(sc1.params, 3), 5.0, settings=s, lanes=2, n_valid=2)
+    assert list(tr.label[:2]) == [lb.simulate(x0, sc1.params, 5.0, settings=s).label for x0 in x0s[:2]]
+    assert tr.label[2] == "nonfinite"
+    assert int(tr.num_steps[2]) == 0 and np.isnan(float(tr.t_end[2]))
+
+
+def test_idle_lanes_do_not_perturb_the_working_ones(sc1):
+    # Kvaerno5 decides some branches over all lanes at once (the FSAL first stage): an idle lane
+    # left at its first step used to move the others' final states by ~1e-14 m. Now bitwise.
+    s = lb.Settings(n_save=11, max_steps=20_000)
+    x0s = jnp.asarray(place(np.zeros(12), ["z"], [[-0.5], [-0.5], [-0.4], [-0.4]], sc1.params))
+    pb = set_param_column(broadcast_params(sc1.params, 4), "gains.delta[2]", [1000.0, 500.0, 1000.0, 500.0])
+    full = _lanes(x0s, pb, 10.0, settings=s, lanes=4)
+    idx = np.array([0, 2, 2, 2])
+    part = _lanes(x0s[idx], _take(pb, idx), 10.0, settings=s, lanes=4, n_valid=2)
+    np.testing.assert_array_equal(np.asarray(part.x_end)[:2], np.asarray(full.x_end)[[0, 2]])
+    np.testing.assert_array_equal(np.asarray(part.num_steps)[:2], np.asarray(full.num_steps)[[0, 2]])
+
+
+def test_sweep_rows_with_and_without_lanes_agree(sc1):
+    s = lb.Settings(solver="tsit5", n_save=41, max_steps=20_000)
+    x0s = place(np.zeros(12), ["z"], np.linspace(-0.9, 0.9, 7)[:, None], sc1.params)
+    a = sweep(x0s, sc1.params, 20.0, s, chunk_size=4, lanes=2, progress=False)  # last chunk padded
+    b = sweep(x0s, sc1.params, 20.0, s, chunk_size=4, lanes=None, progress=False)
+    np.testing.assert_array_equal(a.outcome, b.outcome)
+    np.testing.assert_allclose(a.final_distance, b.final_distance, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(a.min_D, b.min_D, rtol=1e-6)
+    np.testing.assert_allclose(a.L0, b.L0, rtol=1e-12)
+    np.testing.assert_array_equal(np.isnan(a.reach_time), np.isnan(b.reach_time))
+    with pytest.raises(ValueError, match="lanes"):
+        sweep(x0s, sc1.params, 20.0, s, lanes=0, progress=False)
