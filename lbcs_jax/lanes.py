@@ -59,13 +59,13 @@ def _where(mask, a, b):
     return jax.tree_util.tree_map(lambda u, v: jnp.where(mask.reshape((-1,) + (1,) * (u.ndim - 1)), u, v), a, b)
 
 
-def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 64, n_valid=None) -> Trajectory:
+def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 16, n_valid=None) -> Trajectory:
     """Integrate every sample from t = 0 to ``t1``, ``lanes`` at a time, and label each (pure, jit-able).
 
     Args:
         x0s: initial states (n, 12), natural coordinates, inside D(L).
         params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
-        t1: horizon, s (scalar; may be traced).
+        t1: horizon, s (scalar > 0; may be traced).
         settings: :class:`~lbcs_jax.Settings` (static).
         lanes: integrations at once (static); at most n are used.
         n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
@@ -79,7 +79,7 @@ def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 6
     form = FORMULATIONS[s.formulation]
     n = x0s.shape[0]
     lanes = max(1, min(int(lanes), n))
-    n_valid = n if n_valid is None else n_valid
+    n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)  # more than n would never end
     # diffeqsolve wraps its terms for the direction of time; wrapped, the controller's initial
     # step is diffrax's fixed 0.01 s instead of its heuristic, so wrap the same way to match it.
     term = WrapTerm(diffrax.ODETerm(_vector_field), jnp.asarray(1))
@@ -102,7 +102,9 @@ def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 6
         tnext = jnp.minimum(tnext, t1)
         ss = solver.init(term, t0, tnext, y0, args)
         zero = jnp.zeros((), jnp.int32)
-        return _Lane(t0, tnext, y0, ss, cs, zero + _SUCCESSFUL, zero, zero, zero, zero, jnp.asarray(i), p)
+        # diffeqsolve checks the stop condition at t0 too: such a run takes no step.
+        res = jnp.where(_stop_condition(t0, y0, args), _EVENT_OCCURRED, _SUCCESSFUL).astype(jnp.int32)
+        return _Lane(t0, tnext, y0, ss, cs, res, zero, zero, zero, zero, jnp.asarray(i), p)
 
     def step(lane: _Lane):
         args = (lane.params, form)
@@ -150,9 +152,12 @@ def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 6
     def body(c):
         lane, ptr, out = c
         active = lane.sample < n_valid
+        # A lane stopped at its start (stop condition at t0) takes no step; idle lanes step as their
+        # twin does (_mirror_idle).
+        moving = (lane.t < t1) & (lane.result == _SUCCESSFUL)
         new, keep, dense = step_v(lane)
-        lane_before, lane = lane, new  # idle lanes step as their twin does (_mirror_idle)
-        keep = keep & active
+        lane_before, lane = lane, _where(moving, new, lane)
+        keep = keep & active & moving
 
         # Save-grid times inside the accepted step [t, tnext] (diffrax's SaveAt(ts) loop).
         def save_needed(gi):

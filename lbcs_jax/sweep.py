@@ -224,7 +224,7 @@ def sweep(
         max_chunks: stop after computing this many new chunks (to test interruption);
             then the returned rows cover only the chunks before the first one left out.
         workers: chunks computed at once in threads (default :func:`default_workers`:
-            one per CPU core on a CPU backend, 1 on an accelerator). The rows do not depend
+            one per CPU core on a CPU backend, one per device on an accelerator). The rows do not depend
             on it.
 
     Returns:
@@ -253,6 +253,9 @@ def sweep(
     for name, v in (("chunk_size", chunk_size), ("lanes", 1 if lanes is None else lanes)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    chunk_size, lanes = int(chunk_size), None if lanes is None else int(lanes)  # numpy ints: JSON, static
+    if not float(t1) > 0:
+        raise ValueError(f"t1 must be > 0 (the sweep starts at t = 0), got {t1}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     n_chunks = math.ceil(n / chunk_size)
@@ -291,9 +294,12 @@ def sweep(
         dyn = (xc, pc, jnp.asarray(t1, jnp.float64))
         kw = {} if lanes is None else {"n_valid": jnp.asarray(n_valid, jnp.int32)}
         key = c % len(devices) if sharding is None else 0
-        with compile_lock:
-            if key not in compiled:
-                compiled[key] = _sweep_rows_jit.lower(*dyn, settings=settings, verify=vs, lanes=lanes, **kw).compile()
+        if key not in compiled:  # checked again under the lock: only the first caller compiles
+            with compile_lock:
+                if key not in compiled:
+                    compiled[key] = _sweep_rows_jit.lower(
+                        *dyn, settings=settings, verify=vs, lanes=lanes, **kw
+                    ).compile()
         return compiled[key](*dyn, **kw)
 
     def compute(c):

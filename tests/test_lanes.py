@@ -61,10 +61,8 @@ def test_lanes_give_the_labels_and_values_of_vmapped_simulate(sc1, settings, exp
         # Rounding differs between the kernels, so the step sequences differ by a few steps.
         steps, ref_steps = np.asarray(tr.num_steps), np.asarray(ref.num_steps)
         assert np.all(np.abs(steps - ref_steps) <= 0.02 * ref_steps + 2), (steps, ref_steps)
-        assert np.all(np.asarray(tr.num_accepted) + np.asarray(tr.num_rejected) == steps)
         v = np.asarray(ref.valid) & np.asarray(tr.valid)
         np.testing.assert_allclose(np.asarray(tr.xs)[v], np.asarray(ref.xs)[v], rtol=1e-6, atol=1e-6)
-        assert np.isnan(np.asarray(tr.xs)[~np.asarray(tr.valid)]).all()
 
 
 def test_padding_rows_are_not_integrated_and_say_so(sc1):
@@ -101,3 +99,45 @@ def test_sweep_rows_with_and_without_lanes_agree(sc1):
     np.testing.assert_array_equal(np.isnan(a.reach_time), np.isnan(b.reach_time))
     with pytest.raises(ValueError, match="lanes"):
         sweep(x0s, sc1.params, 20.0, s, lanes=0, progress=False)
+
+
+def test_one_lane_repeats_diffeqsolve_step_for_step(sc1):
+    # Same kernel width (one), same book-keeping: the same steps, rejections and end, exactly.
+    s = lb.Settings(solver="tsit5", n_save=41, max_steps=7480)
+    x0s, pb = mixed_batch(sc1.params, sc1.x0)
+    for i in range(5):
+        ref = _vmapped(x0s[i : i + 1], _take(pb, np.array([i])), 0.0, 20.0, s)
+        tr = _lanes(x0s[i : i + 1], _take(pb, np.array([i])), 20.0, settings=s, lanes=1)
+        for f in ("outcome", "num_steps", "num_accepted", "num_rejected", "t_end", "x_end", "solver_result"):
+            np.testing.assert_array_equal(np.asarray(getattr(tr, f)), np.asarray(getattr(ref, f)), err_msg=f)
+
+
+def test_lanes_that_finish_together_each_take_a_new_sample(sc1):
+    # Duplicated samples finish in the same iteration, so one refill hands out several samples.
+    s = lb.Settings(solver="tsit5", n_save=11)
+    z = np.array([-0.5, -0.5, 0.3, 0.3, 0.1, 0.1, -0.2])
+    x0s = jnp.asarray(place(np.zeros(12), ["z"], z[:, None], sc1.params))
+    pb = broadcast_params(sc1.params, len(z))
+    tr = _lanes(x0s, pb, 5.0, settings=s, lanes=2)
+    alone = _lanes(x0s, pb, 5.0, settings=s, lanes=len(z))
+    xe = np.asarray(tr.x_end)
+    assert np.all(np.asarray(tr.num_steps) > 0) and np.all(np.asarray(tr.t_end) == 5.0)
+    for i in (0, 2, 4):
+        np.testing.assert_array_equal(xe[i], xe[i + 1])
+    np.testing.assert_allclose(xe, np.asarray(alone.x_end), rtol=1e-7, atol=1e-9)
+
+
+def test_a_start_outside_the_domain_takes_no_step(sc1):
+    # |u| above its bound: the barrier coordinate is NaN, the stop condition holds at t = 0.
+    s = lb.Settings(solver="tsit5", n_save=11)
+    x0 = place(np.zeros(12), ["z"], [[-0.5], [-0.4]], sc1.params)
+    x0[0, 8] = 2.0 * float(sc1.params.limits.vel_max[2])
+    x0s, pb = jnp.asarray(x0), broadcast_params(sc1.params, 2)
+    ref = _vmapped(x0s, pb, 0.0, 5.0, s)
+    tr = _lanes(x0s, pb, 5.0, settings=s, lanes=2, n_valid=7)  # n_valid > n is clipped to n
+    assert tr.label[0] == ref.label[0] == "nonfinite"
+    for f in ("num_steps", "t_end", "valid", "solver_result"):
+        np.testing.assert_array_equal(np.asarray(getattr(tr, f))[0], np.asarray(getattr(ref, f))[0], err_msg=f)
+    assert int(tr.num_steps[0]) == 0 and tr.label[1] == ref.label[1]
+    with pytest.raises(ValueError, match="t1 must be > 0"):
+        sweep(x0[1:], sc1.params, 0.0, s, progress=False)

@@ -101,24 +101,34 @@ def test_threaded_interrupt_and_resume_cover_a_contiguous_prefix(sc1, tmp_path):
 
 
 def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
+    # Lanes: two chunks, placed on devices 0 and 1 (one compilation each). lanes=None: one chunk
+    # sharded over both devices.
+    s = lb.Settings(solver="tsit5", n_save=61, max_steps=20_000)
     x0s = vertical_starts(sc1.params, [-0.6, -0.2, 0.3, 0.7])
-    one = sweep(x0s, sc1.params, T1, S, chunk_size=4, progress=False)
+    one = {
+        "lanes": sweep(x0s, sc1.params, T1, s, chunk_size=2, progress=False),
+        "sharded": sweep(x0s, sc1.params, T1, s, chunk_size=4, lanes=None, progress=False),
+    }
     np.save(tmp_path / "x0s.npy", x0s)
     code = textwrap.dedent(f"""
         import jax, numpy as np, lbcs_jax as lb
         from lbcs_jax.sweep import sweep
         assert len(jax.local_devices()) == 2
         x0s = np.load({str(tmp_path / "x0s.npy")!r})
-        s = lb.Settings(n_save=61, max_steps=20_000)
-        r = sweep(x0s, lb.scenario(1).params, {T1}, s, chunk_size=4, progress=False)
-        np.savez({str(tmp_path / "two.npz")!r}, **r._asdict())
+        s = lb.Settings(solver="tsit5", n_save=61, max_steps=20_000)
+        p = lb.scenario(1).params
+        r = sweep(x0s, p, {T1}, s, chunk_size=2, progress=False)
+        np.savez({str(tmp_path / "lanes.npz")!r}, **r._asdict())
+        r = sweep(x0s, p, {T1}, s, chunk_size=4, lanes=None, progress=False)
+        np.savez({str(tmp_path / "sharded.npz")!r}, **r._asdict())
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=600)
-    two = np.load(tmp_path / "two.npz")
-    np.testing.assert_array_equal(two["outcome"], one.outcome)
-    # sharded kernels round differently: agreement far below the solver tolerance, not bitwise
-    np.testing.assert_allclose(two["final_distance"], one.final_distance, rtol=1e-10, atol=1e-12)
+    for name, ref in one.items():
+        two = np.load(tmp_path / f"{name}.npz")
+        np.testing.assert_array_equal(two["outcome"], ref.outcome, err_msg=name)
+        # other devices or sharded kernels may round differently: agreement far below the solver tolerance
+        np.testing.assert_allclose(two["final_distance"], ref.final_distance, rtol=1e-10, atol=1e-12, err_msg=name)
 
 
 def test_wilson_interval_known_values():
