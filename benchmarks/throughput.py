@@ -235,7 +235,7 @@ SOLVER_SETTINGS = {
     "dopri8": {},
     # Plain integral control and Newton tolerances as tight as the step's reject ~half of
     # Kvaerno5's steps here; a PI controller and looser Newton tolerances do not (README).
-    "kvaerno5": {"pcoeff": 0.3, "icoeff": 0.4, "newton_rtol": 1e-5, "newton_atol": 1e-7},
+    "kvaerno5": dict(lb.STIFF_STEP_CONTROL),
 }
 REFERENCE = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14}
 

@@ -47,7 +47,16 @@ from .params import (
     validate_params,
     validate_state,
 )
-from .simulate import OUTCOMES, SOLVERS, Settings, Trajectory, label_solution, simulate, simulate_batchable
+from .simulate import (
+    OUTCOMES,
+    SOLVERS,
+    STIFF_STEP_CONTROL,
+    Settings,
+    Trajectory,
+    label_solution,
+    simulate,
+    simulate_batchable,
+)
 from .sweep import (
     SweepResult,
     broadcast_params,
@@ -96,6 +105,7 @@ __all__ = [
     "Physical",
     "SOLVERS",
     "STATE_NAMES",
+    "STIFF_STEP_CONTROL",
     "Scenario",
     "Settings",
     "SweepResult",

@@ -146,9 +146,7 @@ def test_pi_control_and_loose_newton_cut_kvaerno5_steps_at_equal_accuracy():
     base = dict(rtol=1e-8, atol=1e-10, n_save=11, max_steps=50_000)
     ref = lb.simulate(x0, sc.params, 10.0, solver="dopri8", rtol=1e-12, atol=1e-14, n_save=11)
     plain = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **base)
-    tuned = lb.simulate(
-        x0, sc.params, 10.0, solver="kvaerno5", pcoeff=0.3, icoeff=0.4, newton_rtol=1e-5, newton_atol=1e-7, **base
-    )
+    tuned = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **lb.STIFF_STEP_CONTROL, **base)
     assert ref.label == plain.label == tuned.label
     err = {k: float(np.max(np.abs(np.asarray(t.ys) - np.asarray(ref.ys)))) for k, t in (("p", plain), ("t", tuned))}
     assert err["t"] < 1e-7 and err["t"] < 10 * err["p"] + 1e-9  # the same accuracy class
