@@ -5,13 +5,15 @@ A vmapped ``diffeqsolve`` steps every sample of a batch until the slowest one re
 benign benchmark workload the slowest sample of 100 takes ~3× the mean number of steps, so most
 lanes idle most of the time. :func:`lane_solve` runs ``lanes`` integrations at once in one
 device-side ``lax.while_loop`` built on diffrax's step API (``solver.step``,
-``PIDController.adapt_step_size``, ``solver.interpolation_cls``); a lane whose sample is done writes
-its save grid, final state, result and step counts into per-sample buffers and takes the next
-unstarted sample. It reproduces the book-keeping of diffrax's own loop (``_integrate.py``) for the
-options :func:`~lbcs_jax.simulate_batchable` uses: a NaN error estimate rejects the step, a next step
-within 100 ulp of t1 is clipped to t1, a failed solver step counts only if accepted, the stop
-condition is checked after every step (``event_occurred``), the grid is interpolated on accepted
-steps, and the loop stops at ``max_steps`` steps (``max_steps_reached``). The labels and checks are
+``PIDController.adapt_step_size``, ``solver.interpolation_cls``). Each lane writes its save grid
+into per-sample buffers as it reaches the grid times; a lane whose sample is done writes its final
+state, result and step counts and takes the next unstarted sample. It reproduces the book-keeping of
+diffrax's own loop (``_integrate.py``) for the options :func:`~lbcs_jax.simulate_batchable` uses: a
+NaN error estimate rejects the step, a next step within 100 ulp of t1 is clipped to t1, a failed
+solver step counts only if accepted, the stop condition is checked at t0 and after every step
+(``event_occurred``), the grid is interpolated on accepted steps, and the loop stops at
+``max_steps`` steps (``max_steps_reached``); with one lane the steps are those of a vmapped
+``diffeqsolve``, bitwise (tests/test_lanes.py). The labels and checks are
 then computed for all samples at once by :func:`~lbcs_jax.simulate.label_solution`, the same
 function ``simulate`` uses. Forward only: not for differentiation.
 """
