@@ -141,3 +141,24 @@ def test_a_start_outside_the_domain_takes_no_step(sc1):
     assert int(tr.num_steps[0]) == 0 and tr.label[1] == ref.label[1]
     with pytest.raises(ValueError, match="t1 must be > 0"):
         sweep(x0[1:], sc1.params, 0.0, s, progress=False)
+
+
+def test_verified_sweep_with_lanes_matches_simulate(sc1):
+    # verify= runs the second integration with lanes too; the rows must say what simulate(verify=) says,
+    # both where the two runs agree and where a far too strict verify_atol makes them part.
+    partner = lb.Settings(solver="dopri5", n_save=21, rtol=1e-9, atol=1e-11)
+    x0s = place(np.zeros(12), ["z"], [[-0.6], [-0.2], [0.4]], sc1.params)
+    for verify_atol, parted in ((1e-6, False), (1e-13, True)):
+        s = lb.Settings(solver="tsit5", n_save=21, rtol=1e-8, atol=1e-10, verify_atol=verify_atol, verify_rtol=0.0)
+        a = sweep(x0s, sc1.params, 8.0, s, verify=partner, chunk_size=3, lanes=2, progress=False)
+        b = sweep(x0s, sc1.params, 8.0, s, verify=partner, chunk_size=3, lanes=None, progress=False)
+        np.testing.assert_array_equal(a.outcome, b.outcome)
+        assert np.all(np.isfinite(a.parted_at) == parted) and np.all(np.isfinite(b.parted_at) == parted)
+        if parted:
+            assert set(a.label) == {"unresolved"}
+        else:
+            assert set(a.label) <= {"converged", "not_converged"}
+        for i, x0 in enumerate(x0s):
+            tr = lb.simulate(x0, sc1.params, 8.0, settings=s, verify=partner)
+            assert a.label[i] == tr.label
+            assert np.isfinite(a.parted_at[i]) == np.isfinite(float(tr.parted_at))
