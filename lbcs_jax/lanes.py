@@ -12,8 +12,8 @@ diffrax's own loop (``_integrate.py``) for the options :func:`~lbcs_jax.simulate
 NaN error estimate rejects the step, a next step within 100 ulp of t1 is clipped to t1, a failed
 solver step counts only if accepted, the stop condition is checked at t0 and after every step
 (``event_occurred``), the grid is interpolated on accepted steps, and the loop stops at
-``max_steps`` steps (``max_steps_reached``); with one lane the steps are those of a vmapped
-``diffeqsolve``, bitwise (tests/test_lanes.py). The labels and checks are
+``max_steps`` steps (``max_steps_reached``); with one lane the step counts and end state are those
+of a vmapped ``diffeqsolve``, bitwise (tests/test_lanes.py, Tsit5). The labels and checks are
 then computed for all samples at once by :func:`~lbcs_jax.simulate.label_solution`, the same
 function ``simulate`` uses. Forward only: not for differentiation.
 """

@@ -8,6 +8,7 @@ The core (:func:`simulate_batchable`) is pure, so it can be ``jit``-ed and ``vma
 over initial states and per-sample parameters.
 """
 
+from types import MappingProxyType
 from typing import NamedTuple
 
 import diffrax
@@ -177,12 +178,12 @@ def _stop_condition(t, y, args, **kwargs):
 
 DEFAULT_SETTINGS = Settings()
 
-STIFF_STEP_CONTROL = {"pcoeff": 0.3, "icoeff": 0.4, "newton_rtol": 1e-5, "newton_atol": 1e-7}
+STIFF_STEP_CONTROL = MappingProxyType({"pcoeff": 0.3, "icoeff": 0.4, "newton_rtol": 1e-5, "newton_atol": 1e-7})
 """Kvaerno5 step control measured on Table 1's δ3 = 1000 (stiff) workloads: a PI controller and
 Newton tolerances looser than the step's; use ``Settings(**STIFF_STEP_CONTROL)`` or
-``simulate(..., **STIFF_STEP_CONTROL)``. At equal error against a tight reference: 140 steps against
-1140 with the defaults on one start at rtol 1e-8 (tests/test_simulate.py), 145 per trajectory on the
-stiff benchmark workload (benchmarks/throughput.py); on the
+``simulate(..., **STIFF_STEP_CONTROL)``. Against a tight reference, at the same error class: 140
+steps against 1140 with the defaults on one start at rtol 1e-8 (tests/test_simulate.py), 145 per
+trajectory on the stiff benchmark workload (benchmarks/throughput.py); in a one-off run on the
 ``studies/configs/vertical_table1.toml`` starts (rtol 1e-10, 60 s, 64 starts) 1331 against 11746
 steps, the same labels, final distances within 3e-13 m of Dopri8 at rtol 1e-12. Not the default:
 the committed studies were run with the defaults (README "Performance")."""

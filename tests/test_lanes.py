@@ -101,8 +101,9 @@ def test_sweep_rows_with_and_without_lanes_agree(sc1):
         sweep(x0s, sc1.params, 20.0, s, lanes=0, progress=False)
 
 
-def test_one_lane_repeats_diffeqsolve_step_for_step(sc1):
-    # Same kernel width (one), same book-keeping: the same steps, rejections and end, exactly.
+def test_one_lane_gives_diffeqsolve_step_counts_and_end_exactly(sc1):
+    # Same kernel width (one), same book-keeping: the same accepted and rejected steps and the same end
+    # state, bitwise (Tsit5, against a vmapped batch of one).
     s = lb.Settings(solver="tsit5", n_save=41, max_steps=7480)
     x0s, pb = mixed_batch(sc1.params, sc1.x0)
     for i in range(5):
