@@ -32,7 +32,14 @@ atol 1e-14): ``max_err_vs_reference`` for each, so "equal accuracy" is measured,
 Where lbcs_jax is the more accurate at equal tolerances, LSODA and DOP853 are rerun with
 tolerances tightened ×1/10 (up to ×1/1000) until their error is no larger, and the fastest run
 that gets there is the baseline (``scipy_at_equal_accuracy``, ``ratio_at_equal_accuracy``, every
-run in ``scipy_tightened``; ``--no-match-accuracy`` skips this)."""
+run in ``scipy_tightened``; ``--no-match-accuracy`` skips this).
+
+Limits: ``fraction_of_limit`` divides by a FLOP bound (FLOPs per RHS from XLA's cost analysis ×
+RHS evaluations ÷ a numpy matmul's FLOP rate), which this branchy, transcendental-heavy 12-state
+system cannot approach. ``rhs_only_traj_per_s`` is the measured bound: the time of one vmapped RHS
+evaluation per lane (``rhs_ns_per_lane``, 16 lanes, one thread) × RHS evaluations per trajectory
+(steps × ``EVALS_PER_STEP``), on every worker — the rate of an integrator whose only cost were its
+right-hand side; ``fraction_of_rhs_only`` is how much of it ``sweep`` reaches."""
 
 import argparse
 import json
@@ -178,6 +185,24 @@ def flops_per_rhs(params):
     return float(cost.get("flops", float("nan")))
 
 
+def rhs_seconds_per_lane(params, coords, lanes, reps=2000):
+    """Seconds per evaluation of the closed loop per lane, as the lanes evaluate it: vmapped over
+    ``lanes`` states (one thread, best of 3). Times steps × evaluations per step give the floor of
+    an integration that did nothing but evaluate the right-hand side."""
+    form = lb.formulation.FORMULATIONS[coords]
+    pb = lb.broadcast_params(params, lanes)
+    x0 = jnp.zeros((lanes, 12)).at[:, 0:3].set(params.target.tau).at[:, 2].add(jnp.linspace(-0.9, 0.9, lanes))
+    y = jax.vmap(form.to_internal)(x0, pb)
+    f = jax.jit(lambda y: jax.lax.fori_loop(0, reps, lambda i, y: y + 1e-12 * jax.vmap(form.vector_field)(y, pb), y))
+    f(y).block_until_ready()
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        f(y).block_until_ready()
+        best = min(best, time.perf_counter() - t)
+    return best / (reps * lanes)
+
+
 def machine_flops():
     a = np.random.default_rng(0).standard_normal((1024, 1024))
     a @ a
@@ -199,8 +224,9 @@ def markdown_table(report) -> str:
         "| workload | lbcs_jax solver | steps/traj | lbcs_jax traj/s at batch "
         + " / ".join(str(b) for b in report["settings"].get("batch_sizes", [1, 10, 100, 1000]))
         + " | lockstep vmap traj/s (chunk 100) | scipy LSODA / Radau / DOP853 traj/s | ratio at equal tolerances | "
-        "error vs reference, lbcs_jax / fastest scipy (m) | ratio at equal accuracy |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "error vs reference, lbcs_jax / fastest scipy (m) | ratio at equal accuracy | RHS-only rate traj/s "
+        "(fraction reached) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for wl, row in report["workloads"].items():
         sp = " / ".join(
@@ -224,7 +250,8 @@ def markdown_table(report) -> str:
                 f"| {wl} | {names.get(solver, solver)} | {per[bb]['steps_per_traj']:.0f} | {rates} "
                 f"| {v['lockstep_traj_per_s']:.1f} | {sp} "
                 f"| {v['ratio_vs_scipy_best']:.1f}× | {v['max_err_vs_reference']:.1e} / "
-                f"{row['scipy_max_err_vs_reference']:.1e} | {eq_txt} |"
+                f"{row['scipy_max_err_vs_reference']:.1e} | {eq_txt} "
+                f"| {v['rhs_only_traj_per_s']:.0f} ({v['fraction_of_rhs_only']:.0%}) |"
             )
     return "\n".join(lines)
 
@@ -283,6 +310,8 @@ def main(argv=None):
     }
     fpr = flops_per_rhs(lb.scenario(1).params)
     report["flops_per_rhs"] = fpr
+    t_rhs = rhs_seconds_per_lane(lb.scenario(1).params, args.coords, args.lanes)
+    report["rhs_ns_per_lane"] = t_rhs * 1e9
     for wl in ["benign", "stiff"] if args.workload == "both" else [args.workload]:
         params, x0s, t1 = workload(wl, args.n)
         ns = min(args.scipy_n, args.n)
@@ -327,6 +356,7 @@ def main(argv=None):
             bestb = max(per, key=lambda b: per[b]["traj_per_s"])
             evals = per[bestb]["steps_per_traj"] * EVALS_PER_STEP[solver]
             limit = report["machine"]["numpy_matmul_flops"] / (fpr * evals)
+            floor = report["settings"]["workers"] / (evals * t_rhs)  # every core evaluating the RHS only
             ref = row["scipy"][best]["traj_per_s"] if best is not None else float("nan")
             row["jax"][solver] = {
                 "settings": {k: getattr(s, k) for k in ("solver", "rtol", "atol", *SOLVER_SETTINGS[solver])},
@@ -340,6 +370,8 @@ def main(argv=None):
                 "ratio_vs_scipy_best": per[bestb]["traj_per_s"] / ref,
                 "limit_traj_per_s_from_flops": limit,
                 "fraction_of_limit": per[bestb]["traj_per_s"] / limit,
+                "rhs_only_traj_per_s": floor,
+                "fraction_of_rhs_only": per[bestb]["traj_per_s"] / floor,
             }
         if "tsit5" in row["jax"] and "kvaerno5" in row["jax"]:
             st = {
@@ -397,7 +429,8 @@ def main(argv=None):
                 f"×{v['ratio_vs_scipy_best']:.2f} vs scipy {best}; "
                 f"max |Δx_end| {v['max_abs_final_state_diff_vs_scipy']:.1e} (error vs reference "
                 f"{v['max_err_vs_reference']:.1e}, scipy's {row['scipy_max_err_vs_reference']:.1e}); "
-                f"{v['fraction_of_limit']:.1e} of the FLOP limit; lockstep vmap (chunk {v['lockstep_chunk']}): "
+                f"{v['fraction_of_limit']:.1e} of the FLOP limit, {v['fraction_of_rhs_only']:.0%} of the "
+                f"RHS-only rate {v['rhs_only_traj_per_s']:.0f} traj/s; lockstep vmap (chunk {v['lockstep_chunk']}): "
                 f"{v['lockstep_traj_per_s']:.2f} traj/s"
             )
             if "scipy_at_equal_accuracy" in v:
@@ -412,7 +445,8 @@ def main(argv=None):
                 print(f"      batch {bb:6d}: {q['traj_per_s']:9.2f} traj/s, max steps {q['max_steps_in_batch']}")
     report["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
-        f"FLOPs per RHS evaluation: {fpr:.0f}; "
+        f"FLOPs per RHS evaluation: {fpr:.0f}; {report['rhs_ns_per_lane']:.0f} ns per RHS evaluation and lane "
+        f"({args.lanes} lanes, one thread); "
         f"numpy matmul: {report['machine']['numpy_matmul_flops'] / 1e9:.1f} GFLOP/s;"
         f" peak RSS {report['peak_rss_MiB']:.0f} MiB"
     )

@@ -12,10 +12,17 @@ diffrax's own loop (``_integrate.py``) for the options :func:`~lbcs_jax.simulate
 NaN error estimate rejects the step, a next step within 100 ulp of t1 is clipped to t1, a failed
 solver step counts only if accepted, the stop condition is checked at t0 and after every step
 (``event_occurred``), the grid is interpolated on accepted steps, and the loop stops at
-``max_steps`` steps (``max_steps_reached``); with one lane the step counts and end state are those
-of a vmapped ``diffeqsolve``, bitwise (tests/test_lanes.py, Tsit5). The labels and checks are
+``max_steps`` steps (``max_steps_reached``); with one lane and diffrax's own step
+(``unrolled=False``) the step counts and end state are those of a vmapped ``diffeqsolve``, bitwise
+(tests/test_lanes.py, Tsit5). The labels and checks are
 then computed for all samples at once by :func:`~lbcs_jax.simulate.label_solution`, the same
 function ``simulate`` uses. Forward only: not for differentiation.
+
+Explicit solvers (Tsit5, Dopri5, Dopri8) step with :func:`unrolled_erk_step` by default: the
+solver's own Butcher tableau with its coefficients as constants and the stages unrolled. It computes
+the same step as ``solver.step`` up to rounding (tests/test_lanes.py) and runs 1.3× (Tsit5) to
+1.5× (Dopri8) faster per lane-step on CPU than diffrax's loop over the stages (one-off A/B on one
+thread, 300 benign benchmark starts, 16 lanes). ``unrolled=False`` uses ``solver.step`` itself.
 """
 
 from typing import NamedTuple
@@ -56,12 +63,53 @@ class _Lane(NamedTuple):
     params: Params
 
 
+def unrolled_erk_step(tableau: diffrax.ButcherTableau, vector_field):
+    """One explicit Runge–Kutta step of an FSAL, SSAL tableau with the stages unrolled (pure).
+
+    The coefficients enter as Python floats and zero ones are skipped, so XLA sees one straight
+    line of element-wise work instead of diffrax's loop over stages with a tableau row gathered and
+    contracted at each stage (which dominates the step cost on CPU for a 12-state system).
+
+    Args:
+        tableau: a diffrax ``ButcherTableau`` with ``fsal`` and ``ssal`` (Tsit5, Dopri5, Dopri8).
+        vector_field: ``(t, y, args) -> ẏ``.
+
+    Returns:
+        ``step(t0, t1, y0, f0, args) -> (y1, y_error, ks, f1)``: ``f0`` = ẏ at (t0, y0); ``ks``
+        (stages, *y.shape) are the stage increments h·f_i that diffrax's dense interpolations take
+        (``dict(y0=y0, y1=y1, k=ks)``); ``f1`` = ẏ at (t1, y1), the next step's ``f0``.
+    """
+    if not (tableau.fsal and tableau.ssal) or tableau.a_diagonal is not None:
+        raise ValueError("unrolled_erk_step needs an explicit FSAL, SSAL tableau")
+    c = [float(v) for v in tableau.c]
+    a = [[float(v) for v in row] for row in tableau.a_lower]
+    b_error = [float(v) for v in tableau.b_error]
+
+    def combine(coefs, ks):
+        terms = [cf * k for cf, k in zip(coefs, ks, strict=True) if cf != 0.0]
+        return sum(terms[1:], terms[0])
+
+    def step(t0, t1, y0, f0, args):
+        h = t1 - t0
+        ks = [h * f0]
+        for ci, ai in zip(c, a, strict=True):
+            yi = y0 + combine(ai, ks)
+            fi = vector_field(t0 + ci * h, yi, args)
+            ks.append(h * fi)
+        # SSAL: the last stage is the solution, and its ẏ is the next step's first stage.
+        return yi, combine(b_error, ks), jnp.stack(ks), fi
+
+    return step
+
+
 def _where(mask, a, b):
     """Per-lane select on pytrees whose leaves have a leading lane axis."""
     return jax.tree_util.tree_map(lambda u, v: jnp.where(mask.reshape((-1,) + (1,) * (u.ndim - 1)), u, v), a, b)
 
 
-def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 16, n_valid=None) -> Trajectory:
+def lane_solve(
+    x0s, params_batch: Params, t1, settings: Settings, lanes: int = 16, n_valid=None, unrolled: bool = True
+) -> Trajectory:
     """Integrate every sample from t = 0 to ``t1``, ``lanes`` at a time, and label each (pure, jit-able).
 
     Args:
@@ -72,6 +120,8 @@ def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 1
         lanes: integrations at once (static); at most n are used.
         n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
             after it are padding: never integrated, labelled ``nonfinite`` (``t_end`` NaN).
+        unrolled: explicit solvers step with :func:`unrolled_erk_step` (static; default); False:
+            with diffrax's ``solver.step``. Implicit solvers always use ``solver.step``.
 
     Returns:
         :class:`~lbcs_jax.Trajectory` with a leading axis n, as ``jax.vmap(simulate_batchable)``
@@ -88,6 +138,9 @@ def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 1
     solver = make_solver(s)
     ctrl = make_controller(s).wrap(1)
     order = solver.error_order(term)
+    erk = None
+    if unrolled and isinstance(solver, diffrax.AbstractERK):
+        erk = unrolled_erk_step(solver.tableau, _vector_field)
     t0 = jnp.zeros((), jnp.float64)
     t1 = jnp.asarray(t1, jnp.float64)
     ts = jnp.linspace(t0, t1, s.n_save)
@@ -102,7 +155,8 @@ def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 1
         y0 = form.to_internal(x0s[j], p)
         tnext, cs = ctrl.init(term, t0, t1, y0, None, args, solver.func, order)
         tnext = jnp.minimum(tnext, t1)
-        ss = solver.init(term, t0, tnext, y0, args)
+        # The unrolled step's state is ẏ(t0) itself (diffrax's FSAL state computes it lazily).
+        ss = _vector_field(t0, y0, args) if erk else solver.init(term, t0, tnext, y0, args)
         zero = jnp.zeros((), jnp.int32)
         # diffeqsolve checks the stop condition at t0 too: such a run takes no step.
         res = jnp.where(_stop_condition(t0, y0, args), _EVENT_OCCURRED, _SUCCESSFUL).astype(jnp.int32)
@@ -110,7 +164,11 @@ def lane_solve(x0s, params_batch: Params, t1, settings: Settings, lanes: int = 1
 
     def step(lane: _Lane):
         args = (lane.params, form)
-        y1, err, dense, ss1, sres = solver.step(term, lane.t, lane.tnext, lane.y, args, lane.solver_state, False)
+        if erk:
+            y1, err, ks, ss1 = erk(lane.t, lane.tnext, lane.y, lane.solver_state, args)
+            dense, sres = dict(y0=lane.y, y1=y1, k=ks), diffrax.RESULTS.successful
+        else:
+            y1, err, dense, ss1, sres = solver.step(term, lane.t, lane.tnext, lane.y, args, lane.solver_state, False)
         err = jax.tree_util.tree_map(lambda e: jnp.where(jnp.isnan(e), jnp.inf, e), err)
         keep, tprev, tnext, _, cs, cres = ctrl.adapt_step_size(
             lane.t, lane.tnext, lane.y, y1, args, err, order, lane.controller_state

@@ -34,7 +34,8 @@ def test_throughput_smoke(tmp_path):
     out = tmp_path / "b.json"
     throughput.main(["--n", "2", "--scipy-n", "2", "--batch-sizes", "1", "2", "--solver", "tsit5", "--json", str(out)])
     d = json.loads(out.read_text())
-    assert d["flops_per_rhs"] > 0 and d["machine"]["numpy_matmul_flops"] > 0 and d["peak_rss_MiB"] > 0
+    assert d["flops_per_rhs"] > 0 and d["rhs_ns_per_lane"] > 0
+    assert d["machine"]["numpy_matmul_flops"] > 0 and d["peak_rss_MiB"] > 0
     for wl in ("benign", "stiff"):
         row = d["workloads"][wl]
         assert set(row["scipy"]) == {"LSODA", "Radau", "DOP853"} and row["scipy_best"] in row["scipy"]
@@ -45,6 +46,8 @@ def test_throughput_smoke(tmp_path):
         assert 0 <= j["max_err_vs_reference"] < 1e-5 and 0 <= row["scipy_max_err_vs_reference"] < 1e-5
         assert math.isfinite(j["ratio_vs_scipy_best"]) and j["ratio_vs_scipy_best"] > 0
         assert 0 < j["fraction_of_limit"] < 1
+        # The RHS-only rate bounds any integrator that evaluates the RHS that often (timing noise aside).
+        assert j["rhs_only_traj_per_s"] > 0 and 0 < j["fraction_of_rhs_only"] < 2
         assert j["lockstep_traj_per_s"] > 0 and j["lockstep_chunk"] == 2
         for b in ("1", "2"):
             q = j["by_batch"][b]

@@ -1,17 +1,19 @@
 """Persistent lanes (lbcs_jax.lanes): the same labels and values as vmapped diffeqsolve runs,
 whatever the number of lanes, and idle lanes that cannot perturb the working ones."""
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import lbcs_jax as lb
-from lbcs_jax.lanes import lane_solve
+from lbcs_jax.lanes import lane_solve, unrolled_erk_step
+from lbcs_jax.simulate import SOLVERS, _vector_field
 from lbcs_jax.sweep import _take, broadcast_params, place, set_param_column, sweep
 
 _vmapped = jax.jit(jax.vmap(lb.simulate_batchable, (0, 0, None, None, None)), static_argnums=4)
-_lanes = jax.jit(lane_solve, static_argnames=("settings", "lanes"))
+_lanes = jax.jit(lane_solve, static_argnames=("settings", "lanes", "unrolled"))
 
 
 def mixed_batch(p, x0_far):
@@ -102,13 +104,13 @@ def test_sweep_rows_with_and_without_lanes_agree(sc1):
 
 
 def test_one_lane_gives_diffeqsolve_step_counts_and_end_exactly(sc1):
-    # Same kernel width (one), same book-keeping: the same accepted and rejected steps and the same end
-    # state, bitwise (Tsit5, against a vmapped batch of one).
+    # Same kernel width (one), same step (diffrax's, unrolled=False), same book-keeping: the same
+    # accepted and rejected steps and the same end state, bitwise (Tsit5, against a vmapped batch of one).
     s = lb.Settings(solver="tsit5", n_save=41, max_steps=7480)
     x0s, pb = mixed_batch(sc1.params, sc1.x0)
     for i in range(5):
         ref = _vmapped(x0s[i : i + 1], _take(pb, np.array([i])), 0.0, 20.0, s)
-        tr = _lanes(x0s[i : i + 1], _take(pb, np.array([i])), 20.0, settings=s, lanes=1)
+        tr = _lanes(x0s[i : i + 1], _take(pb, np.array([i])), 20.0, settings=s, lanes=1, unrolled=False)
         for f in ("outcome", "num_steps", "num_accepted", "num_rejected", "t_end", "x_end", "solver_result"):
             np.testing.assert_array_equal(np.asarray(getattr(tr, f)), np.asarray(getattr(ref, f)), err_msg=f)
 
@@ -163,3 +165,31 @@ def test_verified_sweep_with_lanes_matches_simulate(sc1):
             tr = lb.simulate(x0, sc1.params, 8.0, settings=s, verify=partner)
             assert a.label[i] == tr.label
             assert np.isfinite(a.parted_at[i]) == np.isfinite(float(tr.parted_at))
+
+
+@pytest.mark.parametrize("solver", ["tsit5", "dopri5", "dopri8"])
+def test_unrolled_step_is_diffrax_step_up_to_rounding(sc1, solver):
+    # The same step from diffrax's own stage loop: solution, error estimate, the dense increments
+    # and the next FSAL stage, from a fresh start (diffrax evaluates f0 itself) at two step sizes.
+    form = lb.formulation.FORMULATIONS["barrier"]
+    args = (sc1.params, form)
+    sol = SOLVERS[solver]()
+    term = diffrax.ODETerm(_vector_field)
+    erk = unrolled_erk_step(sol.tableau, _vector_field)
+    step = jax.jit(lambda t1, y0, f0, p: erk(0.0, t1, y0, f0, (p, form)))
+    x0s, _ = mixed_batch(sc1.params, sc1.x0)
+    # Step sizes with error estimates from ~1e-14 to ~1e-3 (measured); longer ones leave D(L) (from
+    # the far start sc1.x0, a 1 ms mode, already at 1e-4 s).
+    for i, hs in ((0, (1e-4, 2e-3)), (1, (1e-6, 1e-5)), (2, (1e-4, 2e-3)), (3, (1e-4, 2e-3))):
+        y0 = form.to_internal(x0s[i], sc1.params)
+        for h in hs:
+            y1, err, dense, (_, f1), _ = sol.step(term, 0.0, h, y0, args, sol.init(term, 0.0, h, y0, args), False)
+            u1, uerr, uks, uf1 = step(h, y0, _vector_field(0.0, y0, args), sc1.params)
+            scale = float(jnp.max(jnp.abs(dense["k"])))
+            assert np.all(np.isfinite(dense["k"])) and float(jnp.max(jnp.abs(err))) > 1e-6 * 1e-12 * scale
+            np.testing.assert_allclose(u1, y1, rtol=1e-14, atol=1e-14 * scale)
+            np.testing.assert_allclose(uks, dense["k"], rtol=0, atol=1e-13 * scale)
+            np.testing.assert_allclose(uerr, err, rtol=0, atol=1e-13 * scale)
+            np.testing.assert_allclose(uf1 * h, f1 * h, rtol=0, atol=1e-12 * scale)
+    with pytest.raises(ValueError, match="FSAL"):
+        unrolled_erk_step(diffrax.Kvaerno5().tableau, _vector_field)

@@ -111,15 +111,25 @@ def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
     }
     np.save(tmp_path / "x0s.npy", x0s)
     code = textwrap.dedent(f"""
-        import jax, numpy as np, lbcs_jax as lb
-        from lbcs_jax.sweep import sweep
+        import importlib, jax, numpy as np, lbcs_jax as lb
+        sw = importlib.import_module("lbcs_jax.sweep")  # the module (lbcs_jax.sweep is the function)
         assert len(jax.local_devices()) == 2
         x0s = np.load({str(tmp_path / "x0s.npy")!r})
         s = lb.Settings(solver="tsit5", n_save=61, max_steps=20_000)
         p = lb.scenario(1).params
-        r = sweep(x0s, p, {T1}, s, chunk_size=2, progress=False)
+        compiled_for = []  # the devices of each compilation's inputs
+        jitted = sw._sweep_rows_jit
+        class Spy:
+            def lower(self, *a, **k):
+                compiled_for.append(sorted(d.id for d in a[0].devices()))
+                return jitted.lower(*a, **k)
+        sw._sweep_rows_jit = Spy()
+        r = sw.sweep(x0s, p, {T1}, s, chunk_size=2, progress=False)
+        assert sorted(compiled_for) == [[0], [1]], compiled_for  # one chunk, one compilation per device
         np.savez({str(tmp_path / "lanes.npz")!r}, **r._asdict())
-        r = sweep(x0s, p, {T1}, s, chunk_size=4, lanes=None, progress=False)
+        compiled_for.clear()
+        r = sw.sweep(x0s, p, {T1}, s, chunk_size=4, lanes=None, progress=False)
+        assert compiled_for == [[0, 1]], compiled_for  # one chunk over both devices
         np.savez({str(tmp_path / "sharded.npz")!r}, **r._asdict())
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
