@@ -13,8 +13,8 @@ NaN error estimate rejects the step, a next step within 100 ulp of t1 is clipped
 solver step counts only if accepted, the stop condition is checked at t0 and after every step
 (``event_occurred``), the grid is interpolated on accepted steps, and the loop stops at
 ``max_steps`` steps (``max_steps_reached``); with one lane and diffrax's own step
-(``unrolled=False``) the step counts and end state are those of a vmapped ``diffeqsolve``, bitwise
-(tests/test_lanes.py, Tsit5). The labels and checks are
+(``unrolled=False``; implicit solvers always) the step counts and end state are those of a vmapped
+``diffeqsolve``, bitwise (tests/test_lanes.py: Tsit5, Kvaerno5). The labels and checks are
 then computed for all samples at once by :func:`~lbcs_jax.simulate.label_solution`, the same
 function ``simulate`` uses. Forward only: not for differentiation.
 

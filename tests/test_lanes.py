@@ -193,3 +193,15 @@ def test_unrolled_step_is_diffrax_step_up_to_rounding(sc1, solver):
             np.testing.assert_allclose(uf1 * h, f1 * h, rtol=0, atol=1e-12 * scale)
     with pytest.raises(ValueError, match="FSAL"):
         unrolled_erk_step(diffrax.Kvaerno5().tableau, _vector_field)
+
+
+def test_one_lane_implicit_gives_diffeqsolve_step_counts_and_end_exactly(sc1):
+    # Kvaerno5 always steps with diffrax's solver.step: with one lane, bitwise as diffeqsolve.
+    s = lb.Settings(solver="kvaerno5", rtol=1e-8, atol=1e-10, n_save=11, **lb.STIFF_STEP_CONTROL)
+    x0s, pb = mixed_batch(sc1.params, sc1.x0)
+    for i in (1, 2):  # the far start (Table 1's 1 ms mode) and the anti-damped one
+        ref = _vmapped(x0s[i : i + 1], _take(pb, np.array([i])), 0.0, 10.0, s)
+        tr = _lanes(x0s[i : i + 1], _take(pb, np.array([i])), 10.0, settings=s, lanes=1)
+        assert int(ref.num_rejected[0]) > 0  # the comparison covers rejected steps
+        for f in ("outcome", "num_steps", "num_accepted", "num_rejected", "t_end", "x_end", "solver_result"):
+            np.testing.assert_array_equal(np.asarray(getattr(tr, f)), np.asarray(getattr(ref, f)), err_msg=f)
