@@ -1,6 +1,7 @@
 """Throughput benchmark: lbcs_jax's batched `sweep` against a loop of scipy `solve_ivp` calls.
 
     python benchmarks/throughput.py --json benchmarks/last_run.json --plot benchmarks/last_run.png
+    python benchmarks/throughput.py --quick                 # a few minutes: 200 starts, 5 for scipy
     python benchmarks/throughput.py --n 4 --scipy-n 2 --batch-sizes 1 4 --json out.json   # smoke size
 
 Workloads (same seeded starts, same horizon 10 s, rtol 1e-8 and atol 1e-10 on both sides):
@@ -187,8 +188,9 @@ def flops_per_rhs(params):
 
 def rhs_seconds_per_lane(params, coords, lanes, reps=2000):
     """Seconds per evaluation of the closed loop per lane, as the lanes evaluate it: vmapped over
-    ``lanes`` states (one thread, best of 3). Times steps × evaluations per step give the floor of
-    an integration that did nothing but evaluate the right-hand side."""
+    ``lanes`` states (XLA:CPU runs arrays this small on one thread; best of 3). Times steps ×
+    evaluations per step give the floor of an integration that did nothing but evaluate the
+    right-hand side."""
     form = lb.formulation.FORMULATIONS[coords]
     pb = lb.broadcast_params(params, lanes)
     x0 = jnp.zeros((lanes, 12)).at[:, 0:3].set(params.target.tau).at[:, 2].add(jnp.linspace(-0.9, 0.9, lanes))
@@ -212,9 +214,10 @@ def machine_flops():
     return 5 * 2 * 1024**3 / (time.perf_counter() - t)
 
 
-# RHS evaluations per step (FSAL counted once; for Kvaerno5: 4 implicit stages × ~2 chord
-# iterations + 1 explicit + 12 for the Jacobian by forward mode — a rough count).
-EVALS_PER_STEP = {"tsit5": 6, "dopri8": 12, "kvaerno5": 21}
+# RHS evaluations per step: stages less the FSAL one (Tsit5 7 − 1, Dopri8 14 − 1; counted in
+# tests/test_benchmark.py); for Kvaerno5 a rough count: 4 implicit stages × ~2 chord iterations
+# + 1 explicit + 12 for the Jacobian by forward mode.
+EVALS_PER_STEP = {"tsit5": 6, "dopri8": 13, "kvaerno5": 21}
 
 
 def markdown_table(report) -> str:
@@ -267,8 +270,17 @@ SOLVER_SETTINGS = {
 REFERENCE = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14}
 
 
-def main(argv=None):
+QUICK = {"n": 200, "scipy_n": 5, "batch_sizes": [1, 10, 100]}
+
+
+def parse_args(argv=None):
+    """The command line; ``--quick`` replaces --n, --scipy-n and --batch-sizes by :data:`QUICK`."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="a few minutes instead of ~13: 200 starts, 5 for scipy, batch sizes 1 10 100 (noisier)",
+    )
     ap.add_argument("--n", type=int, default=1000, help="starts for lbcs_jax (default %(default)d)")
     ap.add_argument("--scipy-n", type=int, default=20, help="starts for the scipy baseline (default %(default)d)")
     ap.add_argument("--workload", choices=("benign", "stiff", "both"), default="both")
@@ -287,6 +299,13 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
     args = ap.parse_args(argv)
+    if args.quick:
+        vars(args).update(QUICK)
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
     report = {
         "machine": {
             "python": sys.version.split()[0],

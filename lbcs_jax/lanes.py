@@ -20,9 +20,10 @@ function ``simulate`` uses. Forward only: not for differentiation.
 
 Explicit solvers (Tsit5, Dopri5, Dopri8) step with :func:`unrolled_erk_step` by default: the
 solver's own Butcher tableau with its coefficients as constants and the stages unrolled. It computes
-the same step as ``solver.step`` up to rounding (tests/test_lanes.py) and runs 1.3× (Tsit5) to
-1.5× (Dopri8) faster per lane-step on CPU than diffrax's loop over the stages (one-off A/B on one
-thread, 300 benign benchmark starts, 16 lanes). ``unrolled=False`` uses ``solver.step`` itself.
+the same step as ``solver.step`` up to rounding (tests/test_lanes.py) and runs 1.2–1.5× (Dopri8)
+and 1.3× (Tsit5) faster per lane-step on CPU than diffrax's loop over the stages
+(benchmarks/lane_step.py: one thread, 300 benign benchmark starts, 16 lanes; the ratio moved with
+the machine's load between runs). ``unrolled=False`` uses ``solver.step`` itself.
 """
 
 from typing import NamedTuple
@@ -87,14 +88,14 @@ def unrolled_erk_step(tableau: diffrax.ButcherTableau, vector_field):
 
     def combine(coefs, ks):
         terms = [cf * k for cf, k in zip(coefs, ks, strict=True) if cf != 0.0]
-        return sum(terms[1:], terms[0])
+        return sum(terms[1:], terms[0]) if terms else jnp.zeros_like(ks[0])
 
     def step(t0, t1, y0, f0, args):
         h = t1 - t0
         ks = [h * f0]
         for ci, ai in zip(c, a, strict=True):
             yi = y0 + combine(ai, ks)
-            fi = vector_field(t0 + ci * h, yi, args)
+            fi = vector_field(t1 if ci == 1.0 else t0 + ci * h, yi, args)  # diffrax: c = 1 is t1 exactly
             ks.append(h * fi)
         # SSAL: the last stage is the solution, and its ẏ is the next step's first stage.
         return yi, combine(b_error, ks), jnp.stack(ks), fi
@@ -120,8 +121,9 @@ def lane_solve(
         lanes: integrations at once (static); at most n are used.
         n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
             after it are padding: never integrated, labelled ``nonfinite`` (``t_end`` NaN).
-        unrolled: explicit solvers step with :func:`unrolled_erk_step` (static; default); False:
-            with diffrax's ``solver.step``. Implicit solvers always use ``solver.step``.
+        unrolled: explicit FSAL solvers (all explicit ones in ``SOLVERS``) step with
+            :func:`unrolled_erk_step` (static; default); False: with diffrax's ``solver.step``.
+            Implicit solvers always use ``solver.step``.
 
     Returns:
         :class:`~lbcs_jax.Trajectory` with a leading axis n, as ``jax.vmap(simulate_batchable)``
@@ -139,8 +141,8 @@ def lane_solve(
     ctrl = make_controller(s).wrap(1)
     order = solver.error_order(term)
     erk = None
-    if unrolled and isinstance(solver, diffrax.AbstractERK):
-        erk = unrolled_erk_step(solver.tableau, _vector_field)
+    if unrolled and isinstance(solver, diffrax.AbstractERK) and solver.tableau.fsal and solver.tableau.ssal:
+        erk = unrolled_erk_step(solver.tableau, _vector_field)  # others: solver.step
     t0 = jnp.zeros((), jnp.float64)
     t1 = jnp.asarray(t1, jnp.float64)
     ts = jnp.linspace(t0, t1, s.n_save)

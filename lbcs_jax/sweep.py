@@ -27,6 +27,7 @@ from .lanes import lane_solve
 from .params import STATE_NAMES, Params, validate_params, validate_state
 from .simulate import (
     CONVERGED,
+    IMPLICIT_SOLVERS,
     NOT_CONVERGED,
     OUTCOMES,
     Settings,
@@ -375,8 +376,8 @@ def _check_inputs(chunk_dir: Path, x0s, pb, t1, settings, vs, chunk_size, lanes)
     leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(pb)]
     inputs = {"t1": float(t1), "settings": settings._asdict(), "verify": vs and vs._asdict()}
     inputs.update(chunk_size=chunk_size, lanes=lanes)
-    if lanes is not None:  # explicit solvers' lane step since it was unrolled: rows differ by rounding
-        inputs["explicit_step"] = "unrolled"
+    if lanes is not None and any(x.solver not in IMPLICIT_SOLVERS for x in (settings, vs) if x is not None):
+        inputs["explicit_step"] = "unrolled"  # explicit lane steps are unrolled since: rows differ by rounding
     meta = json.dumps(inputs)
     f = chunk_dir / "inputs.npz"
     if f.exists():

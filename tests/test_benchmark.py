@@ -52,3 +52,39 @@ def test_throughput_smoke(tmp_path):
         for b in ("1", "2"):
             q = j["by_batch"][b]
             assert q["traj_per_s"] > 0 and q["steps_per_traj"] > 0 and q["compile_s"] > 0 and q["n"] == 2
+
+
+def test_quick_sets_the_small_run():
+    a = throughput.parse_args(["--quick", "--n", "5000"])
+    assert (a.n, a.scipy_n, a.batch_sizes) == (200, 5, [1, 10, 100])
+    a = throughput.parse_args([])
+    assert (a.n, a.scipy_n, a.batch_sizes) == (1000, 20, [1, 10, 100, 500, 1000])
+
+
+def test_evals_per_step_counts_the_explicit_stages():
+    # One unrolled step of each explicit solver evaluates the RHS this often (FSAL: the first
+    # stage comes from the previous step).
+    import jax.numpy as jnp
+
+    from lbcs_jax.lanes import unrolled_erk_step
+    from lbcs_jax.simulate import SOLVERS
+
+    for name in ("tsit5", "dopri8"):
+        calls = []
+
+        def vf(t, y, args, calls=calls):
+            calls.append(t)
+            return -y
+
+        step = unrolled_erk_step(SOLVERS[name]().tableau, vf)
+        step(0.0, 0.1, jnp.ones(2), -jnp.ones(2), None)
+        assert len(calls) == throughput.EVALS_PER_STEP[name], name
+
+
+def test_lane_step_ab_smoke(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "")  # lane_step appends its one-thread flags: undone after the test
+    import lane_step
+
+    r = lane_step.main(["--n", "3", "--lanes", "2", "--repeats", "1", "--solvers", "tsit5"])["solvers"]["tsit5"]
+    assert r["labels_agree"] and r["max_abs_x_end_diff"] < 1e-6
+    assert r["speedup"] > 0 and r["unrolled_traj_per_s"] > 0 and r["diffrax_step_traj_per_s"] > 0

@@ -186,13 +186,28 @@ def test_unrolled_step_is_diffrax_step_up_to_rounding(sc1, solver):
             y1, err, dense, (_, f1), _ = sol.step(term, 0.0, h, y0, args, sol.init(term, 0.0, h, y0, args), False)
             u1, uerr, uks, uf1 = step(h, y0, _vector_field(0.0, y0, args), sc1.params)
             scale = float(jnp.max(jnp.abs(dense["k"])))
-            assert np.all(np.isfinite(dense["k"])) and float(jnp.max(jnp.abs(err))) > 1e-6 * 1e-12 * scale
+            assert np.all(np.isfinite(dense["k"])) and float(jnp.max(jnp.abs(err))) > 0  # an error to compare
             np.testing.assert_allclose(u1, y1, rtol=1e-14, atol=1e-14 * scale)
             np.testing.assert_allclose(uks, dense["k"], rtol=0, atol=1e-13 * scale)
             np.testing.assert_allclose(uerr, err, rtol=0, atol=1e-13 * scale)
             np.testing.assert_allclose(uf1 * h, f1 * h, rtol=0, atol=1e-12 * scale)
     with pytest.raises(ValueError, match="FSAL"):
         unrolled_erk_step(diffrax.Kvaerno5().tableau, _vector_field)
+
+
+@pytest.mark.parametrize("solver", ["tsit5", "dopri8"])
+def test_unrolled_step_evaluates_at_diffrax_stage_times(solver):
+    # The closed loop is autonomous, so only a time-dependent field checks the stage times.
+    def vf(t, y, args):
+        return jnp.cos(3.0 * t) * y + t**2
+
+    sol, term = SOLVERS[solver](), diffrax.ODETerm(vf)
+    y0, t0, t1 = jnp.array([1.0, -0.5]), 0.3, 0.55
+    y1, err, dense, (_, f1), _ = sol.step(term, t0, t1, y0, None, sol.init(term, t0, t1, y0, None), False)
+    u1, uerr, uks, uf1 = unrolled_erk_step(sol.tableau, vf)(t0, t1, y0, vf(t0, y0, None), None)
+    assert float(jnp.max(jnp.abs(err))) > 1e-12  # a step long enough for the times to matter
+    for u, d in ((u1, y1), (uerr, err), (uks, dense["k"]), (uf1, f1)):
+        np.testing.assert_allclose(u, d, rtol=1e-13, atol=1e-15)
 
 
 def test_one_lane_implicit_gives_diffeqsolve_step_counts_and_end_exactly(sc1):

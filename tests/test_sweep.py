@@ -125,7 +125,7 @@ def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
                 return jitted.lower(*a, **k)
         sw._sweep_rows_jit = Spy()
         r = sw.sweep(x0s, p, {T1}, s, chunk_size=2, progress=False)
-        assert sorted(compiled_for) == [[0], [1]], compiled_for  # one chunk, one compilation per device
+        assert sorted(compiled_for) == [[0], [1]], compiled_for  # two chunks: one compilation per device
         np.savez({str(tmp_path / "lanes.npz")!r}, **r._asdict())
         compiled_for.clear()
         r = sw.sweep(x0s, p, {T1}, s, chunk_size=4, lanes=None, progress=False)
