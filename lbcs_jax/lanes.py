@@ -69,7 +69,8 @@ def unrolled_erk_step(tableau: diffrax.ButcherTableau, vector_field):
 
     The coefficients enter as Python floats and zero ones are skipped, so XLA sees one straight
     line of element-wise work instead of diffrax's loop over stages with a tableau row gathered and
-    contracted at each stage (which dominates the step cost on CPU for a 12-state system).
+    contracted at each stage (on CPU, for a 12-state system, about as costly as the stage's
+    right-hand side).
 
     Args:
         tableau: a diffrax ``ButcherTableau`` with ``fsal`` and ``ssal`` (Tsit5, Dopri5, Dopri8).

@@ -374,10 +374,16 @@ def default_workers(sharding=None) -> int:
 def _check_inputs(chunk_dir: Path, x0s, pb, t1, settings, vs, chunk_size, lanes):
     """Refuse to resume into a folder that holds a different sweep."""
     leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(pb)]
-    inputs = {"t1": float(t1), "settings": settings._asdict(), "verify": vs and vs._asdict()}
-    inputs.update(chunk_size=chunk_size, lanes=lanes)
+    inputs = {
+        "t1": float(t1),
+        "settings": settings._asdict(),
+        "verify": vs and vs._asdict(),
+        "chunk_size": chunk_size,
+        "lanes": lanes,
+    }
     if lanes is not None and any(x.solver not in IMPLICIT_SOLVERS for x in (settings, vs) if x is not None):
-        inputs["explicit_step"] = "unrolled"  # explicit lane steps are unrolled since: rows differ by rounding
+        # Rows of explicit solvers in lanes moved by rounding when their step was unrolled.
+        inputs["explicit_step"] = "unrolled"
     meta = json.dumps(inputs)
     f = chunk_dir / "inputs.npz"
     if f.exists():
