@@ -177,13 +177,16 @@ def test_unrolled_step_is_diffrax_step_up_to_rounding(sc1, solver):
     term = diffrax.ODETerm(_vector_field)
     erk = unrolled_erk_step(sol.tableau, _vector_field)
     step = jax.jit(lambda t1, y0, f0, p: erk(0.0, t1, y0, f0, (p, form)))
+    ref_step = jax.jit(
+        lambda t1, y0, p: sol.step(term, 0.0, t1, y0, (p, form), sol.init(term, 0.0, t1, y0, (p, form)), False)
+    )
     x0s, _ = mixed_batch(sc1.params, sc1.x0)
     # Step sizes with error estimates from ~1e-14 to ~1e-3 (measured); longer ones leave D(L) (from
     # the far start sc1.x0, a 1 ms mode, already at 1e-4 s).
     for i, hs in ((0, (1e-4, 2e-3)), (1, (1e-6, 1e-5)), (2, (1e-4, 2e-3)), (3, (1e-4, 2e-3))):
         y0 = form.to_internal(x0s[i], sc1.params)
         for h in hs:
-            y1, err, dense, (_, f1), _ = sol.step(term, 0.0, h, y0, args, sol.init(term, 0.0, h, y0, args), False)
+            y1, err, dense, (_, f1), _ = ref_step(h, y0, sc1.params)
             u1, uerr, uks, uf1 = step(h, y0, _vector_field(0.0, y0, args), sc1.params)
             scale = float(jnp.max(jnp.abs(dense["k"])))
             assert np.all(np.isfinite(dense["k"])) and float(jnp.max(jnp.abs(err))) > 0  # an error to compare
