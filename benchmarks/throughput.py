@@ -38,7 +38,7 @@ run in ``scipy_tightened``; ``--no-match-accuracy`` skips this).
 Limits: ``fraction_of_limit`` divides by a FLOP bound (FLOPs per RHS from XLA's cost analysis ×
 RHS evaluations ÷ a numpy matmul's FLOP rate), which this branchy, transcendental-heavy 12-state
 system cannot approach. ``rhs_only_traj_per_s`` is the measured bound: the time of one vmapped RHS
-evaluation per lane (``rhs_ns_per_lane``, 16 lanes, one thread) × RHS evaluations per trajectory
+evaluation per lane (``rhs_ns_per_lane``, ``--lanes`` lanes, one thread) × RHS evaluations per trajectory
 (steps × ``EVALS_PER_STEP``), on every worker — the rate of an integrator whose only cost were its
 right-hand side; ``fraction_of_rhs_only`` is how much of it ``sweep`` reaches."""
 
