@@ -1,4 +1,4 @@
-"""Command-line interface: ``lbcs simulate | reproduce | sweep | tune``.
+"""Command-line interface: ``lbcs simulate | certify | reproduce | sweep | tune``.
 
 Run ``lbcs --help`` or ``lbcs COMMAND --help``.
 """
@@ -95,6 +95,32 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_certify(args) -> int:
+    from .certify import certificate_report, certify, modes
+
+    kw = {} if args.angle_max is None else {"angle_max": tuple(args.angle_max)}
+    sc = scenario(args.scenario, t1=args.t1, **kw)
+    cert = certify(sc.x0, sc.params, t1=sc.t1)
+    md = modes(sc.params)
+    print(f"{sc.name}: what L proves for every trajectory from the paper's initial state (no integration)")
+    print(certificate_report(cert, md))
+    if args.out is not None:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        payload = {
+            "scenario": args.scenario,
+            "t1": sc.t1,
+            "angle_max": np.asarray(sc.params.limits.angle_max).tolist(),
+            "certificate": cert.as_dict(),
+            "modes": md.as_dict(),
+        }
+        tmp = out / "certificate.json.tmp"
+        tmp.write_text(json.dumps(payload, indent=2, allow_nan=False))
+        tmp.replace(out / "certificate.json")  # atomic: no half-written file
+        print(f"wrote {out / 'certificate.json'}")
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from .reproduce import ANGLE_SETS, REPRODUCE_SETTINGS, reproduce
 
@@ -116,6 +142,10 @@ def cmd_sweep(args) -> int:
     frac = summary["roa_fraction"]
     shown = "n/a" if frac is None else f"{frac:.4f} [{summary['ci_low']:.4f}, {summary['ci_high']:.4f}]"
     print(f"n={summary['n']} attracted fraction of resolved samples: {shown}; unresolved: {summary['n_unresolved']}")
+    for q, a in summary.get("questions", {}).items():
+        if isinstance(a, dict):
+            f = "n/a" if a["fraction"] is None else f"{a['fraction']:.4f} [{a['ci_low']:.4f}, {a['ci_high']:.4f}]"
+            print(f"  {q} by t1: yes {a['n_yes']}, no {a['n_no']}, unresolved {a['n_unresolved']}; fraction {f}")
     print(f"{summary['samples_per_s']:.2f} samples/s; wrote {args.out}/samples.npz, summary.json, summary.csv, figures")
     return 0
 
@@ -182,6 +212,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
     _add_settings_args(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser(
+        "certify",
+        help="print what the Lyapunov function proves for a scenario (bands, trap, settle/reach time bounds, modes)",
+        description=(
+            "Certificates that need no integration (docs/certificates.md): the band L0 - R t <= L(t) <= L0, the trap "
+            "radius, the margins' floors, the earliest time any trajectory can be settled or reach the target "
+            "sphere, and the linear modes at the target. With --out DIR, also writes DIR/certificate.json."
+        ),
+    )
+    p.add_argument("--scenario", type=int, choices=(1, 2), required=True, help="paper scenario (Table 1 or 2)")
+    p.add_argument("--t1", type=float, default=300.0, help="horizon in s (default %(default)g)")
+    p.add_argument(
+        "--angle-max", type=float, nargs=3, default=None, metavar=("PHI", "THETA", "PSI"), help="angle limits, rad"
+    )
+    p.add_argument("--out", default=None, metavar="DIR", help="also write DIR/certificate.json")
+    p.set_defaults(func=cmd_certify)
 
     from .reproduce import REPRODUCE_SETTINGS as R
 

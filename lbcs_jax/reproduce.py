@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .certify import certify, trap_level
 from .formulation import FORMULATIONS
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
@@ -117,7 +118,39 @@ def evaluate_claims(n: int, run: Run) -> list:
         for row in rows:
             row["verdict"] = "unresolved"
             row["evidence"] = f"the run is labelled {tr.label}, so no measurement of it is trusted; " + row["evidence"]
-    return rows
+    return rows + certificate_claims(sc)
+
+
+def certificate_claims(sc: Scenario) -> list:
+    """Claim rows decided by the certificates of :mod:`lbcs_jax.certify` alone (no integration)."""
+    cert = certify(sc.x0, sc.params, t1=sc.t1)
+    t1 = sc.t1
+    settle, low, level = float(cert.settle_time_bound), float(cert.L_lower_t1), float(cert.settled_level)
+    r_tau = float(sc.params.target.radius)
+    rest = bool(cert.cannot_settle_by_t1)
+    return [
+        _claim(
+            "at_rest_at_target",
+            f"at rest at the target within the {t1:g} s shown (hovering from t ≈ t_τ)",
+            "section VI, Figs. 5–6, 12–13",
+            {
+                "settle_time_bound_s": settle,
+                "L_lower_bound_at_t1": low,
+                "settled_set_L_bound": level,
+                "L0": float(cert.L0),
+                "rate_bound": float(cert.rate_bound),
+                "barrier_sum_floor_in_target_at_t1": float(cert.target_barrier_floor_t1),
+            },
+            "contradicted" if rest else "unresolved",
+            f"certificate (docs/certificates.md, no integration): L(t) ≥ L0 − R·t = {float(cert.L0):.7g} − "
+            f"{float(cert.rate_bound):.6g}·t, so L({t1:g}) ≥ {low:.7g}, while L ≤ {level:.6g} on the settled set "
+            f"(within r_τ = {r_tau:g} m, speeds ≤ 0.05 m/s, rates ≤ 0.05 rad/s, angles ≤ half their bounds): no "
+            f"trajectory from x0 is at rest at the target before t = {settle:.6g} s. Inside the target sphere at "
+            f"any t ≤ {t1:g} s the barrier sum is ≥ {float(cert.target_barrier_floor_t1):.4g}, so some velocity or "
+            "angle is then close to its bound — the paper's Fig. 15 (velocities near their maximum while "
+            "'hovering') is consistent with this. Theorem 2's limit t → ∞ is not contradicted.",
+        )
+    ]
 
 
 def evaluate_claims_unchecked(n, run, finished, span, r_tau):
@@ -193,6 +226,16 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
             f"{float(tr.final_distance):.2e} m from the target centre): at the arrival the barrier term γ3·G/D3 "
             "makes the lateral restoring gain diverge and x, y oscillate ever faster (docs/paper-notes.md)."
         )
+        L_last, trap = float(L[-1]), float(trap_level(sc.params.target.radius, sc.params))
+        ev += (
+            f" Nor can the trap certificate settle it: L = {L_last:.7g} at the last saved time is far above "
+            f"the {trap:.6g} at or below which L would keep the vehicle within r_τ for good."
+            if L_last > trap
+            else f" The trap certificate holds there (L = {L_last:.7g} ≤ {trap:.6g}): the vehicle stays within "
+            "r_τ for good."
+        )
+        if L_last <= trap:
+            v_hover = "reproduced"
     rows.append(
         _claim(
             "hovering",

@@ -85,6 +85,10 @@ class Settings(NamedTuple):
             ``lyapunov_increase`` label.
         speed_tol: ``converged`` requires max(|v|, |w|, |u|) ≤ speed_tol (m/s) at t1.
         rate_tol: ``converged`` requires max(|q|, |p|, |r|) ≤ rate_tol (rad/s) at t1.
+        angle_tol_frac: ``converged`` requires |φ|, |θ|, |ψ| ≤ angle_tol_frac × their bounds at
+            t1 (in [0, 1)). Without an attitude tolerance the settled set would reach the angle
+            barriers, where L is unbounded, and no certificate could bound L on it
+            (:func:`lbcs_jax.certify.settled_level`).
         verify_atol, verify_rtol: with ``verify``, two runs "part" at the first saved time
             where their position errors differ by more than ``verify_atol + verify_rtol·|e|``
             (m).
@@ -105,6 +109,7 @@ class Settings(NamedTuple):
     lyap_atol: float = 1e-9
     speed_tol: float = 0.05
     rate_tol: float = 0.05
+    angle_tol_frac: float = 0.5
     verify_atol: float = 1e-6
     verify_rtol: float = 1e-6
     adjoint: str = "recursive"
@@ -325,6 +330,7 @@ def label_solution(
         (dist <= params.target.radius)
         & (jnp.max(jnp.abs(x_end[6:9])) <= s.speed_tol)
         & (jnp.max(jnp.abs(x_end[9:12])) <= s.rate_tol)
+        & jnp.all(jnp.abs(x_end[3:6]) <= s.angle_tol_frac * params.limits.angle_max)
     )
     reached_t1 = result == _SUCCESSFUL
 
@@ -490,6 +496,8 @@ def _check_settings(s: Settings) -> None:
             raise ValueError(f"{k} must be a number >= 0, got {v!r}")
     if not (s.rtol > 0 and s.atol > 0):
         raise ValueError("rtol and atol must be > 0")
+    if not _is_number(s.angle_tol_frac) or not 0 <= s.angle_tol_frac < 1:
+        raise ValueError(f"angle_tol_frac must be a number in [0, 1), got {s.angle_tol_frac!r}")
     for k in ("pcoeff", "icoeff"):
         v = getattr(s, k)
         if not _is_number(v) or not 0 <= v <= 2:

@@ -22,12 +22,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .certify import dissipation_rate_bound, reach_time_bound, settle_time_bound, settled_level, trap_level
 from .formulation import FORMULATIONS
 from .lanes import lane_solve
 from .params import STATE_NAMES, Params, validate_params, validate_state
 from .simulate import (
     CONVERGED,
     IMPLICIT_SOLVERS,
+    MAX_STEPS,
     NOT_CONVERGED,
     OUTCOMES,
     Settings,
@@ -57,6 +59,17 @@ class SweepResult(NamedTuple):
         num_steps: solver steps (n,).
         solver_result: diffrax result code (n,).
         parted_at: with verification, where the two integrations part (n,); NaN otherwise.
+        trusted_until: the integration is trusted on [0, trusted_until] (s, n): t_end for
+            ``converged``/``not_converged``/``max_steps`` (a stall is a step cap, not an accuracy
+            failure), cut at ``parted_at`` where verification parted; 0 for every other label.
+        trapped_time: first saved time ≤ ``trusted_until`` at which L ≤ the trap level of r_τ
+            (:func:`~lbcs_jax.certify.trap_level`; L inflated by the ``lyap_*`` tolerances), so the
+            vehicle stays within r_τ for all later time; 0 when L(x0) already is; NaN if never (n,).
+        settle_bound: no trajectory is in the settled set (the ``converged`` tolerances) before this
+            time, s (n,): the band of :mod:`lbcs_jax.certify` restarted at every trusted saved time
+            (L deflated by the ``lyap_*`` tolerances), or from x0 alone.
+        settle_bound_x0: the same from L(x0) alone (no integration involved), s (n,).
+        reach_bound: no trajectory is within r_τ before this time, from the velocity bounds, s (n,).
     """
 
     outcome: jax.Array
@@ -74,10 +87,50 @@ class SweepResult(NamedTuple):
     num_steps: jax.Array
     solver_result: jax.Array
     parted_at: jax.Array
+    trusted_until: jax.Array
+    trapped_time: jax.Array
+    settle_bound: jax.Array
+    settle_bound_x0: jax.Array
+    reach_bound: jax.Array
 
     @property
     def label(self):
         return np.asarray(OUTCOMES, dtype=object)[np.asarray(self.outcome)]
+
+    def __repr__(self) -> str:
+        o = np.asarray(self.outcome)
+        if o.ndim != 1:
+            return f"SweepResult(outcome shape {o.shape})"
+        counts = ", ".join(f"{OUTCOMES[i]}={int(np.sum(o == i))}" for i in range(len(OUTCOMES)) if np.any(o == i))
+        return f"SweepResult({o.size} samples: {counts})"
+
+
+def _certified_rows(traj, params, settings: Settings, L, v):
+    """The certificate columns of a row (:mod:`lbcs_jax.certify`) from the saved L; pure."""
+    s = settings
+    ts = traj.ts
+    trusted_label = (traj.outcome == CONVERGED) | (traj.outcome == NOT_CONVERGED) | (traj.outcome == MAX_STEPS)
+    until = jnp.where(jnp.isnan(traj.parted_at), traj.t_end, jnp.minimum(traj.t_end, traj.parted_at))
+    until = jnp.where(trusted_label, until, 0.0)
+    ok = v & jnp.isfinite(L) & (ts <= until)
+    # The saved L is accurate to the integration's tolerance, not to rounding: widen it by the
+    # same tolerance that the L-non-increase check uses, in the direction that weakens the claim.
+    slack = s.lyap_atol + s.lyap_rtol * jnp.abs(L)
+    trapped = ok & (L + slack <= trap_level(params.target.radius, params))
+    L0 = L[0]
+    trapped_x0 = L0 <= trap_level(params.target.radius, params)
+    trapped_time = jnp.where(trapped_x0, 0.0, jnp.where(jnp.any(trapped), ts[jnp.argmax(trapped)], jnp.nan))
+    ls = settled_level(params, radius=None, speed_tol=s.speed_tol, rate_tol=s.rate_tol, angle_tol_frac=s.angle_tol_frac)
+    R = dissipation_rate_bound(params)
+    bound0 = settle_time_bound(L0, params, speed_tol=s.speed_tol, rate_tol=s.rate_tol, angle_tol_frac=s.angle_tol_frac)
+    restart = jnp.where(ok & jnp.isfinite(ls), ts + jnp.maximum(L - slack - ls, 0.0) / R, 0.0)
+    return dict(
+        trusted_until=until,
+        trapped_time=trapped_time,
+        settle_bound=jnp.maximum(bound0, jnp.max(restart)),
+        settle_bound_x0=bound0,
+        reach_bound=reach_time_bound(traj.xs[0], params),
+    )
 
 
 def _reduce(traj, params, settings: Settings) -> SweepResult:
@@ -115,6 +168,7 @@ def _reduce(traj, params, settings: Settings) -> SweepResult:
         num_steps=traj.num_steps,
         solver_result=traj.solver_result,
         parted_at=traj.parted_at,
+        **_certified_rows(traj, params, settings, L, v),
     )
 
 
@@ -420,13 +474,14 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
 RESOLVED = (CONVERGED, NOT_CONVERGED)
 
 
-def roa_summary(res: SweepResult) -> dict:
+def roa_summary(res: SweepResult, t1: float | None = None) -> dict:
     """Attracted fraction with a Wilson 95 % interval over the *resolved* samples.
 
     A sample is attracted when its outcome is ``converged`` (all integrity checks passed);
     ``not_converged`` is a trusted "not attracted". Every other label is untrustworthy or
     unfinished and is counted separately in ``n_unresolved``, never as either; the bounds
     ``fraction_if_unresolved_fail``/``..._succeed`` say how far they could move the answer.
+    With the horizon ``t1`` (s) the summary also has ``questions`` (:func:`question_summary`).
     """
     o = np.asarray(res.outcome)
     n = int(o.size)
@@ -444,7 +499,64 @@ def roa_summary(res: SweepResult) -> dict:
         "fraction_if_unresolved_fail": k / n if n else None,
         "fraction_if_unresolved_succeed": (k + n - m) / n if n else None,
         "counts": {name: int(np.sum(o == i)) for i, name in enumerate(OUTCOMES)},
+        **({} if t1 is None else {"questions": question_summary(res, t1)}),
     }
+
+
+def _answer(yes, no) -> dict:
+    yes, no = np.asarray(yes, bool), np.asarray(no, bool)
+    if np.any(yes & no):
+        raise AssertionError("a sample was answered both yes and no")  # a bug, not an input error
+    k, m = int(np.sum(yes)), int(np.sum(yes | no))
+    lo, hi = wilson_interval(k, m)
+    return {
+        "n_yes": k,
+        "n_no": m - k,
+        "n_unresolved": int(yes.size) - m,
+        "fraction": k / m if m else None,
+        "ci_low": lo,
+        "ci_high": hi,
+    }
+
+
+def question_answers(res: SweepResult, t1: float) -> dict:
+    """Per-sample yes/no masks (n,) for the questions of :func:`question_summary`:
+    ``{name: (yes, no)}``; a sample in neither is unresolved for that question."""
+    o = np.asarray(res.outcome)
+    until = np.asarray(res.trusted_until)
+    full = np.isin(o, RESOLVED) & (until >= t1)  # trusted over the whole horizon
+    reach = np.asarray(res.reach_time)
+    reached = np.isfinite(reach) & (reach <= until)
+    trapped_t = np.asarray(res.trapped_time)
+    trapped = (trapped_t == 0) | (np.isfinite(trapped_t) & (trapped_t <= np.minimum(until, t1)))
+    cannot_settle = np.asarray(res.settle_bound) > t1
+    settled = o == CONVERGED
+    return {
+        "reaches": (reached, ~reached & ((full & ~reached) | (np.asarray(res.reach_bound) > t1))),
+        "certified_trapped": (trapped, ~trapped & full),
+        "settled": (settled, ~settled & ((o == NOT_CONVERGED) | cannot_settle)),
+        "cannot_settle": (cannot_settle, settled),
+    }
+
+
+def question_summary(res: SweepResult, t1: float) -> dict:
+    """The questions a sweep answers, each over the samples where it is resolved, with a Wilson
+    95 % interval and its own unresolved count (docs/certificates.md):
+
+    - ``reaches``: within r_τ of the target at a trusted saved time ≤ t1 (yes), or never within r_τ
+      over a run trusted to t1, or the velocity bounds forbid it before t1 (no);
+    - ``certified_trapped``: the trap certificate holds at a trusted time ≤ t1 (or at x0), so the
+      vehicle stays within r_τ for all later time (yes); "no" means not certified over a run
+      trusted to t1 — not that it escapes;
+    - ``settled``: ``converged`` at t1 (yes); ``not_converged``, or the band proves it cannot be in
+      the settled set by t1 (no);
+    - ``cannot_settle``: the band decides "not settled at t1" (yes; ``n_from_x0`` of them from L(x0)
+      alone, without integration); "no" are the settled samples.
+    """
+    out = {k: _answer(*v) for k, v in question_answers(res, t1).items()}
+    out["cannot_settle"]["n_from_x0"] = int(np.sum(np.asarray(res.settle_bound_x0) > t1))
+    out["t1"] = float(t1)
+    return out
 
 
 # ---- samplers -------------------------------------------------------------------------------

@@ -240,7 +240,7 @@ def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, worke
     )
     wall = time.perf_counter() - t
     complete = len(res.outcome) == len(x0s)
-    summary = roa_summary(res)
+    summary = roa_summary(res, t1=cfg["t1"])
     summary.update(
         complete=complete,
         wall_time_s=wall,
@@ -287,6 +287,10 @@ def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, worke
             w.writerow([k, summary[k]])
         for name in OUTCOMES:
             w.writerow([f"count.{name}", summary["counts"][name]])
+        for q, a in summary["questions"].items():
+            if isinstance(a, dict):
+                for k, v in a.items():
+                    w.writerow([f"{q}.{k}", v])
     from .plotting import plot_sweep
 
     for name, fig in plot_sweep(res, vals, cfg["sampler"]["coords"], summary).items():
