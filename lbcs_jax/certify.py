@@ -332,7 +332,8 @@ class Modes(NamedTuple):
 
     Attributes:
         eigenvalues: complex (12,), 1/s.
-        channel: the channel (:data:`CHANNELS`) carrying most of each eigenvector's weight.
+        channel: the channel (:data:`CHANNELS`) of each mode: the one whose own 2×2 block has the
+            nearest eigenvalue (the couplings between channels are of order l).
         damping_ratio: −Re λ/|λ| (1 for a real eigenvalue), (12,).
         natural_frequency: |λ|, rad/s (12,).
         time_constant: 1/|Re λ| (s; inf for Re λ = 0), (12,).
@@ -359,6 +360,22 @@ class Modes(NamedTuple):
             "natural_frequency": [float(v) for v in self.natural_frequency],
             "time_constant": [float(v) if np.isfinite(v) else None for v in self.time_constant],
         }
+
+
+def _match_channels(J: np.ndarray, lam: np.ndarray) -> list[int]:
+    """Channel index of each eigenvalue of J: the channels' own 2×2 blocks (position/angle k with
+    velocity/rate k + 6) have eigenvalues that the O(l) couplings only perturb, so each eigenvalue of J
+    is matched to the nearest unused block eigenvalue (greedy over all pairs). Unlike eigenvector
+    weights this stays well defined for repeated eigenvalues (x and y with equal gains)."""
+    block = [(k, mu) for k in range(6) for mu in np.linalg.eigvals(J[np.ix_([k, k + 6], [k, k + 6])])]
+    pairs = sorted((abs(lam[i] - mu), i, j) for i in range(len(lam)) for j, (_, mu) in enumerate(block))
+    out, used_i, used_j = [0] * len(lam), set(), set()
+    for _, i, j in pairs:
+        if i not in used_i and j not in used_j:
+            out[i] = block[j][0]
+            used_i.add(i)
+            used_j.add(j)
+    return out
 
 
 def certificate_report(cert: Certificate, md: Modes | None = None) -> str:
@@ -396,11 +413,8 @@ def modes(params: Params) -> Modes:
     """
     validate_params(params)
     J = np.asarray(linearize(equilibrium(params), params))
-    lam, vec = np.linalg.eig(J)
-    w = np.abs(vec) ** 2
-    # channel k collects position/angle k and its velocity k + 6
-    weight = np.stack([w[k] + w[k + 6] for k in range(6)])
-    ch = tuple(CHANNELS[int(i)] for i in np.argmax(weight, axis=0))
+    lam = np.linalg.eigvals(J)
+    ch = tuple(CHANNELS[k] for k in _match_channels(J, lam))
     mag = np.abs(lam)
     zeta = np.where(mag > 0, -lam.real / np.where(mag > 0, mag, 1.0), 1.0)
     with np.errstate(divide="ignore"):

@@ -182,6 +182,7 @@ def cmd_tune(args) -> int:
     print(f"training loss {_g(i['train_loss'])} -> {_g(b['train_loss'])}")
     print(f"held-out masked samples {i['n_masked']} -> {b['n_masked']}")
     print(f"held-out median reach time {_g(i['reach_time_median'])} -> {_g(b['reach_time_median'])} s")
+    print(f"held-out median first entry into r_tau {_g(i['entry_time_median'])} -> {_g(b['entry_time_median'])} s")
     for g in b["gains"]:
         print(f"{g}: {i['gains'][g]} -> {[float(f'{v:.6g}') for v in b['gains'][g]]}")
     print(f"wrote {args.out}/result.json, loss.png, gains.png, before_after.png")

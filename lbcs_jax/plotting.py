@@ -219,6 +219,9 @@ def plot_sweep(res, values, coords, summary) -> dict:
     )
     figs["margins_reach"] = fig
 
+    if "questions" in summary:
+        figs["questions_map"] = _plot_questions(res, xv, yv, coords, summary["questions"])
+
     if "rays" in summary:
         r = summary["rays"]
         d = np.asarray(r["directions"])
@@ -233,6 +236,36 @@ def plot_sweep(res, values, coords, summary) -> dict:
         ax.legend(fontsize=8, loc="lower left")
         figs["roa_rays"] = fig
     return figs
+
+
+def _plot_questions(res, xv, yv, coords, questions) -> Figure:
+    """Per sample: the answers of :func:`~lbcs_jax.sweep.question_answers` on the sampled plane."""
+    from .sweep import question_answers
+
+    a = question_answers(res, questions["t1"])
+    (ry, rn), (ty, _), (sy, sn) = a["reaches"], a["certified_trapped"], a["settled"]
+    classes = [
+        ("settled at t1", sy, "C2", "o"),
+        ("certified trapped in r_τ", ty & ~sy, "C0", "o"),
+        ("reached r_τ, not certified", ry & ~ty & ~sy, "C1", "o"),
+        ("never reaches r_τ", rn & ~sy, "C3", "x"),
+        ("unresolved: stalled before r_τ", ~ry & ~rn & ~ty & ~sy, "0.5", "x"),
+    ]
+    fig = Figure(figsize=(6.5, 5), layout="constrained")
+    ax = fig.add_subplot()
+    for name, sel, colour, marker in classes:
+        if sel.any():
+            ax.scatter(xv[sel], yv[sel], s=22, color=colour, marker=marker, label=f"{name} ({int(sel.sum())})")
+    cs = questions["cannot_settle"]
+    ax.set_title(
+        f"what each sample answers by t1 = {questions['t1']:g} s; settled: {int(sy.sum())} yes, {int(sn.sum())} no "
+        f"({cs['n_yes']} ruled out by the certificate)",
+        fontsize=9,
+    )
+    ax.set_xlabel(f"{coords[0]} (offset from target if a position)")
+    ax.set_ylabel(coords[1] if len(coords) > 1 else "—")
+    ax.legend(fontsize=8)
+    return fig
 
 
 def plot_tuning(history: list) -> dict:

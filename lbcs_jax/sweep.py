@@ -507,15 +507,18 @@ def _answer(yes, no) -> dict:
     yes, no = np.asarray(yes, bool), np.asarray(no, bool)
     if np.any(yes & no):
         raise AssertionError("a sample was answered both yes and no")  # a bug, not an input error
-    k, m = int(np.sum(yes)), int(np.sum(yes | no))
+    k, m, n = int(np.sum(yes)), int(np.sum(yes | no)), int(yes.size)
     lo, hi = wilson_interval(k, m)
     return {
         "n_yes": k,
         "n_no": m - k,
-        "n_unresolved": int(yes.size) - m,
+        "n_unresolved": n - m,
         "fraction": k / m if m else None,
         "ci_low": lo,
         "ci_high": hi,
+        # of all samples, whatever the unresolved ones turn out to be
+        "fraction_if_unresolved_no": k / n if n else None,
+        "fraction_if_unresolved_yes": (k + n - m) / n if n else None,
     }
 
 
@@ -552,6 +555,11 @@ def question_summary(res: SweepResult, t1: float) -> dict:
       the settled set by t1 (no);
     - ``cannot_settle``: the band decides "not settled at t1" (yes; ``n_from_x0`` of them from L(x0)
       alone, without integration); "no" are the settled samples.
+
+    Each answer has ``n_yes``, ``n_no``, ``n_unresolved``, ``fraction`` = yes/(yes + no) with its
+    Wilson interval ``ci_low``/``ci_high``, and the fractions of all samples if every unresolved one
+    were no or yes (``fraction_if_unresolved_no``/``_yes``): for ``certified_trapped`` on stalled
+    samples only "yes" can be resolved, so ``fraction_if_unresolved_no`` is the honest lower bound.
     """
     out = {k: _answer(*v) for k, v in question_answers(res, t1).items()}
     out["cannot_settle"]["n_from_x0"] = int(np.sum(np.asarray(res.settle_bound_x0) > t1))

@@ -13,7 +13,15 @@ states (``vmap``); each trajectory contributes (:func:`trajectory_loss_terms`)
   trajectories (off unless references are passed; used to check that tuning recovers
   known gains).
 
-The integrals are trapezoid sums over the solver's saved grid (``Settings.n_save``).
+With ``LossWeights(to_entry=1)`` every term is taken only up to the first saved time within the
+target sphere r_τ (the paper's t_τ), the position integrand becomes |x − τ|² − r_τ² (zero at the
+entry, so the loss does not jump when the entry moves by a grid step), and a ``max_steps`` sample
+that entered the sphere before it stalled is trusted: its reached part is. This is the objective
+that the paper's own gains can be tuned with (docs/certificates.md, docs/studies/tuning.md): with
+Table 1's δ every lateral start stalls *after* it arrives.
+
+The integrals are trapezoid sums over the solver's saved grid (``Settings.n_save``), over the cells
+whose both ends were reached (and lie in the window).
 
 Untrustworthy samples (any label but ``converged``/``not_converged``) are masked: they add
 nothing to the loss or its gradient, they are counted in every report, and a step whose
@@ -50,7 +58,7 @@ import optax
 from ._precision import require_x64
 from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
-from .simulate import OUTCOMES, Settings, _check_settings, simulate_batchable
+from .simulate import MAX_STEPS, OUTCOMES, Settings, _check_settings, simulate_batchable
 from .sweep import RESOLVED, roa_summary
 
 TUNABLE_GROUPS = ("xi", "gamma", "delta")
@@ -76,6 +84,8 @@ class LossWeights(NamedTuple):
         reference: weight of the reference-tracking term (needs references).
         sharpness: β of the soft maximum ``(1/β) log mean exp(β·b)`` over the margin
             barriers b; large β → the maximum, small β → the mean.
+        to_entry: a switch, 0 or 1 (traced, so switching does not recompile): 1 takes every
+            term up to the first entry into the target sphere only (module docstring).
     """
 
     position: float = 1.0
@@ -84,6 +94,7 @@ class LossWeights(NamedTuple):
     effort: float = 0.0
     sharpness: float = 10.0
     reference: float = 0.0
+    to_entry: float = 0.0
 
 
 DEFAULT_WEIGHTS = LossWeights()
@@ -127,7 +138,7 @@ def trusted(outcome) -> jax.Array:
 
 
 def trajectory_loss_terms(
-    traj, params: Params, t1, settings: Settings, sharpness: float = 10.0, ref_xs=None
+    traj, params: Params, t1, settings: Settings, sharpness: float = 10.0, ref_xs=None, window=None, floor2=0.0
 ) -> jax.Array:
     """The loss terms (:data:`TERMS`) of one trajectory from ``t0 = 0`` to ``t1``.
 
@@ -138,6 +149,8 @@ def trajectory_loss_terms(
         settings: the settings it was run with (formulation and grid).
         sharpness: β of the margin soft maximum.
         ref_xs: reference states on the same grid (n_save, 12), or None (term = 0).
+        window: saved times to include (n_save,) bool, or None (all reached ones).
+        floor2: subtracted from |e|² in the position integrand (m²; r_τ² up to the entry).
 
     Returns:
         (5,) array; entries are finite for a trusted trajectory. Unreached saved entries
@@ -145,14 +158,14 @@ def trajectory_loss_terms(
         meaningless — mask them with :func:`trusted`.
     """
     form = FORMULATIONS[settings.formulation]
-    ok = traj.valid
+    ok = traj.valid if window is None else traj.valid & window
     # Safe values where the solve did not reach: keeps the arithmetic (and its tangents) finite.
     x_safe = jnp.zeros(12).at[:3].set(params.target.tau)
     ys = jnp.where(ok[:, None], traj.ys, form.to_internal(x_safe, params))
     xs = jnp.where(ok[:, None], traj.xs, x_safe)  # traj.xs is from_internal(traj.ys) where reached
     dt = t1 / (settings.n_save - 1)
     e = jax.vmap(form.position_error, (0, None))(ys, params)
-    pos = jnp.where(ok, jnp.sum(e * e, axis=-1), 0.0)
+    pos = jnp.where(ok, jnp.maximum(jnp.sum(e * e, axis=-1) - floor2, 0.0), 0.0)
     tilt = jnp.where(ok, xs[:, 3] ** 2 + xs[:, 4] ** 2, 0.0)
     acc = jax.vmap(form.accelerations, (0, None))(ys, params)
     eff = jnp.where(ok, jnp.sum(acc * acc, axis=-1), 0.0)
@@ -170,15 +183,12 @@ def trajectory_loss_terms(
         d = xs[:, :6] - ref_xs[:, :6]
         ref = jnp.where(ok, jnp.sum(d * d, axis=-1), 0.0)
     T = jnp.asarray(t1)
-    return jnp.stack(
-        [
-            jnp.trapezoid(pos, dx=dt) / T,
-            jnp.trapezoid(tilt, dx=dt) / T,
-            soft,
-            jnp.trapezoid(eff, dx=dt) / T,
-            jnp.trapezoid(ref, dx=dt) / T,
-        ]
-    )
+    seg = ok[:-1] & ok[1:]  # trapezoid cells with both ends inside the window (no half cell past its edge)
+
+    def integral(f):
+        return jnp.sum(jnp.where(seg, 0.5 * (f[:-1] + f[1:]), 0.0)) * dt / T
+
+    return jnp.stack([integral(pos), integral(tilt), soft, integral(eff), integral(ref)])
 
 
 def _weights_vector(w: LossWeights) -> jnp.ndarray:
@@ -197,6 +207,8 @@ class BatchLoss(NamedTuple):
         n_trusted: number of trusted samples (scalar int).
         reach_time: first saved time after which |e| ≤ ``reach_tol`` up to T (n,), s;
             NaN if never or untrusted.
+        entry_time: first saved time with |e| ≤ r_τ (n,), s, the paper's t_τ; NaN if never or
+            untrusted.
         max_tilt: max over the saved times of max(|φ|, |θ|) (n,), rad; NaN if untrusted.
         final_distance: |e| at T (n,), m.
         num_steps: solver steps (n,).
@@ -209,6 +221,7 @@ class BatchLoss(NamedTuple):
     trusted: jax.Array
     n_trusted: jax.Array
     reach_time: jax.Array
+    entry_time: jax.Array
     max_tilt: jax.Array
     final_distance: jax.Array
     num_steps: jax.Array
@@ -245,18 +258,26 @@ def batch_loss(
 
     def one(x0, ref):
         tr = simulate_batchable(x0, p, 0.0, t1, settings)
-        terms = trajectory_loss_terms(tr, p, t1, settings, weights.sharpness, ref)
-        ok = trusted(tr.outcome)
         form = FORMULATIONS[settings.formulation]
         dist = jnp.linalg.norm(jax.vmap(form.position_error, (0, None))(jnp.nan_to_num(tr.ys), p), axis=-1)
+        inside = tr.valid & (dist <= p.target.radius)
+        entered = jnp.any(inside)
+        k_entry = jnp.where(entered, jnp.argmax(inside), ts.shape[0] - 1)
+        windowed = weights.to_entry > 0.5
+        window = jnp.where(windowed, jnp.arange(ts.shape[0]) <= k_entry, True)
+        floor2 = jnp.where(windowed, p.target.radius**2, 0.0)
+        terms = trajectory_loss_terms(tr, p, t1, settings, weights.sharpness, ref, window, floor2)
+        # A stall after the entry leaves the part up to the entry trusted.
+        ok = trusted(tr.outcome) | (windowed & entered & (tr.outcome == MAX_STEPS))
+        entry = jnp.where(ok & entered, ts[k_entry], jnp.nan)
         outside = (dist > reach_tol) | ~tr.valid
         last_out = jnp.max(jnp.where(outside, jnp.arange(ts.shape[0]), -1))
         reached = ok & (last_out < ts.shape[0] - 1)
         reach = jnp.where(reached, ts[jnp.minimum(last_out + 1, ts.shape[0] - 1)], jnp.nan)
         tilt = jnp.max(jnp.where(tr.valid[:, None], jnp.abs(jnp.nan_to_num(tr.xs[:, 3:5])), 0.0))
-        return terms, ok, tr.outcome, reach, jnp.where(ok, tilt, jnp.nan), tr.final_distance, tr.num_steps
+        return terms, ok, tr.outcome, reach, entry, jnp.where(ok, tilt, jnp.nan), tr.final_distance, tr.num_steps
 
-    terms, ok, outcome, reach, tilt, dist, steps = jax.vmap(one)(x0s, ref_xs)
+    terms, ok, outcome, reach, entry, tilt, dist, steps = jax.vmap(one)(x0s, ref_xs)
     per = terms @ wv
     n_ok = jnp.sum(ok)
     loss = jnp.sum(jnp.where(ok, per, 0.0)) / jnp.maximum(n_ok, 1)
@@ -269,6 +290,7 @@ def batch_loss(
         trusted=ok,
         n_trusted=n_ok,
         reach_time=reach,
+        entry_time=entry,
         max_tilt=tilt,
         final_distance=dist,
         num_steps=steps,
@@ -357,8 +379,10 @@ def evaluate(params: Params, x0s, t1, settings=TUNE_SETTINGS, weights=DEFAULT_WE
 
 def _summary(r: BatchLoss) -> dict:
     roa = roa_summary(r)  # counts, attracted fraction and its Wilson interval, as for sweeps
-    n, m, k = roa["n"], roa["n_resolved"], roa["n_attracted"]
+    n, k = roa["n"], roa["n_attracted"]
+    m = int(np.sum(np.asarray(r.trusted)))  # with to_entry, stalls after the entry count too
     reach = np.asarray(r.reach_time)
+    entry = np.asarray(r.entry_time)
     tilt = np.asarray(r.max_tilt)
     terms = np.asarray(r.terms)
 
@@ -377,6 +401,8 @@ def _summary(r: BatchLoss) -> dict:
         "attracted_ci": [roa["ci_low"], roa["ci_high"]],
         "n_reached": int(np.isfinite(reach).sum()),
         "reach_time_median": stat(np.median, reach),
+        "n_entered": int(np.isfinite(entry).sum()),
+        "entry_time_median": stat(np.median, entry),
         "max_tilt_median": stat(np.median, tilt),
         "max_tilt_max": stat(np.max, tilt),
         "tilt_rms_median": stat(np.median, np.sqrt(terms[:, 1])),
@@ -385,6 +411,7 @@ def _summary(r: BatchLoss) -> dict:
             "loss": np.asarray(r.per_sample).tolist(),
             "outcome": [OUTCOMES[i] for i in np.asarray(r.outcome)],
             "reach_time": reach.tolist(),
+            "entry_time": entry.tolist(),
             "max_tilt": tilt.tolist(),
             "num_steps": np.asarray(r.num_steps).tolist(),
         },

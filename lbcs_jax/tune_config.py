@@ -11,7 +11,8 @@ Schema (every key optional unless marked; unknown keys are errors that name the 
     [sampler]                    # required: kind, coords, low, high (as in lbcs sweep)
     [train]   n = 16, seed = 0   # training starts
     [heldout] n = 16, seed = 1   # held-out starts (same sampler, another seed)
-    [loss]                       # LossWeights fields: position, tilt, margin, effort, sharpness
+    [loss]                       # LossWeights fields: position, tilt, margin, effort, sharpness,
+                                 # to_entry (0/1: every term only up to the first entry into r_τ)
     [optimizer]                  # name, learning_rate, schedule, clip, steps, patience,
                                  # min_delta, checkpoint_every
     [settings]                   # Settings fields (defaults: lbcs_jax.TUNE_SETTINGS)
@@ -102,6 +103,7 @@ def validate_tune_config(cfg: dict) -> dict:
     for k, v in loss.items():
         _need(_number(v) and v >= 0, f"loss.{k}", "must be a number >= 0")
     _need(loss.get("sharpness", 1.0) > 0, "loss.sharpness", "must be > 0")
+    _need(loss.get("to_entry", 0) in (0, 1), "loss.to_entry", "must be 0 or 1 (a switch: terms up to the first entry)")
     out["loss"] = DEFAULT_WEIGHTS._replace(**{k: float(v) for k, v in loss.items()})
 
     opt = cfg.get("optimizer", {})

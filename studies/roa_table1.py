@@ -6,10 +6,15 @@ so each row can be rerun alone with `lbcs sweep`.
 
     python studies/roa_table1.py --out out_roa --doc docs/studies/roa.md      # n = 32 per row
     python studies/roa_table1.py --out /tmp/r --n 2 --max-steps 300 --t1 1   # smoke size
+
+Each row answers the questions of `lbcs_jax.sweep.question_summary` (reaches, certified trapped,
+settled, cannot settle; docs/certificates.md) next to the attracted fraction. `--doc` writes the
+tables to DOC's `.table.md` sibling (pasted into the doc) and the Table 1 rows' figures beside it.
 """
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -46,6 +51,53 @@ def study_configs(n: int, t1: float, max_steps: int, box: float, seed: int = 1):
     return rows
 
 
+QUESTIONS = ("reaches", "certified_trapped", "settled", "cannot_settle")
+
+
+def _q(a: dict) -> str:
+    """'yes / no / unresolved; yes/(yes+no) [Wilson 95 %]; of all: lo–hi' for one question."""
+    k, m, u = a["n_yes"], a["n_no"], a["n_unresolved"]
+    n = k + m + u
+    if a["fraction"] is None:
+        return f"{k} / {m} / {u}; n/a"
+    ci = f"[{a['ci_low']:.2f}, {a['ci_high']:.2f}]"
+    return f"{k} / {m} / {u}; {a['fraction']:.2f} {ci}; of all: {k / n:.2f}–{(k + u) / n:.2f}"
+
+
+def _frac(s: dict) -> str:
+    if s["roa_fraction"] is None:
+        return "n/a"
+    return f"{s['roa_fraction']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
+
+
+def render(results, header: str) -> str:
+    """The study's markdown tables from ``[(row name, summary)]``."""
+    lines = [
+        header,
+        "| row | attracted / resolved (Wilson 95 %) | converged | not_converged | max_steps "
+        "| other unresolved | samples/s |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, s in results:
+        c = s["counts"]
+        lines.append(
+            f"| {name} | {_frac(s)} | {c['converged']} | {c['not_converged']} | {c['max_steps']} | "
+            f"{s['n_unresolved'] - c['max_steps']} | {s['samples_per_s']:.2f} |"
+        )
+    lines += [
+        "",
+        "Questions (yes / no / unresolved; the fraction yes/(yes + no) with its Wilson 95 % interval; the range the "
+        "fraction of all samples can take whatever the unresolved ones are):",
+        "",
+        "| row | reaches r_τ by t1 | certified trapped in r_τ by t1 | settled at t1 | cannot settle by t1 |",
+        "|---|---|---|---|---|",
+    ]
+    for name, s in results:
+        q = s["questions"]
+        lines.append(f"| {name} | " + " | ".join(_q(q[k]) for k in QUESTIONS) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True)
@@ -53,7 +105,7 @@ def main(argv=None):
     ap.add_argument("--t1", type=float, default=60.0)
     ap.add_argument("--max-steps", type=int, default=20_000)
     ap.add_argument("--box", type=float, default=2.0, help="half-width of the offset box (m)")
-    ap.add_argument("--doc", default=None, help="write the markdown table here")
+    ap.add_argument("--doc", default=None, help="write the markdown tables to DOC's .table.md sibling")
     args = ap.parse_args(argv)
     out = Path(args.out)
     results = []
@@ -62,40 +114,26 @@ def main(argv=None):
         s = run_config(cfg, out / f"row{i:02d}", progress=False)
         results.append((name, s))
         c = s["counts"]
-        frac = (
-            "n/a" if s["roa_fraction"] is None else f"{s['roa_fraction']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
-        )
         print(
-            f"{name:24s} attracted/resolved {frac:20s} converged {c['converged']:3d} not_conv {c['not_converged']:3d} "
-            f"max_steps {c['max_steps']:3d} other {s['n_unresolved'] - c['max_steps']:3d}  {s['samples_per_s']:.2f}/s",
+            f"{name:24s} attracted/resolved {_frac(s):20s} converged {c['converged']:3d} not_conv "
+            f"{c['not_converged']:3d} max_steps {c['max_steps']:3d} other {s['n_unresolved'] - c['max_steps']:3d}  "
+            f"{s['samples_per_s']:.2f}/s; " + "; ".join(f"{k} {_q(s['questions'][k])}" for k in QUESTIONS),
             flush=True,
         )
     wall = time.perf_counter() - t0
     (out / "study.json").write_text(json.dumps({n: s for n, s in results}, indent=2, default=float))
     if args.doc:
-        lines = [
-            "| row | attracted / resolved (Wilson 95 %) | converged | not_converged | max_steps "
-            "| other unresolved | samples/s |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        for name, s in results:
-            c = s["counts"]
-            frac = (
-                "n/a"
-                if s["roa_fraction"] is None
-                else f"{s['roa_fraction']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
-            )
-            lines.append(
-                f"| {name} | {frac} | {c['converged']} | {c['not_converged']} | {c['max_steps']} | "
-                f"{s['n_unresolved'] - c['max_steps']} | {s['samples_per_s']:.2f} |"
-            )
-        table = "\n".join(lines)
-        Path(args.doc).parent.mkdir(parents=True, exist_ok=True)
+        doc = Path(args.doc)
+        doc.parent.mkdir(parents=True, exist_ok=True)
         header = (
             f"<!-- generated by: python studies/roa_table1.py --out {args.out} --n {args.n} --t1 {args.t1:g} "
-            f"--max-steps {args.max_steps} --box {args.box:g} --doc {args.doc}; total wall {wall:.0f} s -->\n"
+            f"--max-steps {args.max_steps} --box {args.box:g} --doc {args.doc}; total wall {wall:.0f} s -->"
         )
-        Path(args.doc).with_suffix(".table.md").write_text(header + table + "\n")  # pasted into the doc
+        doc.with_suffix(".table.md").write_text(render(results, header))  # pasted into the doc
+        for fig, name in (("outcome_map", "outcomes"), ("questions_map", "questions_map")):  # Table 1, at rest
+            src = out / "row00" / f"{fig}.png"
+            if src.exists():
+                shutil.copyfile(src, doc.parent / f"roa_table1_{name}.png")
     return results
 
 

@@ -223,6 +223,13 @@ def write_doc(path: Path, cfg, scan_rows, check, result, pareto_rows, wall):
                 f"| {r['n_masked']} |"
             )
         lines += ["", "![pareto](tuning_pareto.png)", ""]
+    lines += [
+        "## From Table 1 itself",
+        "",
+        "With every loss term taken up to the first entry into r_τ (`[loss] to_entry = 1`), tuning can start",
+        "from the paper's own gains: docs/studies/tuning_table1.md.",
+        "",
+    ]
     path.write_text("\n".join(lines))
 
 

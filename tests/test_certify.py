@@ -305,6 +305,17 @@ def test_modes_of_the_lateral_channel_match_its_characteristic_polynomial():
     assert list(md.time_constant) == sorted(md.time_constant, reverse=True)
 
 
+def test_every_channel_gets_its_two_modes_even_when_channels_share_eigenvalues(sc1):
+    equal = lb.scenario(1, delta=(1000.0, 1000.0, 1000.0, 2.0, 1.0, 5.0)).params  # x, y, z identical blocks
+    for p in (sc1.params, equal):
+        md = lb.modes(p)
+        assert sorted(md.channel) == sorted(("x", "y", "z", "roll", "pitch", "yaw") * 2)
+    md = lb.modes(sc1.params)
+    z = np.asarray(md.eigenvalues)[np.asarray(md.channel) == "z"]
+    decoupled = np.roots([1, 1000.0, 3 + float(lb.barrier_floor(sc1.params))])  # λ² + δ3 λ + (3 + B_min)
+    np.testing.assert_allclose(np.sort(z.real), np.sort(decoupled), rtol=1e-3)
+
+
 def _rows(**cols):
     n = len(cols["outcome"])
     base = {f: np.full(n, np.nan) for f in SweepResult._fields}

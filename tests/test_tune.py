@@ -297,3 +297,35 @@ def test_config_errors_name_the_key(tmp_path):
     ):
         with pytest.raises(ValueError, match=key):
             validate_tune_config({**base, **bad})
+
+
+def test_to_entry_window_trusts_stalls_after_the_entry_and_integrates_up_to_it(sc1):
+    # Table 1's own gains: lateral starts arrive and then stall in the chatter (max_steps). With
+    # to_entry the part up to the first entry into r_τ is used; without it the samples are masked.
+    p = sc1.params._replace(target=sc1.params.target._replace(radius=jnp.asarray(0.25)))
+    x0s = np.zeros((2, 12))
+    x0s[:, :3] = np.asarray(p.target.tau) + np.array([[0.8, -0.6, -0.9], [-1.0, 0.7, 0.5]])
+    s = SETTINGS._replace(max_steps=4000)
+    th = lb.pack_gains(p)
+    full = _batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=lb.DEFAULT_WEIGHTS)
+    win = _batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=lb.LossWeights(to_entry=1.0))
+    assert [lb.OUTCOMES[i] for i in np.asarray(full.outcome)] == ["max_steps", "max_steps"]
+    assert int(full.n_trusted) == 0 and int(win.n_trusted) == 2
+    # independent quadrature of (|e|² − r²)₊ up to the first saved time inside r_τ
+    tr = lb.simulate(x0s[0], p, 3.0, settings=s)
+    ts, e = np.asarray(tr.ts), np.asarray(tr.xs)[:, :3] - np.asarray(p.target.tau)
+    d2 = np.sum(e * e, axis=1)
+    k = int(np.argmax(np.asarray(tr.valid) & (d2 <= 0.25**2)))
+    assert 0 < k and np.isfinite(ts[k])
+    want = np.trapezoid(np.maximum(d2[: k + 1] - 0.25**2, 0.0), ts[: k + 1]) / 3.0
+    np.testing.assert_allclose(float(win.terms[0, 0]), want, rtol=1e-6)
+    assert float(win.entry_time[0]) == pytest.approx(ts[k])
+    # the same window on the one-by-one run, term by term (the batch differs from it by rounding,
+    # which moves the ~1e-4 rad attitude noise by more than the position)
+    window = jnp.arange(len(ts)) <= k
+    terms = np.asarray(lb.trajectory_loss_terms(tr, p, 3.0, s, 10.0, None, window, 0.25**2))
+    np.testing.assert_allclose(terms[0], want, rtol=1e-9)
+    want_tilt = np.trapezoid(tr.xs[: k + 1, 3] ** 2 + tr.xs[: k + 1, 4] ** 2, ts[: k + 1]) / 3.0
+    np.testing.assert_allclose(terms[1], want_tilt, rtol=1e-9)
+    everything = np.asarray(lb.trajectory_loss_terms(tr, p, 3.0, s))
+    assert everything[0] > 1.05 * terms[0]  # the window does cut the run short
