@@ -192,8 +192,11 @@ def validate_params(params: Params) -> Params:
         for name, shape in shapes.items():
             field = f"{group}.{name}"
             a = np.asarray(getattr(sub, name))
-            if not np.issubdtype(a.dtype, np.number):
-                raise ValueError(f"{field} must be numeric, got dtype {a.dtype}")
+            if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+                raise ValueError(f"{field} must be real numbers, got dtype {a.dtype}")
+            if np.issubdtype(a.dtype, np.floating) and a.dtype.itemsize < 8:
+                # as for states (as_f64): an upcast would hide that the values already lost digits
+                raise ValueError(f"{field} has dtype {a.dtype}; lbcs_jax computes in float64 only")
             if a.shape[a.ndim - len(shape) :] != shape or a.ndim < len(shape):
                 raise ValueError(f"{field} must have trailing shape {shape}, got {a.shape}")
             bad = ~np.isfinite(a)

@@ -461,6 +461,8 @@ def simulate(
     x0 = validate_state(x0, params)
     if np.ndim(x0) != 1:
         raise ValueError(f"x0 must have shape (12,), got {np.shape(x0)}; use jax.vmap(simulate_batchable) for batches")
+    if not (np.isfinite(float(t0)) and np.isfinite(float(t1))):
+        raise ValueError(f"t0 and t1 must be finite times, got t0={t0}, t1={t1}")
     if not float(t1) > float(t0):
         raise ValueError(f"t1 must be > t0, got t0={t0}, t1={t1}")
     t0, t1 = as_f64(t0), as_f64(t1)

@@ -15,6 +15,7 @@ import math
 import os
 import threading
 import time
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -38,6 +39,7 @@ from .simulate import (
     verification_partner,
     verify_trajectories,
 )
+from .store import FolderLock, StoredFileError, StoredFileWarning, atomic_savez, fingerprint, load_npz
 
 
 class SweepResult(NamedTuple):
@@ -249,6 +251,7 @@ def sweep(
     progress: bool = True,
     max_chunks: int | None = None,
     workers: int | None = None,
+    timing: dict | None = None,
 ) -> SweepResult:
     """Simulate every sample and return one :class:`SweepResult` row each (numpy arrays).
 
@@ -272,24 +275,42 @@ def sweep(
             ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) each chunk is then sharded
             over them when ``chunk_size`` is divisible by their number. Otherwise chunks go to
             the devices in turn.
-        out_dir: if given, each chunk is written to ``out_dir/chunks/chunk_XXXXX.npz`` as it
-            finishes and chunks already there are loaded instead of recomputed (resume).
-            The inputs are checked against ``out_dir/chunks/inputs.npz``.
+        out_dir: if given, each chunk is written atomically to ``out_dir/chunks/chunk_XXXXX.npz`` as
+            it finishes, with the fingerprint of the sweep's inputs and its row range, and chunks
+            already there are loaded instead of recomputed (resume). A chunk that cannot be read or
+            belongs to other inputs is named in a :class:`~lbcs_jax.store.StoredFileWarning` and
+            recomputed. The inputs are checked against ``out_dir/chunks/inputs.npz``, and the folder
+            is claimed for this run (:class:`~lbcs_jax.store.FolderLock`).
         progress: show a tqdm progress bar with samples/s.
         max_chunks: stop after computing this many new chunks (to test interruption);
             then the returned rows cover only the chunks before the first one left out.
         workers: chunks computed at once in threads (default :func:`default_workers`:
-            one per CPU core on a CPU backend, one per device on an accelerator). The rows do not depend
-            on it.
+            one per CPU core on a CPU backend, one per device on an accelerator). The rows do not
+            depend on it.
+        timing: if a dict, filled with ``n_loaded``, ``n_computed`` (samples), ``load_s`` and
+            ``compute_s`` (wall seconds spent loading stored chunks and computing new ones).
 
     Returns:
         :class:`SweepResult` with n rows (fewer if ``max_chunks`` stopped early).
 
     Raises:
-        ValueError: invalid params or initial states, mismatched batch sizes, or an
-            ``out_dir`` holding a different sweep.
+        ValueError: invalid params or initial states, mismatched batch sizes, an ``out_dir``
+            holding a different sweep, or one in use by another run.
     """
     settings = settings or Settings()
+    x0s, pb, vs, chunk_size, lanes, workers = _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers)
+    job = _Job(x0s, pb, float(t1), settings, vs, chunk_size, lanes)
+    timing = {} if timing is None else timing
+    if out_dir is None:
+        return _sweep_in(job, None, progress, max_chunks, workers, timing)
+    chunk_dir = Path(out_dir) / "chunks"
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    with FolderLock(chunk_dir):
+        return _sweep_in(job, chunk_dir, progress, max_chunks, workers, timing)
+
+
+def _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers):
+    """Checked and normalised inputs of :func:`sweep` (raises ``ValueError`` naming the bad one)."""
     x0s = validate_state(x0s, params, name="x0s")
     x0s = np.asarray(x0s)
     if x0s.ndim != 2:
@@ -308,59 +329,95 @@ def sweep(
     for name, v in (("chunk_size", chunk_size), ("lanes", 1 if lanes is None else lanes)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
-    chunk_size, lanes = int(chunk_size), None if lanes is None else int(lanes)  # numpy ints: JSON, static
-    if not float(t1) > 0:
-        raise ValueError(f"t1 must be > 0 (the sweep starts at t = 0), got {t1}")
+    if not float(t1) > 0 or not math.isfinite(float(t1)):
+        raise ValueError(f"t1 must be a finite time > 0 (the sweep starts at t = 0), got {t1}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    # numpy ints: JSON, static
+    return x0s, pb, vs, int(chunk_size), None if lanes is None else int(lanes), workers
+
+
+class _Job(NamedTuple):
+    x0s: np.ndarray
+    pb: Params
+    t1: float
+    settings: Settings
+    vs: Settings | None
+    chunk_size: int
+    lanes: int | None
+
+    @property
+    def n(self) -> int:
+        return self.x0s.shape[0]
+
+    def rows(self, c: int) -> tuple[int, int]:
+        return c * self.chunk_size, min((c + 1) * self.chunk_size, self.n)
+
+
+def _sweep_in(job: _Job, chunk_dir, progress, max_chunks, workers, timing) -> SweepResult:
+    """The body of :func:`sweep` once its inputs are valid (and its folder claimed)."""
+    n, chunk_size = job.n, job.chunk_size
     n_chunks = math.ceil(n / chunk_size)
-    chunk_dir = None
-    if out_dir is not None:
-        chunk_dir = Path(out_dir) / "chunks"
-        chunk_dir.mkdir(parents=True, exist_ok=True)
-        _check_inputs(chunk_dir, x0s, pb, t1, settings, vs, chunk_size, lanes)
-    sharding = _device_sharding(chunk_size) if lanes is None else None
-    devices = jax.local_devices()
+    fp = _open_inputs(chunk_dir, job) if chunk_dir is not None else None
+    sharding = _device_sharding(chunk_size) if job.lanes is None else None
     workers = default_workers(sharding) if workers is None else workers
+    t_load = time.perf_counter()
     rows: dict[int, SweepResult] = {}
     todo = []
     for c in range(n_chunks):
-        path = chunk_dir / f"chunk_{c:05d}.npz" if chunk_dir else None
-        if path is not None and path.exists():
-            with np.load(path) as z:
-                rows[c] = SweepResult(*(z[f] for f in SweepResult._fields))
+        loaded = _load_chunk(chunk_dir, c, job, fp) if chunk_dir is not None else None
+        if loaded is not None:
+            rows[c] = loaded
         elif max_chunks is not None and len(todo) >= max_chunks:
             break  # rows then cover only the chunks before this one
         else:
             todo.append(c)
     covered = len(rows) + len(todo)  # chunks 0 .. covered − 1, loaded or to compute
+    timing.update(n_loaded=sum(len(r.outcome) for r in rows.values()), load_s=time.perf_counter() - t_load)
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=min(n, covered * chunk_size), unit="sample", desc="sweep", smoothing=0.1)
-        bar.update(sum(len(r.outcome) for r in rows.values()))
+        bar.update(timing["n_loaded"])
+    t_start = time.perf_counter()
+    try:
+        _compute_chunks(job, todo, chunk_dir, fp, sharding, workers, rows, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+        timing.update(n_computed=sum(len(rows[c].outcome) for c in todo if c in rows))
+        timing.update(compute_s=time.perf_counter() - t_start)
+    if not rows:
+        return SweepResult(*(np.zeros((0,)) for _ in SweepResult._fields))
+    ordered = [rows[c] for c in sorted(rows)]
+    return SweepResult(*(np.concatenate([getattr(r, f) for r in ordered]) for f in SweepResult._fields))
 
+
+def _compute_chunks(job: _Job, todo, chunk_dir, fp, sharding, workers, rows, bar) -> None:
+    """Compute the chunks ``todo`` into ``rows`` (and ``chunk_dir``), ``workers`` at a time."""
+    devices = jax.local_devices()
     compiled, compile_lock = {}, threading.Lock()
+    t1 = job.t1
 
     def run_chunk(c, xc, pc, n_valid):
         # Compiled ahead of time, once per device, under a lock: concurrent first calls of a jit
         # function would each compile it; this way the other workers wait for the one compilation.
         dyn = (xc, pc, jnp.asarray(t1, jnp.float64))
-        kw = {} if lanes is None else {"n_valid": jnp.asarray(n_valid, jnp.int32)}
+        kw = {} if job.lanes is None else {"n_valid": jnp.asarray(n_valid, jnp.int32)}
         key = c % len(devices) if sharding is None else 0
         if key not in compiled:  # checked again under the lock: only the first caller compiles
             with compile_lock:
                 if key not in compiled:
                     compiled[key] = _sweep_rows_jit.lower(
-                        *dyn, settings=settings, verify=vs, lanes=lanes, **kw
+                        *dyn, settings=job.settings, verify=job.vs, lanes=job.lanes, **kw
                     ).compile()
         return compiled[key](*dyn, **kw)
 
     def compute(c):
-        lo, hi = c * chunk_size, min((c + 1) * chunk_size, n)
-        idx = np.minimum(np.arange(lo, lo + chunk_size), n - 1)  # pad with the last sample
-        xc, pc = jnp.asarray(x0s[idx]), _take(pb, idx)
+        lo, hi = job.rows(c)
+        idx = np.minimum(np.arange(lo, lo + job.chunk_size), job.n - 1)  # pad with the last sample
+        xc, pc = jnp.asarray(job.x0s[idx]), _take(job.pb, idx)
         if sharding is not None:
             xc, pc = jax.device_put((xc, pc), sharding)
         elif len(devices) > 1:
@@ -368,10 +425,8 @@ def sweep(
         res = run_chunk(c, xc, pc, hi - lo)
         res = SweepResult(*(np.asarray(a)[: hi - lo] for a in res))
         if chunk_dir is not None:
-            path = chunk_dir / f"chunk_{c:05d}.npz"
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, **res._asdict())
-            tmp.replace(path)  # atomic: an interrupted write leaves no half chunk
+            # atomic, with the sweep's fingerprint and its own rows: a chunk file cannot be mistaken
+            atomic_savez(_chunk_path(chunk_dir, c), fingerprint=fp, rows=np.asarray([lo, hi]), **res._asdict())
         return c, res
 
     t_start, done = time.perf_counter(), 0
@@ -384,33 +439,24 @@ def sweep(
             bar.update(len(res.outcome))
             bar.set_postfix(samples_per_s=f"{done / (time.perf_counter() - t_start):.1f}")
 
-    try:
-        if workers == 1 or len(todo) < 2:
-            for c in todo:
-                finished(*compute(c))
-        else:
-            # Chunks run concurrently: JAX releases the GIL while a compiled call runs, and one
-            # chunk keeps about one core busy (README "Performance"). Results do not depend on the
-            # number of workers.
-            from concurrent.futures import ThreadPoolExecutor, as_completed
+    if workers == 1 or len(todo) < 2:
+        for c in todo:
+            finished(*compute(c))
+        return
+    # Chunks run concurrently: JAX releases the GIL while a compiled call runs, and one chunk keeps
+    # about one core busy (README "Performance"). Results do not depend on the number of workers.
+    from concurrent.futures import ThreadPoolExecutor, as_completed
 
-            ex = ThreadPoolExecutor(workers)
-            try:
-                for fut in as_completed([ex.submit(compute, c) for c in todo]):
-                    finished(*fut.result())
-            except BaseException:
-                # An error or Ctrl-C: drop the queued chunks instead of waiting for them (the ones
-                # running finish and are written; a rerun resumes from there).
-                ex.shutdown(wait=False, cancel_futures=True)
-                raise
-            ex.shutdown()
-    finally:
-        if bar is not None:
-            bar.close()
-    if not rows:
-        return SweepResult(*(np.zeros((0,)) for _ in SweepResult._fields))
-    ordered = [rows[c] for c in sorted(rows)]
-    return SweepResult(*(np.concatenate([getattr(r, f) for r in ordered]) for f in SweepResult._fields))
+    ex = ThreadPoolExecutor(workers)
+    try:
+        for fut in as_completed([ex.submit(compute, c) for c in todo]):
+            finished(*fut.result())
+    except BaseException:
+        # An error or Ctrl-C: drop the queued chunks instead of waiting for them (the ones running
+        # finish and are written; a rerun resumes from there).
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown()
 
 
 def default_workers(sharding=None) -> int:
@@ -425,33 +471,75 @@ def default_workers(sharding=None) -> int:
     return max(1, min(8, cores or 1))
 
 
-def _check_inputs(chunk_dir: Path, x0s, pb, t1, settings, vs, chunk_size, lanes):
-    """Refuse to resume into a folder that holds a different sweep."""
-    leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(pb)]
+def _chunk_path(chunk_dir: Path, c: int) -> Path:
+    return chunk_dir / f"chunk_{c:05d}.npz"
+
+
+def _inputs_meta(job: _Job) -> dict:
     inputs = {
-        "t1": float(t1),
-        "settings": settings._asdict(),
-        "verify": vs and vs._asdict(),
-        "chunk_size": chunk_size,
-        "lanes": lanes,
+        "t1": job.t1,
+        "settings": job.settings._asdict(),
+        "verify": job.vs and job.vs._asdict(),
+        "chunk_size": job.chunk_size,
+        "lanes": job.lanes,
     }
-    if lanes is not None and any(x.solver not in IMPLICIT_SOLVERS for x in (settings, vs) if x is not None):
+    if job.lanes is not None and any(x.solver not in IMPLICIT_SOLVERS for x in (job.settings, job.vs) if x):
         # Rows of explicit solvers in lanes moved by rounding when their step was unrolled.
         inputs["explicit_step"] = "unrolled"
-    meta = json.dumps(inputs)
+    return inputs
+
+
+def _open_inputs(chunk_dir: Path, job: _Job) -> str:
+    """Fingerprint of the sweep's inputs; refuse a folder that holds a different sweep.
+
+    ``inputs.npz`` records the inputs (for reading and for this check). If it is missing or cannot
+    be read it is written anew: every chunk carries the fingerprint itself, so chunks of another
+    sweep are still recognised (and recomputed) one by one.
+    """
+    leaves = [np.asarray(a) for a in jax.tree_util.tree_leaves(job.pb)]
+    meta = json.dumps(_inputs_meta(job))
+    fp = fingerprint(meta, job.x0s, *leaves)
     f = chunk_dir / "inputs.npz"
-    if f.exists():
-        with np.load(f) as z:
+    try:
+        z = load_npz(f, fields=("meta", "x0s"))
+    except FileNotFoundError:
+        z = None
+    except StoredFileError as exc:
+        warnings.warn(f"{exc}; writing it anew (the chunks are checked one by one)", StoredFileWarning, stacklevel=3)
+        z = None
+    if z is not None:
+        if "fingerprint" in z:
+            same = str(z["fingerprint"]) == fp
+        else:  # written before inputs carried a fingerprint: compare the inputs themselves
             same = (
                 str(z["meta"]) == meta
-                and z["x0s"].shape == x0s.shape
-                and np.array_equal(z["x0s"], x0s)
-                and all(np.array_equal(z[f"p{i}"], a) for i, a in enumerate(leaves))
+                and z["x0s"].shape == job.x0s.shape
+                and np.array_equal(z["x0s"], job.x0s)
+                and all(f"p{i}" in z and np.array_equal(z[f"p{i}"], a) for i, a in enumerate(leaves))
             )
         if not same:
             raise ValueError(f"{chunk_dir} holds chunks of a different sweep; use another --out or delete it")
-    else:
-        np.savez(f, x0s=x0s, meta=np.asarray(meta), **{f"p{i}": a for i, a in enumerate(leaves)})
+        if "fingerprint" in z:
+            return fp
+    atomic_savez(f, fingerprint=fp, x0s=job.x0s, meta=np.asarray(meta), **{f"p{i}": a for i, a in enumerate(leaves)})
+    return fp
+
+
+def _load_chunk(chunk_dir: Path, c: int, job: _Job, fp: str) -> SweepResult | None:
+    """Chunk ``c`` if it is stored, readable and belongs to these inputs and rows; else None
+    (a damaged or foreign file is named in a :class:`~lbcs_jax.store.StoredFileWarning`)."""
+    path = _chunk_path(chunk_dir, c)
+    if not path.exists():
+        return None
+    lo, hi = job.rows(c)
+    try:
+        z = load_npz(path, fields=(*SweepResult._fields, "rows"), fingerprint_value=fp)
+        if z["rows"].tolist() != [lo, hi] or any(len(z[f]) != hi - lo for f in SweepResult._fields):
+            raise StoredFileError(f"{path} holds rows {z['rows'].tolist()}, not chunk {c}'s [{lo}, {hi})")
+    except StoredFileError as exc:
+        warnings.warn(f"{exc}; recomputing chunk {c}", StoredFileWarning, stacklevel=4)
+        return None
+    return SweepResult(*(z[f] for f in SweepResult._fields))
 
 
 # ---- statistics ---------------------------------------------------------------------------
@@ -593,12 +681,20 @@ def place(base_state, coords, values, params: Params | None = None, relative_to_
     return out
 
 
+def _check_count(n) -> None:
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise ValueError(f"n must be a positive integer (number of samples), got {n!r}")
+
+
 def sample_box(key, n: int, low, high, kind: str = "uniform") -> np.ndarray:
     """n points (n, k) in the box [low, high]: ``uniform``, ``lhs`` (Latin hypercube) or ``gaussian``
     (mean (low + high)/2, standard deviation (high − low)/4, i.e. the box is ±2σ). Seeded by ``key``."""
+    _check_count(n)
     low, high = np.asarray(low, float), np.asarray(high, float)
     if low.shape != high.shape or low.ndim != 1:
         raise ValueError("low and high must be 1-D of equal length")
+    if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+        raise ValueError(f"sampler box must be finite, got low={low.tolist()}, high={high.tolist()}")
     if np.any(high <= low):
         raise ValueError(f"empty sampler box: need high > low, got low={low.tolist()}, high={high.tolist()}")
     k = low.size
@@ -626,8 +722,9 @@ def grid_2d(low, high, num) -> np.ndarray:
 
 def sample_log_uniform(key, n: int, low: float, high: float) -> np.ndarray:
     """n values log-uniform in [low, high] (for gains spanning decades)."""
-    if not (0 < low < high):
-        raise ValueError(f"log-uniform needs 0 < low < high, got {low}, {high}")
+    _check_count(n)
+    if not (0 < low < high < math.inf):
+        raise ValueError(f"log-uniform needs 0 < low < high < inf, got {low}, {high}")
     u = np.asarray(jax.random.uniform(key, (n,)))
     return np.exp(np.log(low) + u * (np.log(high) - np.log(low)))
 

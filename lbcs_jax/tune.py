@@ -45,7 +45,6 @@ usable finite-difference step (docs/studies/tuning.md); :func:`check_gradient` r
 import hashlib
 import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -59,6 +58,7 @@ from ._precision import require_x64
 from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
 from .simulate import MAX_STEPS, OUTCOMES, Settings, _check_settings, simulate_batchable
+from .store import StoredFileError, atomic_savez, atomic_write_text, load_npz
 from .sweep import RESOLVED, roa_summary
 
 TUNABLE_GROUPS = ("xi", "gamma", "delta")
@@ -760,23 +760,31 @@ def _save_checkpoint(d: Path, fp, theta, opt_state, history):
     # One file, replaced atomically: gains, optimiser state and history always belong together.
     d.mkdir(parents=True, exist_ok=True)
     leaves = jax.tree_util.tree_leaves(opt_state)
-    tmp = d / "checkpoint.tmp.npz"
-    np.savez(
-        tmp,
+    atomic_savez(
+        d / "checkpoint.npz",
         fingerprint=fp,
         theta=np.asarray(theta),
-        history=json.dumps(history),
+        history=np.asarray(json.dumps(history)),
         **{f"opt_{i}": np.asarray(v) for i, v in enumerate(leaves)},
     )
-    os.replace(tmp, d / "checkpoint.npz")
-    (d / "history.json").write_text(json.dumps(history, indent=1))  # for reading; resume uses the npz
+    atomic_write_text(d / "history.json", json.dumps(history, indent=1))  # for reading; resume uses the npz
 
 
 def _load_checkpoint(d: Path, fp, opt_state_template):
-    z = np.load(d / "checkpoint.npz")
+    path = d / "checkpoint.npz"
     leaves, treedef = jax.tree_util.tree_flatten(opt_state_template)
-    n_opt = sum(1 for k in z.files if k.startswith("opt_"))
+    try:
+        z = load_npz(path, fields=("fingerprint", "theta", "history"))
+    except StoredFileError as exc:
+        raise ValueError(f"{exc}; delete it to start this tuning run over") from None
+    n_opt = sum(1 for k in z if k.startswith("opt_"))
     if str(z["fingerprint"]) != fp or n_opt != len(leaves):
         raise ValueError(f"{d} holds a checkpoint of a different tuning problem; use another directory")
-    restored = [jnp.asarray(z[f"opt_{i}"], dtype=jnp.asarray(v).dtype) for i, v in enumerate(leaves)]
-    return jnp.asarray(z["theta"]), jax.tree_util.tree_unflatten(treedef, restored), json.loads(str(z["history"]))
+    try:
+        history = json.loads(str(z["history"]))
+        restored = [jnp.asarray(z[f"opt_{i}"], dtype=jnp.asarray(v).dtype) for i, v in enumerate(leaves)]
+        if not (isinstance(history, list) and z["theta"].ndim == 1 and np.all(np.isfinite(z["theta"]))):
+            raise ValueError("its history or gains are malformed")
+    except (KeyError, ValueError) as exc:
+        raise ValueError(f"{path} is damaged ({exc}); delete it to start this tuning run over") from None
+    return jnp.asarray(z["theta"]), jax.tree_util.tree_unflatten(treedef, restored), history

@@ -1,0 +1,223 @@
+"""Fault injection on the files the tool writes (issue 16): killed writes, damaged, foreign,
+swapped and missing files, two runs in one folder. Each case must end in a clear message naming
+the file or in a correct recompute whose rows equal an uninterrupted run's bit for bit."""
+
+import os
+import subprocess
+import sys
+import textwrap
+import warnings
+
+import numpy as np
+import pytest
+
+import lbcs_jax as lb
+from lbcs_jax.store import FolderLock, StoredFileError, StoredFileWarning, atomic_savez, load_npz
+from lbcs_jax.sweep import SweepResult, place, sample_box
+
+S = lb.Settings(solver="tsit5", rtol=1e-6, atol=1e-8, n_save=11, max_steps=3000)
+T1 = 0.5
+KW = dict(chunk_size=2, lanes=2, progress=False, workers=1)
+
+
+def _starts(params, seed):
+    import jax
+
+    return place(np.zeros(12), ["x", "y", "z"], sample_box(jax.random.PRNGKey(seed), 4, [-1] * 3, [1] * 3), params)
+
+
+@pytest.fixture(scope="module")
+def ref(sc1):
+    """Uninterrupted rows for two different input sets (seed 0 and seed 1)."""
+    return {seed: lb.sweep(_starts(sc1.params, seed), sc1.params, T1, S, **KW) for seed in (0, 1)}
+
+
+def _same(a: SweepResult, b: SweepResult):
+    for f in SweepResult._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(a, f)), np.asarray(getattr(b, f)), err_msg=f)
+
+
+def _run(sc1, d, seed=0):
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = lb.sweep(_starts(sc1.params, seed), sc1.params, T1, S, out_dir=d, **KW)
+    return res, [str(x.message) for x in w if issubclass(x.category, StoredFileWarning)]
+
+
+def test_missing_inputs_file_and_other_seed_recompute_instead_of_mixing(sc1, ref, tmp_path):
+    d = tmp_path / "d"
+    _run(sc1, d, 0)
+    (d / "chunks" / "inputs.npz").unlink()
+    res, warned = _run(sc1, d, 1)  # other starts into the same folder
+    _same(res, ref[1])
+    assert len(warned) == 2 and all("belongs to other inputs" in m and "recomputing chunk" in m for m in warned)
+    assert "chunk_00000.npz" in warned[0]
+
+
+def test_a_copied_chunk_is_recognised_by_its_rows(sc1, ref, tmp_path):
+    d = tmp_path / "d"
+    _run(sc1, d)
+    c = d / "chunks"
+    (c / "chunk_00001.npz").write_bytes((c / "chunk_00000.npz").read_bytes())
+    res, warned = _run(sc1, d)
+    _same(res, ref[0])
+    assert len(warned) == 1 and "chunk_00001.npz holds rows [0, 2]" in warned[0]
+
+
+@pytest.mark.parametrize(
+    "damage",
+    ["truncate", "garbage", "empty", "pickle", "missing_field"],
+)
+def test_a_damaged_chunk_is_named_and_recomputed(sc1, ref, tmp_path, damage):
+    d = tmp_path / "d"
+    _run(sc1, d)
+    f = d / "chunks" / "chunk_00001.npz"
+    if damage == "truncate":
+        f.write_bytes(f.read_bytes()[:200])
+    elif damage == "garbage":
+        f.write_bytes(os.urandom(500))
+    elif damage == "empty":
+        f.write_bytes(b"")
+    elif damage == "pickle":
+        np.savez(f, outcome=np.array([object(), 1], dtype=object))
+    else:
+        z = dict(np.load(f))
+        z.pop("t_end")
+        np.savez(f, **z)
+    res, warned = _run(sc1, d)
+    _same(res, ref[0])
+    assert len(warned) == 1 and str(f) in warned[0] and "recomputing chunk 1" in warned[0]
+    assert "\n" not in warned[0]
+    res2, warned2 = _run(sc1, d)  # the recomputed chunk was written back
+    _same(res2, ref[0])
+    assert not warned2
+
+
+def test_a_damaged_inputs_file_is_rewritten_and_a_foreign_one_refused(sc1, ref, tmp_path):
+    d = tmp_path / "d"
+    _run(sc1, d)
+    inputs = d / "chunks" / "inputs.npz"
+    inputs.write_bytes(inputs.read_bytes()[:100])
+    res, warned = _run(sc1, d)
+    _same(res, ref[0])
+    assert len(warned) == 1 and "inputs.npz cannot be read" in warned[0]
+    assert load_npz(inputs, fields=("fingerprint",))  # readable again
+    with pytest.raises(ValueError, match="holds chunks of a different sweep"):
+        lb.sweep(_starts(sc1.params, 1), sc1.params, T1, S, out_dir=d, **KW)
+
+
+def test_two_runs_cannot_share_a_folder_and_a_stale_claim_is_taken_over(sc1, ref, tmp_path):
+    d = tmp_path / "d"
+    (d / "chunks").mkdir(parents=True)
+    with FolderLock(d / "chunks"):
+        with pytest.raises(StoredFileError, match=f"in use by another run \\(pid {os.getpid()}"):
+            lb.sweep(_starts(sc1.params, 0), sc1.params, T1, S, out_dir=d, **KW)
+    assert not (d / "chunks" / ".lock").exists()
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    import json
+    import socket
+
+    (d / "chunks" / ".lock").write_text(json.dumps({"host": socket.gethostname(), "pid": gone.pid}))
+    res, _ = _run(sc1, d)  # the dead run's claim does not block
+    _same(res, ref[0])
+    assert not (d / "chunks" / ".lock").exists()
+
+
+def test_atomic_savez_leaves_the_old_file_when_the_write_fails(tmp_path, monkeypatch):
+    f = tmp_path / "a.npz"
+    atomic_savez(f, x=np.arange(3))
+
+    def boom(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez", boom)
+    with pytest.raises(OSError, match="disk full"):
+        atomic_savez(f, x=np.arange(5))
+    np.testing.assert_array_equal(load_npz(f)["x"], np.arange(3))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz"]  # no temporary left behind
+
+
+_KILLER = textwrap.dedent(
+    """
+    import os, signal, sys
+    import numpy as np
+    import lbcs_jax.store as store
+    point, k = sys.argv[1], int(sys.argv[2])
+    calls = {"n": 0}
+    real_replace, real_savez = store.os.replace, np.savez
+
+    def replace(src, dst):
+        calls["n"] += point == "before_replace"
+        if point == "before_replace" and calls["n"] == k:
+            os.kill(os.getpid(), signal.SIGKILL)  # the temporary is complete, the target untouched
+        real_replace(src, dst)
+
+    def savez(f, *args, **arrays):
+        calls["n"] += point == "mid_write"
+        if point == "mid_write" and calls["n"] == k:
+            out = f if hasattr(f, "write") else open(f if str(f).endswith(".npz") else f"{f}.npz", "wb")
+            out.write(b"PK\\x03\\x04 half a file")
+            out.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
+        real_savez(f, *args, **arrays)
+
+    store.os.replace, np.savez = replace, savez
+    from lbcs_jax.cli import main
+    sys.exit(main(sys.argv[3:]))
+    """
+)
+
+
+# writes in order: inputs.npz, chunk 0, chunk 1, samples.npz
+KILL_POINTS = [("before_replace", 1), ("before_replace", 2), ("before_replace", 4)]
+KILL_POINTS += [("mid_write", 1), ("mid_write", 3), ("mid_write", 4)]
+
+
+@pytest.mark.parametrize(("point", "k"), KILL_POINTS)
+def test_kill_minus_9_at_a_write_then_rerun_equals_an_uninterrupted_run(tmp_path, point, k):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(
+        textwrap.dedent(
+            """
+            t1 = 0.5
+            n = 4
+            chunk_size = 2
+            lanes = 2
+            [sampler]
+            coords = ["x", "y", "z"]
+            low = [-1.0, -1.0, -1.0]
+            high = [1.0, 1.0, 1.0]
+            [settings]
+            solver = "tsit5"
+            rtol = 1e-6
+            atol = 1e-8
+            n_save = 11
+            max_steps = 3000
+            """
+        )
+    )
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    args = ["sweep", str(cfg), "--out", str(tmp_path / "d"), "--no-progress", "--workers", "1"]
+    killed = subprocess.run([sys.executable, "-c", _KILLER, point, str(k), *args], env=env, capture_output=True)
+    assert killed.returncode == -9, killed.stderr.decode()[-2000:]
+    from lbcs_jax.cli import main
+
+    assert main(args) == 0
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "clean"), "--no-progress", "--workers", "1"]) == 0
+    a, b = np.load(tmp_path / "d" / "samples.npz"), np.load(tmp_path / "clean" / "samples.npz")
+    for f in SweepResult._fields:
+        np.testing.assert_array_equal(a[f], b[f], err_msg=f)
+    leftovers = [p.name for p in (tmp_path / "d" / "chunks").iterdir() if p.suffix == ".npz" and ".tmp" in p.name]
+    assert leftovers in ([], [leftovers[0]])  # at most the killed write's temporary, which nothing reads
+
+
+def test_a_damaged_tuning_checkpoint_is_one_clear_error(tmp_path):
+    p = lb.scenario(1, delta=(1000.0, 1000.0, 1000.0, 2.0, 1.0, 5.0)).params
+    x0s = np.zeros((1, 12))
+    x0s[0, :3] = np.asarray(p.target.tau) + 0.2
+    ck = tmp_path / "ck"
+    ck.mkdir()
+    (ck / "checkpoint.npz").write_bytes(b"not a zip file at all")
+    with pytest.raises(ValueError, match="checkpoint.npz cannot be read .*delete it to start this tuning run over"):
+        lb.tune(p, x0s, x0s, 1.0, steps=1, checkpoint_dir=ck, progress=False)
