@@ -1,20 +1,93 @@
 """Command-line interface: ``lbcs simulate | certify | reproduce | sweep | tune``.
 
 Run ``lbcs --help`` or ``lbcs COMMAND --help``.
+
+Every expected error is one line on stderr, ``lbcs: error: ...``, and a distinct exit status:
+
+- 0: success;
+- 1: ``lbcs tune --check-grad`` found the gradient and finite differences in disagreement;
+- 2: bad input: a bad option, an unreadable or invalid config file (the line names the file and
+  the key), a value out of range, a run too large for this machine's memory;
+- 3: partial result: ``lbcs sweep`` computed only some of the samples (only ``summary.json``, with
+  ``complete: false``, is written; rerunning the same command resumes);
+- 4: OS error: the output folder cannot be created or written (checked with a probe file before
+  any integration), a file cannot be written, out of memory;
+- 130: interrupted (Ctrl-C); finished sweep chunks and tuning checkpoints are kept.
+
+Numeric options must be finite (``--t1 inf`` is refused). A folder this run created is removed again
+when the run fails and leaves it empty. JSON files (``summary.json``, ``certificate.json``,
+``result.json``, ``grad_check.json``) are strict JSON, with ``null`` for NaN and ±inf, and every
+file is written atomically (a temporary file, then ``os.replace``).
 """
 
 import argparse
-import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from .params import STATE_NAMES, scenario
-from .simulate import OUTCOMES, SOLVERS, Settings, simulate
+from .simulate import OUTCOMES, SOLVERS, Settings, _check_settings, simulate
+from .store import atomic_savez, provenance
+from .sweep_config import (
+    MAX_STEPS_MAX,
+    check_int,
+    check_memory,
+    check_number,
+    prepare_out_dir,
+    remove_empty_dirs,
+    write_json,
+)
 
 _DEF = Settings()
+
+EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL, EXIT_OS_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+_EPILOG = (
+    "exit status: 0 success; 1 'tune --check-grad' disagreement; 2 bad input (option, config file, value); "
+    "3 partial result ('sweep' computed only some samples: rerun to resume); 4 OS error (output folder not "
+    "writable, a file cannot be written, out of memory); 130 interrupted. Errors are one line 'lbcs: error: "
+    "...'. JSON output is strict: NaN and infinities are written as null."
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors as one line (exit status 2)."""
+
+    def error(self, message):
+        self.exit(EXIT_BAD_INPUT, f"lbcs: error: {message} (see '{self.prog} --help')\n")
+
+
+def _opt_number(v, flag, **bounds) -> float:
+    return check_number(v, flag, label="option", **bounds)
+
+
+def _check_t1(v, flag: str = "--t1") -> None:
+    if v is not None:
+        _opt_number(v, flag, gt=0)
+
+
+def _check_settings_flags(args) -> None:
+    """The numerics options: finite tolerances > 0, integer step cap and save count, memory."""
+    _opt_number(args.rtol, "--rtol", gt=0)
+    _opt_number(args.atol, "--atol", gt=0)
+    check_int(args.max_steps, "--max-steps", ge=1, le=MAX_STEPS_MAX, label="option")
+    check_int(args.n_save, "--n-save", ge=2, label="option")
+    check_memory(args.n_save * 12 * 8 * 4, "the saved trajectory", ["--n-save"], label="option")
+
+
+def _out_dir(args, flag: str = "--out"):
+    """Create (if needed) and probe the output folder before any integration; record what was created."""
+    if not str(args.out).strip():
+        raise ValueError(f"option {flag!r}: must name an output folder, got {args.out!r}")
+    return prepare_out_dir(args.out, getattr(args, "_created", None))
+
+
+def _load(loader, path):
+    """A config file through ``loader``; a file that cannot be read is bad input (exit status 2)."""
+    try:
+        return loader(path)
+    except OSError as exc:
+        raise ValueError(f"cannot read config file {str(path)!r}: {exc.strerror or exc}") from None
 
 
 def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, formulation: bool = True) -> None:
@@ -36,7 +109,8 @@ def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, fo
 
 
 def _settings_from(args, defaults: Settings = _DEF) -> Settings:
-    return defaults._replace(
+    _check_settings_flags(args)
+    s = defaults._replace(
         formulation=getattr(args, "formulation", defaults.formulation),
         solver=args.solver,
         rtol=args.rtol,
@@ -44,20 +118,25 @@ def _settings_from(args, defaults: Settings = _DEF) -> Settings:
         max_steps=args.max_steps,
         n_save=args.n_save,
     )
+    try:
+        _check_settings(s)
+    except ValueError as exc:
+        raise ValueError(f"numerics options: {exc}") from None
+    return s
 
 
 def cmd_simulate(args) -> int:
+    _check_t1(args.t1)
     sc = scenario(args.scenario, t1=args.t1 if args.t1 is not None else 300.0)
     settings = _settings_from(args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _out_dir(args)
     print(f"simulating {sc.name} over [0, {sc.t1:g}] s with {settings.solver} (rtol={settings.rtol:g}) ...")
     t_start = time.perf_counter()
     traj = simulate(sc.x0, sc.params, sc.t1, settings=settings)
     traj.outcome.block_until_ready()
     wall = time.perf_counter() - t_start
     label = traj.label
-    np.savez(
+    atomic_savez(
         out / "trajectory.npz",
         ts=np.asarray(traj.ts),
         xs=np.asarray(traj.xs),
@@ -70,6 +149,7 @@ def cmd_simulate(args) -> int:
     summary = {
         "scenario": args.scenario,
         "outcome": label,
+        "provenance": provenance(),
         "outcome_labels": list(OUTCOMES),
         "t1": sc.t1,
         "t_end": float(traj.t_end),
@@ -85,7 +165,7 @@ def cmd_simulate(args) -> int:
         "wall_time_s_including_compile": wall,
         "settings": settings._asdict(),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     from .plotting import plot_trajectory
 
     fig = plot_trajectory(traj, sc.params, title=sc.name)
@@ -98,25 +178,27 @@ def cmd_simulate(args) -> int:
 def cmd_certify(args) -> int:
     from .certify import certificate_report, certify, modes
 
+    _check_t1(args.t1)
+    if args.angle_max is not None:
+        for v in args.angle_max:
+            _opt_number(v, "--angle-max", gt=0)
     kw = {} if args.angle_max is None else {"angle_max": tuple(args.angle_max)}
     sc = scenario(args.scenario, t1=args.t1, **kw)
+    out = None if args.out is None else _out_dir(args)
     cert = certify(sc.x0, sc.params, t1=sc.t1)
     md = modes(sc.params)
     print(f"{sc.name}: what L proves for every trajectory from the paper's initial state (no integration)")
     print(certificate_report(cert, md))
-    if args.out is not None:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+    if out is not None:
         payload = {
             "scenario": args.scenario,
             "t1": sc.t1,
             "angle_max": np.asarray(sc.params.limits.angle_max).tolist(),
             "certificate": cert.as_dict(),
             "modes": md.as_dict(),
+            "provenance": provenance(),
         }
-        tmp = out / "certificate.json.tmp"
-        tmp.write_text(json.dumps(payload, indent=2, allow_nan=False))
-        tmp.replace(out / "certificate.json")  # atomic: no half-written file
+        write_json(out / "certificate.json", payload)  # strict and atomic: no half-written file
         print(f"wrote {out / 'certificate.json'}")
     return 0
 
@@ -124,7 +206,9 @@ def cmd_certify(args) -> int:
 def cmd_reproduce(args) -> int:
     from .reproduce import ANGLE_SETS, REPRODUCE_SETTINGS, reproduce
 
+    _check_t1(args.t1)
     settings = _settings_from(args, REPRODUCE_SETTINGS)
+    _out_dir(args)
     sets = ANGLE_SETS if args.angle_sets == "all" else {"default": ANGLE_SETS["default"]}
     t = time.perf_counter()
     payload = reproduce(args.out, t1=args.t1, settings=settings, angle_sets=sets)
@@ -137,8 +221,18 @@ def cmd_reproduce(args) -> int:
 def cmd_sweep(args) -> int:
     from .sweep_config import load_config, run_config
 
-    cfg = load_config(args.config)
-    summary = run_config(cfg, args.out, progress=not args.no_progress, workers=args.workers)
+    cfg = _load(load_config, args.config)
+    if args.workers is not None:
+        check_int(args.workers, "--workers", ge=1, label="option")
+    out = _out_dir(args)
+    summary = run_config(cfg, out, progress=not args.no_progress, workers=args.workers)
+    if not summary.get("complete", True):
+        print(
+            f"lbcs: error: partial result: {summary.get('n', 0)} of {cfg['n']} samples computed; wrote only "
+            f"{out / 'summary.json'} (complete: false), no samples.npz; rerun the same command to resume",
+            file=sys.stderr,
+        )
+        return EXIT_PARTIAL
     frac = summary["roa_fraction"]
     shown = "n/a" if frac is None else f"{frac:.4f} [{summary['ci_low']:.4f}, {summary['ci_high']:.4f}]"
     print(f"n={summary['n']} attracted fraction of resolved samples: {shown}; unresolved: {summary['n_unresolved']}")
@@ -146,7 +240,9 @@ def cmd_sweep(args) -> int:
         if isinstance(a, dict):
             f = "n/a" if a["fraction"] is None else f"{a['fraction']:.4f} [{a['ci_low']:.4f}, {a['ci_high']:.4f}]"
             print(f"  {q} by t1: yes {a['n_yes']}, no {a['n_no']}, unresolved {a['n_unresolved']}; fraction {f}")
-    print(f"{summary['samples_per_s']:.2f} samples/s; wrote {args.out}/samples.npz, summary.json, summary.csv, figures")
+    rate = summary.get("samples_per_s")
+    shown = "n/a" if rate is None else f"{rate:.2f}"
+    print(f"{shown} samples/s; wrote {out}/samples.npz, summary.json, summary.csv, figures")
     return 0
 
 
@@ -157,13 +253,14 @@ def _g(v) -> str:
 def cmd_tune(args) -> int:
     from .tune_config import load_tune_config, run_gradient_check, run_tune_config
 
-    cfg = load_tune_config(args.config)
-    if args.steps is not None and args.steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {args.steps}")
-    if not args.fd_step > 0:
-        raise ValueError(f"--fd-step must be > 0, got {args.fd_step}")
+    cfg = _load(load_tune_config, args.config)
+    if args.steps is not None:
+        check_int(args.steps, "--steps", ge=1, label="option")
+    _opt_number(args.fd_step, "--fd-step", gt=0)
+    _opt_number(args.grad_tol, "--grad-tol", ge=0)
     if args.steps is not None:
         cfg["optimizer"]["steps"] = args.steps
+    _out_dir(args)
     if args.check_grad:
         c = run_gradient_check(cfg, args.out, step=args.fd_step)
         print(f"{'parameter':10s} {'autodiff':>14s} {'finite diff':>14s}")
@@ -190,8 +287,9 @@ def cmd_tune(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="lbcs",
+        epilog=_EPILOG,
         description=(
             "Analyse the Lyapunov-based Control Scheme for quadrotors (Raj et al., IEEE Access 2020). "
             "Every trajectory is labelled with an honest outcome: converged, not_converged, left_domain, "
@@ -299,17 +397,37 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)
+    for p in sub.choices.values():
+        p.epilog = _EPILOG
     return parser
 
 
+def _error(msg, code: int) -> int:
+    print("lbcs: error: " + " ".join(str(msg).splitlines()), file=sys.stderr)
+    return code
+
+
 def main(argv=None) -> int:
+    """Run the CLI; return the exit status (see the module docstring). Expected errors are one line."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    args._created = []  # output folders this run created: removed again if the run fails and they stay empty
+    rc = EXIT_BAD_INPUT
     try:
-        return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:  # invalid user input: one clear line, no traceback
-        print(f"lbcs: error: {exc}", file=sys.stderr)
-        return 2
+        rc = args.func(args)
+    except KeyboardInterrupt:
+        resume = "; rerun the same command to resume" if args.command in ("sweep", "tune") else ""
+        rc = _error("interrupted" + resume, EXIT_INTERRUPTED)
+    except ValueError as exc:  # invalid user input (tomllib errors are ValueErrors too)
+        rc = _error(str(exc) or type(exc).__name__, EXIT_BAD_INPUT)
+    except OSError as exc:  # the file system: folder not writable, an existing file, disk full, ...
+        rc = _error(str(exc) or type(exc).__name__, EXIT_OS_ERROR)
+    except MemoryError:
+        rc = _error("out of memory", EXIT_OS_ERROR)
+    finally:
+        if rc != EXIT_OK:
+            remove_empty_dirs(args._created)
+    return rc
 
 
 if __name__ == "__main__":

@@ -16,16 +16,20 @@ def plot_trajectory(traj: Trajectory, params: Params, title: str = "") -> Figure
         title: figure title; the outcome label is appended.
 
     Returns:
-        A matplotlib ``Figure`` (save it with ``fig.savefig(path)``).
+        A matplotlib ``Figure`` (save it with ``fig.savefig(path)``). Only saved points that are
+        valid and finite are drawn; with fewer than two of them the figure says so instead.
     """
-    v = np.asarray(traj.valid)
-    ts = np.asarray(traj.ts)[v]
-    xs = np.asarray(traj.xs)[v]
+    ts, xs = np.asarray(traj.ts), np.asarray(traj.xs)
+    v = np.asarray(traj.valid, bool) & np.isfinite(ts) & np.all(np.isfinite(xs), axis=-1)
+    heading = f"{title}  outcome: {traj.label}".strip()
+    if int(v.sum()) < 2:
+        return _too_few_points_figure(heading, ts[v])
+    ts, xs = ts[v], xs[v]
     L = np.asarray(traj.L)[v]
     tau = np.asarray(params.target.tau)
     vmax = np.asarray(params.limits.vel_max)
     fig = Figure(figsize=(13, 8), layout="constrained")
-    fig.suptitle(f"{title}  outcome: {traj.label}".strip())
+    fig.suptitle(heading)
     ax = fig.add_subplot(2, 3, 1, projection="3d")
     ax.plot(xs[:, 0], xs[:, 1], xs[:, 2], color="c")
     ax.scatter(*tau, color="r", marker="*", s=80, label="target")
@@ -69,6 +73,20 @@ def plot_trajectory(traj: Trajectory, params: Params, title: str = "") -> Figure
     ax.semilogy(ts, L)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("L (eq. 20)")
+    return fig
+
+
+def _too_few_points_figure(heading: str, ts) -> Figure:
+    """What :func:`plot_trajectory` draws when fewer than two saved points are valid and finite."""
+    fig = Figure(figsize=(8, 3), layout="constrained")
+    fig.suptitle(heading)
+    ax = fig.add_subplot()
+    ax.set_axis_off()
+    if len(ts) == 0:
+        msg = "no saved point of this trajectory is valid: nothing to plot"
+    else:
+        msg = f"only one saved point is valid (t = {float(ts[0]):g} s): nothing to plot"
+    ax.text(0.5, 0.5, msg + "\n(the outcome label says why)", ha="center", va="center", wrap=True)
     return fig
 
 

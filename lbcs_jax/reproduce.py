@@ -11,7 +11,6 @@ opposite of the claim), ``unresolved`` (the integration could not faithfully rea
 part of the trajectory the claim is about).
 """
 
-import json
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -25,6 +24,7 @@ from .formulation import FORMULATIONS
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
 from .simulate import Settings, Trajectory, simulate
+from .store import atomic_savez, atomic_write_text, provenance, write_json
 
 REPRODUCE_SETTINGS = Settings(
     formulation="barrier", solver="tsit5", rtol=1e-10, atol=1e-12, max_steps=1_000_000, n_save=3001
@@ -195,7 +195,8 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
     if paper_t < t_min:
         v_reach = "contradicted"
     elif t_reach is None:
-        v_reach = "unresolved"
+        # Never within r_τ over the trusted part: decided once that part runs past the ±10 % window.
+        v_reach = "not reproduced" if float(run.ts[-1]) > (1 + REACH_TIME_RTOL) * paper_t else "unresolved"
     else:
         v_reach = "reproduced" if abs(t_reach - paper_t) <= REACH_TIME_RTOL * paper_t else "not reproduced"
     rows.append(
@@ -377,7 +378,7 @@ def reproduce(out_dir, t1: float = 300.0, settings: Settings = REPRODUCE_SETTING
                     "wall_s": run.wall_s,
                     "final_distance_m": float(tr.final_distance),
                 }
-                np.savez(
+                atomic_savez(
                     out / f"scenario{n}.npz",
                     ts=np.asarray(tr.ts),
                     xs=np.asarray(tr.xs),
@@ -399,8 +400,9 @@ def reproduce(out_dir, t1: float = 300.0, settings: Settings = REPRODUCE_SETTING
         "claims": {str(n): rows for n, rows in claims.items()},
         "angle_sets": {k: list(v) for k, v in angle_sets.items()},
         "sensitivity": {k: {str(n): rows for n, rows in v.items()} for k, v in sensitivity.items()},
+        "provenance": provenance(),
     }
-    (out / "claims.json").write_text(json.dumps(payload, indent=2, default=float))
-    (out / "claims.md").write_text(_claims_markdown(claims, sensitivity))
+    write_json(out / "claims.json", payload)  # strict: non-finite numbers as null
+    atomic_write_text(out / "claims.md", _claims_markdown(claims, sensitivity))
     log(f"wrote {out}/claims.md, claims.json, scenario{{1,2}}.npz and figures", flush=True)
     return payload

@@ -67,6 +67,52 @@ def atomic_write_text(path, text: str) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def jsonable(obj):
+    """``obj`` as plain JSON values: numpy/JAX scalars and arrays become Python numbers and lists,
+    tuples become lists, and every non-finite float (NaN, ±inf) becomes ``None`` (JSON ``null``), so
+    that ``json.dumps(..., allow_nan=False)`` writes strict JSON that any parser reads."""
+    if isinstance(obj, dict):
+        return {
+            (k if isinstance(k, str | int) and not isinstance(k, bool) else str(k)): jsonable(v) for k, v in obj.items()
+        }
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, bool | np.bool_):
+        return bool(obj)
+    if isinstance(obj, int | np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        f = float(obj)
+        return f if np.isfinite(f) else None
+    if obj is None or isinstance(obj, str):
+        return obj
+    if isinstance(obj, np.ndarray) or hasattr(obj, "__array__"):
+        a = np.asarray(obj)
+        return jsonable(a.tolist() if a.dtype != object else list(a))
+    return str(obj)
+
+
+def provenance() -> dict:
+    """Versions of lbcs_jax and the packages its numbers depend on, Python and the platform, for the
+    summaries the tool writes (a number is only reproducible with the code that made it)."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("lbcs_jax", "jax", "jaxlib", "diffrax", "equinox", "optax", "numpy"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def write_json(path, obj, indent: int | None = 2) -> Path:
+    """Write ``obj`` as strict JSON (:func:`jsonable`, ``allow_nan=False``), atomically; return the path."""
+    atomic_write_text(path, json.dumps(jsonable(obj), indent=indent, allow_nan=False) + "\n")
+    return Path(path)
+
+
 def load_npz(path, *, fields=(), fingerprint_value: str | None = None) -> dict:
     """Load a stored ``.npz`` fully into memory and check it (no pickles are ever loaded).
 

@@ -1,11 +1,33 @@
 """``lbcs sweep CONFIG.toml``: a strict TOML schema, the run, and its files.
 
-Every key is checked: an unknown key or a bad value is a ``ValueError`` naming the key.
-See ``studies/configs/*.toml`` for examples and the README for the schema.
+Every key is checked: an unknown key or a bad value is a one-line ``ValueError`` naming the key
+(and, through :func:`load_config`, the file). See ``studies/configs/*.toml`` for examples and the
+README for the schema.
+
+This module also holds the strict typed reader shared by ``lbcs sweep``, ``lbcs tune``
+(:mod:`lbcs_jax.tune_config`) and the CLI flags (:mod:`lbcs_jax.cli`):
+
+- booleans are not numbers, and numbers are not booleans (``t1 = true``, ``verify = 1`` are refused);
+- integers must be TOML integers (``n = 64.0``, ``seed = 1e20`` are refused); floats may be written as
+  integers (``t1 = 60``); every float must be finite (``inf``/``nan`` are refused everywhere);
+- lists must have the documented length and element type; tables must be tables (``params = 3`` is
+  refused); state names in ``coords`` must be distinct;
+- seeds are integers in [0, 2³² − 1] (one PRNG key word); ``settings.max_steps`` is at most 2³¹ − 1;
+- the memory a run would allocate (inputs, per-sample rows and one chunk of saved trajectories: a
+  lower bound of what it needs) is checked against this machine's physical memory
+  (``os.sysconf``) before anything is allocated.
+
+Files are written atomically (:mod:`lbcs_jax.store`: a temporary file in the same folder, then
+``os.replace``), and JSON is strict: non-finite numbers (NaN, ±inf) are written as ``null``
+(:func:`lbcs_jax.store.jsonable`), so any JSON parser reads the files. For example a ray of ``rays.high``
+is ``null`` where ``r_max`` itself was attracted (``inf`` in :func:`~lbcs_jax.sweep.roa_radius`).
 """
 
 import csv
-import json
+import io
+import math
+import os
+import re
 import time
 import tomllib
 from pathlib import Path
@@ -13,8 +35,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .params import STATE_NAMES, make_params, scenario
+from .params import _SHAPES, STATE_NAMES, make_params, scenario
 from .simulate import OUTCOMES, SOLVERS, Settings, _check_settings
+from .store import atomic_savez, atomic_write_text, provenance, write_json
 from .sweep import (
     broadcast_params,
     grid_2d,
@@ -43,13 +66,35 @@ _TOP = {
     "rays",
 }
 _SAMPLER = {"kind", "coords", "low", "high", "num", "relative_to_target"}
+_SAMPLER_KINDS = ("uniform", "lhs", "gaussian", "grid")
 _RAYS = {"directions", "r_max", "n_bisect", "coords"}
 _PARAM_KEYS = set(make_params.__kwdefaults__)
+_PARAM_SHAPES = {name: shape for group in _SHAPES.values() for name, shape in group.items()}
+
+SEED_MAX = 2**32 - 1
+"""Largest seed a config accepts (seeds are one uint32 PRNG word, 0 … 2³² − 1)."""
+MAX_STEPS_MAX = 2**31 - 1
+"""Largest ``settings.max_steps`` a config or ``--max-steps`` accepts."""
+_INT_MAX = 2**63 - 1  # anything larger cannot be stored in an int64 array
+_PARAM_FLOATS = sum(math.prod(s) for g in _SHAPES.values() for s in g.values())  # per-sample params
+_ROW_FLOATS = 40  # one SweepResult row (20 fields, some of them vectors), rounded up
+
+
+# ---- the strict typed reader -------------------------------------------------------------------
+
+
+def _show(v) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def _fail(key, msg, label: str = "config key"):
+    raise ValueError(f"{label} {key!r}: {msg}")
 
 
 def _need(cond, key, msg):
     if not cond:
-        raise ValueError(f"config key {key!r}: {msg}")
+        _fail(key, msg)
 
 
 def _unknown(section: dict, allowed: set, where: str):
@@ -60,130 +105,368 @@ def _unknown(section: dict, allowed: set, where: str):
         )
 
 
-def load_config(path) -> dict:
-    """Parse and validate a sweep config; return a normalised dict."""
+def _bounds_text(gt=None, ge=None, lt=None, le=None) -> str:
+    parts = [
+        f"{op} {v:g}" if isinstance(v, float) else f"{op} {v}" for op, v in ((">", gt), (">=", ge)) if v is not None
+    ]
+    parts += [
+        f"{op} {v:g}" if isinstance(v, float) else f"{op} {v}" for op, v in (("<", lt), ("<=", le)) if v is not None
+    ]
+    return " and ".join(parts)
+
+
+def _in_bounds(v, gt=None, ge=None, lt=None, le=None) -> bool:
+    return (gt is None or v > gt) and (ge is None or v >= ge) and (lt is None or v < lt) and (le is None or v <= le)
+
+
+def check_table(v, key, label: str = "config key") -> dict:
+    """``v`` must be a TOML table (a dict)."""
+    if not isinstance(v, dict):
+        _fail(key, f"must be a table ([{key}] or {key} = {{...}}), got {_show(v)}", label)
+    return v
+
+
+def check_bool(v, key, label: str = "config key") -> bool:
+    """``v`` must be ``true`` or ``false`` (not a number or a string)."""
+    if not isinstance(v, bool):
+        _fail(key, f"must be true or false, got {_show(v)}", label)
+    return v
+
+
+def check_str(v, key, choices=None, label: str = "config key") -> str:
+    """``v`` must be a string, one of ``choices`` when given."""
+    if not isinstance(v, str) or (choices is not None and v not in choices):
+        want = "a string" if choices is None else "one of " + ", ".join(repr(c) for c in choices)
+        _fail(key, f"must be {want}, got {_show(v)}", label)
+    return v
+
+
+def check_int(v, key, *, gt=None, ge=None, lt=None, le=None, label: str = "config key") -> int:
+    """``v`` must be an integer (not a boolean, not a float such as ``1e9`` or ``64.0``) within the bounds
+    (and within int64)."""
+    ok = not isinstance(v, bool) and isinstance(v, int | np.integer)
+    too_big = ok and le is None and int(v) > _INT_MAX
+    if not ok or too_big or not _in_bounds(int(v), gt, ge, lt, le):
+        b = _bounds_text(gt, ge, lt, _INT_MAX if too_big else le)
+        _fail(key, f"must be an integer{' ' + b if b else ''}, got {_show(v)}", label)
+    return int(v)
+
+
+def check_number(v, key, *, gt=None, ge=None, lt=None, le=None, label: str = "config key") -> float:
+    """``v`` must be a finite number (an integer is accepted; a boolean, NaN or ±inf is not) within the bounds."""
+    ok = not isinstance(v, bool) and isinstance(v, int | float | np.integer | np.floating)
+    if ok:
+        try:
+            f = float(v)
+        except OverflowError:  # an integer beyond float range
+            ok = False
+        else:
+            ok = math.isfinite(f) and _in_bounds(f, gt, ge, lt, le)
+    if not ok:
+        b = _bounds_text(gt, ge, lt, le)
+        _fail(key, f"must be a finite number{' ' + b if b else ''}, got {_show(v)}", label)
+    return f
+
+
+def check_list(v, key, item, length=None, min_length=1, label: str = "config key") -> list:
+    """``v`` must be a list (of ``length`` items, or at least ``min_length``); ``item(x, key)`` checks and
+    converts each item; a bad item is reported as ``key: item i ...``."""
+    n_ok = isinstance(v, list) and (len(v) == length if length is not None else len(v) >= min_length)
+    if not n_ok:
+        want = f"{length} item(s)" if length is not None else f"at least {min_length} item(s)"
+        _fail(key, f"must be a list of {want}, got {_show(v)}", label)
+    out = []
+    for i, x in enumerate(v):
+        try:
+            out.append(item(x, key))
+        except ValueError as exc:
+            msg = str(exc).split(": ", 1)[-1]
+            _fail(key, f"item {i} {msg}", label)
+    return out
+
+
+def check_seed(v, key, label: str = "config key") -> int:
+    """A PRNG seed: an integer in [0, :data:`SEED_MAX`]."""
+    return check_int(v, key, ge=0, le=SEED_MAX, label=label)
+
+
+def check_state_names(v, key, length=None, label: str = "config key") -> list:
+    """A list of distinct state names (``x`` … ``r``)."""
+    names = check_list(v, key, lambda x, k: x, length=length, label=label)
+    for c in names:
+        if not isinstance(c, str) or c not in STATE_NAMES:
+            _fail(key, f"unknown state name {_show(c)}; valid: {list(STATE_NAMES)}", label)
+    dup = sorted({c for c in names if names.count(c) > 1})
+    if dup:
+        _fail(key, f"state names must be distinct, {', '.join(map(repr, dup))} given more than once", label)
+    return names
+
+
+def physical_memory() -> int | None:
+    """This machine's physical memory in bytes (``os.sysconf``), or ``None`` where unknown."""
+    try:
+        n = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):
+        return None
+    return n if n > 0 else None
+
+
+def check_memory(nbytes: int, what: str, keys, label: str = "config key") -> None:
+    """Refuse, naming ``keys``, a run whose allocation estimate exceeds the physical memory."""
+    avail = physical_memory()
+    if avail is not None and nbytes > avail:
+        names = ", ".join(repr(k) for k in keys)
+        plural = "s" if len(keys) > 1 else ""
+        raise ValueError(
+            f"{label}{plural} {names}: {what} would allocate about {nbytes / 2**30:.3g} GiB, more than the "
+            f"{avail / 2**30:.3g} GiB of memory of this machine; make them smaller"
+        )
+
+
+def sweep_memory_bytes(n: int, k: int, chunk_size: int, n_save: int, verify: bool, rays: int = 0) -> int:
+    """Lower bound of what :func:`run_config` allocates: inputs and rows of n samples, one chunk of
+    ``chunk_size`` saved trajectories (``n_save`` × 12 float64; twice with ``verify``) and one batch
+    of ``rays`` ray trajectories."""
+    per_sample = (12 + k + _PARAM_FLOATS + _ROW_FLOATS) * 8
+    traj = n_save * 12 * 8 * (2 if verify else 1)
+    return n * per_sample + (chunk_size + rays) * traj
+
+
+def read_toml(path) -> dict:
+    """Parse a TOML file; a syntax or encoding error is a one-line ``ValueError`` naming the file
+    (``OSError`` such as ``FileNotFoundError`` propagates unchanged)."""
     with open(path, "rb") as f:
-        cfg = tomllib.load(f)
-    return validate_config(cfg)
+        data = f.read()
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a UTF-8 text file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: invalid TOML: {exc}") from None
+
+
+def check_settings_table(st, base: Settings, key: str = "settings", exclude=()) -> Settings:
+    """Type-check a ``[settings]`` table field by field (the type of each field's default in
+    :class:`~lbcs_jax.Settings`; ``newton_rtol``/``newton_atol`` are numbers), then its ranges."""
+    st = check_table(st, key)
+    _unknown(st, set(Settings._fields) - set(exclude), f"{key}.")
+    vals = {}
+    for k, v in st.items():
+        d, kk = getattr(Settings(), k), f"{key}.{k}"
+        if isinstance(d, str):
+            vals[k] = check_str(v, kk, sorted(SOLVERS) if k == "solver" else None)
+        elif isinstance(d, int):
+            vals[k] = check_int(v, kk, le=MAX_STEPS_MAX if k == "max_steps" else None)
+        else:
+            vals[k] = check_number(v, kk)
+    s = base._replace(**vals)
+    try:
+        _check_settings(s)
+    except ValueError as exc:
+        raise ValueError(f"config key {key!r}: {exc}") from None
+    return s
+
+
+def check_params_table(params, key: str = "params") -> dict:
+    """A ``[params]`` table of :func:`~lbcs_jax.make_params` keywords: a finite number for a scalar,
+    a list of the right length of finite numbers for a vector (ranges are checked by make_params)."""
+    params = check_table(params, key)
+    _unknown(params, _PARAM_KEYS, f"{key}.")
+    out = {}
+    for k, v in params.items():
+        shape = _PARAM_SHAPES[k]
+        if shape == ():
+            out[k] = check_number(v, f"{key}.{k}")
+        else:
+            out[k] = check_list(v, f"{key}.{k}", check_number, length=shape[0])
+    return out
+
+
+_GAIN_KEY = re.compile(r"^([A-Za-z_]\w*)(?:\[(\d+)\])?$")
+
+
+def check_gains_table(gains, key: str = "gains") -> dict:
+    """A ``[gains]`` table: ``"delta[2]" = [low, high]`` (one entry of a vector gain; ``eps = [low, high]``
+    for the scalar), log-uniform with 0 < low < high."""
+    gains = check_table(gains, key)
+    shapes = _SHAPES["gains"]
+    out = {}
+    for k, v in gains.items():
+        kk = f"{key}.{k}"
+        m = _GAIN_KEY.match(k)
+        if m is None or m.group(1) not in shapes:
+            _fail(kk, f"must name a gain, e.g. 'delta' or 'delta[2]', of {sorted(shapes)}")
+        name, idx, shape = m.group(1), m.group(2), shapes[m.group(1)]
+        if shape and idx is None:
+            _fail(kk, f"{name} has {shape[0]} entries: name one, e.g. '{name}[0]' … '{name}[{shape[0] - 1}]'")
+        if idx is not None and not (shape and int(idx) < shape[0]):
+            _fail(kk, f"index out of range: {name} has {shape[0] if shape else 'no'} entries")
+        lo, hi = check_list(v, kk, lambda x, k_: check_number(x, k_, gt=0), length=2)
+        _need(lo < hi, kk, f"must be [low, high] with 0 < low < high, got {_show(v)}")
+        out[k] = [lo, hi]
+    return out
+
+
+# ---- strict JSON and atomic files ---------------------------------------------------------------
+
+
+def prepare_out_dir(path, created: list | None = None) -> Path:
+    """Create the output folder ``path`` if needed and check that a file can be written and removed
+    there (before any integration). Folders this call creates are appended to ``created`` (deepest
+    first), also when it fails, so a caller can remove them if they stay empty.
+
+    Raises:
+        ValueError: ``path`` is empty.
+        OSError: it cannot be created (an existing file, a read-only place, permissions) or written.
+    """
+    if not str(path).strip():
+        raise ValueError("the output folder must be named (got an empty path)")
+    out = Path(path)
+    p = out.absolute()
+    missing = []
+    while not p.exists() and not p.is_symlink() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    if created is not None:
+        created.extend(missing)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"cannot use {str(path)!r} as the output folder: it exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise type(exc)(f"cannot create the output folder {str(path)!r}: {exc.strerror or exc}") from None
+    probe = out / f".lbcs-write-probe-{os.getpid()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise type(exc)(f"cannot write to the output folder {str(path)!r}: {exc.strerror or exc}") from None
+    return out
+
+
+def remove_empty_dirs(created) -> None:
+    """Remove the folders in ``created`` (and empty folders inside them) that are empty; never a file."""
+    for top in created:
+        top = Path(top)
+        if not top.is_dir():
+            continue
+        for root, _, _ in os.walk(top, topdown=False):
+            try:
+                os.rmdir(root)  # only succeeds on an empty folder
+            except OSError:
+                pass
+
+
+# ---- the sweep config ---------------------------------------------------------------------------
+
+
+def load_config(path) -> dict:
+    """Parse and validate a sweep config; return a normalised dict. Every error is a one-line
+    ``ValueError`` that names the file and the key (``OSError`` if the file cannot be read)."""
+    cfg = read_toml(path)
+    try:
+        return validate_config(cfg)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
 
 
 def validate_sampler(smp: dict) -> dict:
     """Check a ``[sampler]`` table (kind, coords, low, high, num, relative_to_target)."""
+    smp = check_table(smp, "sampler")
     _unknown(smp, _SAMPLER, "sampler.")
-    kind = smp.get("kind", "uniform")
-    _need(kind in ("uniform", "lhs", "gaussian", "grid"), "sampler.kind", "must be uniform, lhs, gaussian or grid")
-    coords = smp.get("coords")
-    _need(isinstance(coords, list) and coords, "sampler.coords", "must be a non-empty list of state names")
-    for c in coords:
-        _need(c in STATE_NAMES, "sampler.coords", f"unknown state name {c!r}; valid: {STATE_NAMES}")
-    low, high = smp.get("low"), smp.get("high")
-    _need(isinstance(low, list) and len(low) == len(coords), "sampler.low", "must list one value per coordinate")
-    _need(isinstance(high, list) and len(high) == len(coords), "sampler.high", "must list one value per coordinate")
-    for key, vals in (("sampler.low", low), ("sampler.high", high)):
-        _need(all(isinstance(v, int | float) and not isinstance(v, bool) for v in vals), key, "must be numbers")
+    kind = check_str(smp.get("kind", "uniform"), "sampler.kind", _SAMPLER_KINDS)
+    _need("coords" in smp, "sampler.coords", "must be a non-empty list of state names")
+    coords = check_state_names(smp["coords"], "sampler.coords")
+    low = check_list(smp.get("low"), "sampler.low", check_number, length=len(coords))
+    high = check_list(smp.get("high"), "sampler.high", check_number, length=len(coords))
     _need(all(h > lo for lo, h in zip(low, high, strict=True)), "sampler.high", "empty sampler box: need high > low")
     out = {
         "kind": kind,
         "coords": coords,
-        "low": [float(v) for v in low],
-        "high": [float(v) for v in high],
-        "relative_to_target": bool(smp.get("relative_to_target", True)),
+        "low": low,
+        "high": high,
+        "relative_to_target": check_bool(smp.get("relative_to_target", True), "sampler.relative_to_target"),
     }
     if kind == "grid":
-        num = smp.get("num")
         _need(len(coords) == 2, "sampler.coords", "a grid sampler takes exactly two coordinates")
-        _need(
-            isinstance(num, list) and len(num) == 2 and all(isinstance(k, int) and k > 1 for k in num),
-            "sampler.num",
-            "must be two integers > 1",
-        )
-        out["num"] = num
+        _need("num" in smp, "sampler.num", "a grid sampler needs num = [k1, k2], two integers > 1")
+        out["num"] = check_list(smp["num"], "sampler.num", lambda x, k: check_int(x, k, gt=1), length=2)
+    else:
+        _need("num" not in smp, "sampler.num", 'only a grid sampler (kind = "grid") takes num')
     return out
 
 
 def validate_start_tables(cfg: dict) -> tuple[dict, dict]:
     """The ``[state]`` and (required) ``[sampler]`` tables, shared by ``lbcs sweep`` and ``lbcs tune``."""
-    state = cfg.get("state", {})
+    state = check_table(cfg.get("state", {}), "state")
     _unknown(state, set(STATE_NAMES), "state.")
-    smp = cfg.get("sampler")
-    _need(isinstance(smp, dict), "sampler", "a [sampler] table is required")
-    return {k: float(v) for k, v in state.items()}, validate_sampler(smp)
+    state = {k: check_number(v, f"state.{k}") for k, v in state.items()}
+    _need("sampler" in cfg, "sampler", "a [sampler] table is required")
+    return state, validate_sampler(cfg["sampler"])
+
+
+def check_scenario(v, key: str = "scenario") -> int:
+    """The paper's scenario: the integer 1 or 2."""
+    if isinstance(v, bool) or not isinstance(v, int) or v not in (1, 2):
+        _fail(key, f"must be 1 or 2 (paper Tables 1 and 2), got {_show(v)}")
+    return v
 
 
 def validate_config(cfg: dict) -> dict:
+    """Check every key of a parsed sweep config (``ValueError`` naming the key); normalise it."""
+    cfg = check_table(cfg, "")
     _unknown(cfg, _TOP, "")
     out = {
-        "scenario": cfg.get("scenario", 1),
-        "t1": float(cfg.get("t1", 60.0)),
-        "n": cfg.get("n", 64),
-        "seed": cfg.get("seed", 0),
-        "chunk_size": cfg.get("chunk_size", 256),
-        "lanes": cfg.get("lanes", 16),
-        "verify": cfg.get("verify", False),
+        "scenario": check_scenario(cfg.get("scenario", 1)),
+        "t1": check_number(cfg.get("t1", 60.0), "t1", gt=0),
+        "n": check_int(cfg.get("n", 64), "n", ge=1),
+        "seed": check_seed(cfg.get("seed", 0), "seed"),
+        "chunk_size": check_int(cfg.get("chunk_size", 256), "chunk_size", ge=1),
+        "lanes": check_int(cfg.get("lanes", 16), "lanes", ge=1),
+        "verify": check_bool(cfg.get("verify", False), "verify"),
     }
-    _need(out["scenario"] in (1, 2), "scenario", "must be 1 or 2")
-    _need(out["t1"] > 0, "t1", "must be > 0")
-    _need(isinstance(out["n"], int) and out["n"] > 0, "n", "must be a positive integer")
-    _need(isinstance(out["seed"], int), "seed", "must be an integer")
-    _need(isinstance(out["chunk_size"], int) and out["chunk_size"] > 0, "chunk_size", "must be a positive integer")
-    _need(
-        isinstance(out["lanes"], int) and not isinstance(out["lanes"], bool) and out["lanes"] > 0,
-        "lanes",
-        "must be a positive integer",
-    )
-    _need(isinstance(out["verify"], bool), "verify", "must be true or false")
 
     out["state"], out["sampler"] = validate_start_tables(cfg)
     coords = out["sampler"]["coords"]
     if out["sampler"]["kind"] == "grid":
-        out["n"] = out["sampler"]["num"][0] * out["sampler"]["num"][1]
-
-    params = cfg.get("params", {})
-    _unknown(params, _PARAM_KEYS, "params.")
-    out["params"] = params
-    gains = cfg.get("gains", {})
-    for k, v in gains.items():
+        num = out["sampler"]["num"]
         _need(
-            isinstance(v, list) and len(v) == 2 and 0 < v[0] < v[1],
-            f"gains.{k}",
-            "must be [low, high] with 0 < low < high",
+            "n" not in cfg or out["n"] == num[0] * num[1],
+            "n",
+            f"a grid sampler runs num[0]·num[1] = {num[0] * num[1]} samples; drop n or set it to that",
         )
-    out["gains"] = gains
+        out["n"] = num[0] * num[1]
 
-    st = cfg.get("settings", {})
-    _unknown(st, set(Settings._fields), "settings.")
-    if "solver" in st:
-        _need(st["solver"] in SOLVERS, "settings.solver", f"must be one of {sorted(SOLVERS)}")
-    out["settings"] = Settings()._replace(**st)
-    try:
-        _check_settings(out["settings"])
-    except ValueError as exc:
-        raise ValueError(f"config key 'settings': {exc}") from exc
+    params = check_params_table(cfg.get("params", {}))
+    out["params"] = params
+    out["gains"] = check_gains_table(cfg.get("gains", {}))
+    out["settings"] = check_settings_table(cfg.get("settings", {}), Settings())
 
-    rays = cfg.get("rays")
-    if rays is not None:
+    n_rays = 0
+    if "rays" in cfg:
+        rays = check_table(cfg["rays"], "rays")
         _unknown(rays, _RAYS, "rays.")
         rc = rays.get("coords", coords[:2])
-        for c in rc:
-            _need(c in STATE_NAMES, "rays.coords", f"unknown state name {c!r}")
-        _need(len(rc) == 2, "rays.coords", "rays are drawn in a plane: give two coordinates")
         _need(
-            isinstance(rays.get("directions", 8), int) and rays.get("directions", 8) > 0,
-            "rays.directions",
-            "must be > 0",
+            "coords" in rays or len(rc) == 2,
+            "rays.coords",
+            "rays are drawn in a plane: give two coordinates (the sampler has only one)",
         )
-        _need(float(rays.get("r_max", 1.0)) > 0, "rays.r_max", "must be > 0")
         out["rays"] = {
-            "coords": rc,
-            "directions": rays.get("directions", 8),
-            "r_max": float(rays.get("r_max", 1.0)),
-            "n_bisect": int(rays.get("n_bisect", 6)),
+            "coords": check_state_names(rc, "rays.coords", length=2),
+            "directions": check_int(rays.get("directions", 8), "rays.directions", ge=1),
+            "r_max": check_number(rays.get("r_max", 1.0), "rays.r_max", gt=0),
+            "n_bisect": check_int(rays.get("n_bisect", 6), "rays.n_bisect", ge=0, le=64),
         }
+        n_rays = out["rays"]["directions"]
+    nbytes = sweep_memory_bytes(out["n"], len(coords), out["chunk_size"], out["settings"].n_save, out["verify"], n_rays)
+    keys = ["n", "chunk_size", "settings.n_save"] + (["rays.directions"] if n_rays else [])
+    check_memory(nbytes, "the sweep", keys)
     # Build everything once so that bad values fail now, with the key named.
     try:
         scenario(out["scenario"], **params)
     except (ValueError, TypeError) as exc:
-        raise ValueError(f"config key 'params': {exc}") from exc
+        raise ValueError(f"config key 'params': {exc}") from None
     return out
 
 
@@ -220,11 +503,15 @@ def build_inputs(cfg: dict):
 
 
 def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, workers: int | None = None) -> dict:
-    """Run a validated config; write samples.npz, summary.json, summary.csv and figures."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    """Run a validated config; write samples.npz, summary.json, summary.csv and figures.
+
+    Every file is written atomically; summary.json is strict JSON (non-finite numbers as ``null``).
+    An incomplete run (``max_chunks``) writes only summary.json, with ``complete: false``.
+    """
+    out = prepare_out_dir(out_dir)
     sc, base, vals, x0s, pb = build_inputs(cfg)
     t = time.perf_counter()
+    timing: dict = {}
     res = sweep(
         x0s,
         pb,
@@ -237,24 +524,32 @@ def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, worke
         progress=progress,
         max_chunks=max_chunks,
         workers=workers,
+        timing=timing,
     )
     wall = time.perf_counter() - t
     complete = len(res.outcome) == len(x0s)
     summary = roa_summary(res, t1=cfg["t1"])
+    computed, compute_s = timing["n_computed"], timing["compute_s"]
     summary.update(
         complete=complete,
+        # A rerun that only loads stored chunks computes nothing: its rate is not a rate of this sweep.
         wall_time_s=wall,
-        samples_per_s=len(res.outcome) / wall if wall > 0 else None,
+        compute_s=compute_s,
+        load_s=timing["load_s"],
+        n_computed=computed,
+        n_loaded=timing["n_loaded"],
+        samples_per_s=computed / compute_s if computed and compute_s > 0 else None,
         t1=cfg["t1"],
         scenario=cfg["scenario"],
         settings=cfg["settings"]._asdict(),
         devices=[str(d) for d in jax.local_devices()],
+        provenance=provenance(),
     )
     if not complete:
-        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        write_json(out / "summary.json", summary)
         return summary
     leaves = jax.tree_util.tree_leaves_with_path(pb)
-    np.savez(
+    atomic_savez(
         out / "samples.npz",
         x0s=x0s,
         sampled_values=vals,
@@ -269,28 +564,29 @@ def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, worke
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
         rr = roa_radius(base, sc.params, r["coords"], dirs, r["r_max"], cfg["t1"], cfg["settings"], r["n_bisect"])
         summary["rays"] = {k: np.asarray(v).tolist() for k, v in rr.items()}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
-    with open(out / "summary.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["key", "value"])
-        for k in (
-            "n",
-            "n_resolved",
-            "n_unresolved",
-            "n_attracted",
-            "roa_fraction",
-            "ci_low",
-            "ci_high",
-            "wall_time_s",
-            "samples_per_s",
-        ):
-            w.writerow([k, summary[k]])
-        for name in OUTCOMES:
-            w.writerow([f"count.{name}", summary["counts"][name]])
-        for q, a in summary["questions"].items():
-            if isinstance(a, dict):
-                for k, v in a.items():
-                    w.writerow([f"{q}.{k}", v])
+    write_json(out / "summary.json", summary)
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(["key", "value"])
+    for k in (
+        "n",
+        "n_resolved",
+        "n_unresolved",
+        "n_attracted",
+        "roa_fraction",
+        "ci_low",
+        "ci_high",
+        "wall_time_s",
+        "samples_per_s",
+    ):
+        w.writerow([k, summary[k]])
+    for name in OUTCOMES:
+        w.writerow([f"count.{name}", summary["counts"][name]])
+    for q, a in summary["questions"].items():
+        if isinstance(a, dict):
+            for k, v in a.items():
+                w.writerow([f"{q}.{k}", v])
+    atomic_write_text(out / "summary.csv", buf.getvalue())
     from .plotting import plot_sweep
 
     for name, fig in plot_sweep(res, vals, cfg["sampler"]["coords"], summary).items():

@@ -16,17 +16,39 @@ Schema (every key optional unless marked; unknown keys are errors that name the 
     [optimizer]                  # name, learning_rate, schedule, clip, steps, patience,
                                  # min_delta, checkpoint_every
     [settings]                   # Settings fields (defaults: lbcs_jax.TUNE_SETTINGS)
+
+Types are checked strictly by the reader shared with ``lbcs sweep`` (:mod:`lbcs_jax.sweep_config`):
+booleans are not numbers, integers must be integers, every number must be finite, seeds are in
+[0, 2³² − 1], and the memory of one step (all starts × n_save × 12 float64 × (1 + tuned gains)) is
+checked against this machine's memory. Every error is one line naming the key and the file.
+result.json and grad_check.json are strict JSON (non-finite numbers as ``null``), written atomically.
 """
 
 import json
-import tomllib
-from pathlib import Path
 
 import jax
 
-from .params import make_params, scenario
-from .simulate import SOLVERS, Settings, _check_settings
-from .sweep_config import _need, _unknown, sample_states, validate_start_tables
+from .params import scenario
+from .store import provenance
+from .sweep_config import (
+    _need,
+    _show,
+    _unknown,
+    check_int,
+    check_memory,
+    check_number,
+    check_params_table,
+    check_scenario,
+    check_seed,
+    check_settings_table,
+    check_str,
+    check_table,
+    prepare_out_dir,
+    read_toml,
+    sample_states,
+    validate_start_tables,
+    write_json,
+)
 from .tune import (
     DEFAULT_WEIGHTS,
     TUNABLE_GROUPS,
@@ -34,6 +56,7 @@ from .tune import (
     LossWeights,
     check_gradient,
     make_optimizer,
+    parameter_names,
     tune,
 )
 
@@ -52,88 +75,86 @@ _OPT_DEFAULTS = {
 }
 
 
-def _number(v) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
-
-
-def _integer(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
 def load_tune_config(path) -> dict:
-    """Parse and validate a tuning config; return a normalised dict."""
-    with open(path, "rb") as f:
-        return validate_tune_config(tomllib.load(f))
+    """Parse and validate a tuning config; return a normalised dict. Every error is a one-line
+    ``ValueError`` that names the file and the key (``OSError`` if the file cannot be read)."""
+    cfg = read_toml(path)
+    try:
+        return validate_tune_config(cfg)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
+def tune_memory_bytes(n: int, n_save: int, n_theta: int) -> int:
+    """Lower bound of what a tuning step allocates: the saved trajectories of all ``n`` starts with
+    one forward-mode tangent per tuned gain."""
+    return n * n_save * 12 * 8 * (1 + n_theta)
 
 
 def validate_tune_config(cfg: dict) -> dict:
     """Check every key of a parsed config (``ValueError`` naming the key); normalise it."""
+    cfg = check_table(cfg, "")
     _unknown(cfg, _TOP, "")
     out = {
-        "scenario": cfg.get("scenario", 1),
-        "t1": float(cfg.get("t1", 15.0)),
-        "groups": cfg.get("groups", ["delta"]),
-        "gradient": cfg.get("gradient", "forward"),
+        "scenario": check_scenario(cfg.get("scenario", 1)),
+        "t1": check_number(cfg.get("t1", 15.0), "t1", gt=0),
     }
-    _need(out["scenario"] in (1, 2), "scenario", "must be 1 or 2")
-    _need(out["t1"] > 0, "t1", "must be > 0")
-    g = out["groups"]
+    g = cfg.get("groups", ["delta"])
     _need(
-        isinstance(g, list) and g and all(x in TUNABLE_GROUPS for x in g) and len(set(g)) == len(g),
+        isinstance(g, list)
+        and g
+        and all(isinstance(x, str) and x in TUNABLE_GROUPS for x in g)
+        and len(set(g)) == len(g),
         "groups",
-        f"must be a list of distinct names from {list(TUNABLE_GROUPS)}",
+        f"must be a list of distinct names from {list(TUNABLE_GROUPS)}, got {_show(g)}",
     )
-    _need(out["gradient"] in ("forward", "reverse"), "gradient", "must be 'forward' or 'reverse'")
+    out["groups"] = g
+    out["gradient"] = check_str(cfg.get("gradient", "forward"), "gradient", ("forward", "reverse"))
 
     out["state"], out["sampler"] = validate_start_tables(cfg)
     _need(out["sampler"]["kind"] != "grid", "sampler.kind", "tuning draws random starts: grid is not supported")
 
     for part, seed in (("train", 0), ("heldout", 1)):
-        sec = cfg.get(part)
-        _need(isinstance(sec, dict), part, f"a [{part}] table with n is required")
+        _need(part in cfg, part, f"a [{part}] table with n is required")
+        sec = check_table(cfg[part], part)
         _unknown(sec, {"n", "seed"}, f"{part}.")
-        n, sd = sec.get("n"), sec.get("seed", seed)
-        _need(_integer(n) and n > 0, f"{part}.n", "must be a positive integer")
-        _need(_integer(sd), f"{part}.seed", "must be an integer")
-        out[part] = {"n": n, "seed": sd}
+        _need("n" in sec, f"{part}.n", "must be a positive integer")
+        out[part] = {
+            "n": check_int(sec["n"], f"{part}.n", ge=1),
+            "seed": check_seed(sec.get("seed", seed), f"{part}.seed"),
+        }
     _need(out["train"]["seed"] != out["heldout"]["seed"], "heldout.seed", "must differ from train.seed")
 
-    loss = cfg.get("loss", {})
+    loss = check_table(cfg.get("loss", {}), "loss")
     _unknown(loss, set(LossWeights._fields) - {"reference"}, "loss.")
-    for k, v in loss.items():
-        _need(_number(v) and v >= 0, f"loss.{k}", "must be a number >= 0")
+    loss = {k: check_number(v, f"loss.{k}", ge=0) for k, v in loss.items()}
     _need(loss.get("sharpness", 1.0) > 0, "loss.sharpness", "must be > 0")
     _need(loss.get("to_entry", 0) in (0, 1), "loss.to_entry", "must be 0 or 1 (a switch: terms up to the first entry)")
-    out["loss"] = DEFAULT_WEIGHTS._replace(**{k: float(v) for k, v in loss.items()})
+    out["loss"] = DEFAULT_WEIGHTS._replace(**loss)
 
-    opt = cfg.get("optimizer", {})
+    opt = check_table(cfg.get("optimizer", {}), "optimizer")
     _unknown(opt, _OPT, "optimizer.")
     o = {**_OPT_DEFAULTS, **opt}
-    _need(o["name"] in ("adam", "sgd", "adamw"), "optimizer.name", "must be adam, sgd or adamw")
-    _need(_number(o["learning_rate"]) and o["learning_rate"] > 0, "optimizer.learning_rate", "must be > 0")
-    _need(o["schedule"] in ("constant", "cosine", "exponential"), "optimizer.schedule", "constant|cosine|exponential")
-    _need(o["clip"] is None or (_number(o["clip"]) and o["clip"] > 0), "optimizer.clip", "must be a number > 0")
+    o["name"] = check_str(o["name"], "optimizer.name", ("adam", "sgd", "adamw"))
+    o["learning_rate"] = check_number(o["learning_rate"], "optimizer.learning_rate", gt=0)
+    o["schedule"] = check_str(o["schedule"], "optimizer.schedule", ("constant", "cosine", "exponential"))
+    if o["clip"] is not None:
+        o["clip"] = check_number(o["clip"], "optimizer.clip", gt=0)
     for k in ("steps", "patience", "checkpoint_every"):
-        _need(_integer(o[k]) and o[k] > 0, f"optimizer.{k}", "must be a positive integer")
-    _need(_number(o["min_delta"]) and o["min_delta"] >= 0, "optimizer.min_delta", "must be a number >= 0")
+        o[k] = check_int(o[k], f"optimizer.{k}", ge=1)
+    o["min_delta"] = check_number(o["min_delta"], "optimizer.min_delta", ge=0)
     out["optimizer"] = o
 
-    params = cfg.get("params", {})
-    _unknown(params, set(make_params.__kwdefaults__), "params.")
+    params = check_params_table(cfg.get("params", {}))
     out["params"] = params
-    st = cfg.get("settings", {})
-    _unknown(st, set(Settings._fields) - {"adjoint"}, "settings.")
-    if "solver" in st:
-        _need(st["solver"] in SOLVERS, "settings.solver", f"must be one of {sorted(SOLVERS)}")
-    out["settings"] = TUNE_SETTINGS._replace(**st)
-    try:
-        _check_settings(out["settings"])
-    except ValueError as exc:
-        raise ValueError(f"config key 'settings': {exc}") from exc
+    out["settings"] = check_settings_table(cfg.get("settings", {}), TUNE_SETTINGS, exclude=("adjoint",))
+    n_theta = sum(len(parameter_names((grp,))) for grp in g)
+    nbytes = tune_memory_bytes(out["train"]["n"] + out["heldout"]["n"], out["settings"].n_save, n_theta)
+    check_memory(nbytes, "the tuning", ["train.n", "heldout.n", "settings.n_save"])
     try:
         scenario(out["scenario"], **params)
     except (ValueError, TypeError) as exc:
-        raise ValueError(f"config key 'params': {exc}") from exc
+        raise ValueError(f"config key 'params': {exc}") from None
     return out
 
 
@@ -153,8 +174,7 @@ def _row_summary(row) -> dict:
 
 def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
     """Run a validated config; write DIR/result.json, DIR/checkpoint/ and figures."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(out_dir)
     params, train, val = build_tune_inputs(cfg)
     o = cfg["optimizer"]
     problem = {k: v for k, v in o.items() if k != "steps"}  # more steps continue a finished run
@@ -187,13 +207,14 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
         "wall_time_s": res.wall_time_s,  # summed over resumes
         "history": h,
         "devices": [str(d) for d in jax.local_devices()],
+        "provenance": provenance(),
         "config": {
             **{k: v for k, v in cfg.items() if k not in ("settings", "loss")},
             "settings": cfg["settings"]._asdict(),
             "loss": cfg["loss"]._asdict(),
         },
     }
-    (out / "result.json").write_text(json.dumps(result, indent=1, default=float))
+    write_json(out / "result.json", result, indent=1)
     from .plotting import plot_before_after, plot_tuning
 
     for name, fig in plot_tuning(h).items():
@@ -207,8 +228,7 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
 def run_gradient_check(cfg: dict, out_dir, step: float = 1e-3) -> dict:
     """``lbcs tune --check-grad``: autodiff vs finite differences at the config's initial gains
     over the training starts; writes DIR/grad_check.json."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out_dir(out_dir)
     params, train, _ = build_tune_inputs(cfg)
     c = check_gradient(
         params,
@@ -220,5 +240,5 @@ def run_gradient_check(cfg: dict, out_dir, step: float = 1e-3) -> dict:
         step=step,
         gradient=cfg["gradient"],
     )
-    (out / "grad_check.json").write_text(json.dumps(c, indent=1))
+    write_json(out / "grad_check.json", c, indent=1)
     return c

@@ -70,6 +70,11 @@ def _frac(s: dict) -> str:
     return f"{s['roa_fraction']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
 
 
+def _rate(s: dict) -> str:
+    r = s.get("samples_per_s")
+    return "n/a (loaded)" if r is None else f"{r:.2f}"
+
+
 def render(results, header: str) -> str:
     """The study's markdown tables from ``[(row name, summary)]``."""
     lines = [
@@ -82,7 +87,7 @@ def render(results, header: str) -> str:
         c = s["counts"]
         lines.append(
             f"| {name} | {_frac(s)} | {c['converged']} | {c['not_converged']} | {c['max_steps']} | "
-            f"{s['n_unresolved'] - c['max_steps']} | {s['samples_per_s']:.2f} |"
+            f"{s['n_unresolved'] - c['max_steps']} | {_rate(s)} |"
         )
     lines += [
         "",
@@ -117,7 +122,7 @@ def main(argv=None):
         print(
             f"{name:24s} attracted/resolved {_frac(s):20s} converged {c['converged']:3d} not_conv "
             f"{c['not_converged']:3d} max_steps {c['max_steps']:3d} other {s['n_unresolved'] - c['max_steps']:3d}  "
-            f"{s['samples_per_s']:.2f}/s; " + "; ".join(f"{k} {_q(s['questions'][k])}" for k in QUESTIONS),
+            f"{_rate(s)}/s; " + "; ".join(f"{k} {_q(s['questions'][k])}" for k in QUESTIONS),
             flush=True,
         )
     wall = time.perf_counter() - t0

@@ -208,8 +208,9 @@ def test_kill_minus_9_at_a_write_then_rerun_equals_an_uninterrupted_run(tmp_path
     a, b = np.load(tmp_path / "d" / "samples.npz"), np.load(tmp_path / "clean" / "samples.npz")
     for f in SweepResult._fields:
         np.testing.assert_array_equal(a[f], b[f], err_msg=f)
-    leftovers = [p.name for p in (tmp_path / "d" / "chunks").iterdir() if p.suffix == ".npz" and ".tmp" in p.name]
-    assert leftovers in ([], [leftovers[0]])  # at most the killed write's temporary, which nothing reads
+    d = tmp_path / "d"
+    leftovers = [p.name for p in [*d.iterdir(), *(d / "chunks").iterdir()] if ".tmp" in p.name]
+    assert len(leftovers) <= 1  # at most the killed write's temporary, which nothing reads
 
 
 def test_a_damaged_tuning_checkpoint_is_one_clear_error(tmp_path):
