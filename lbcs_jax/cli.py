@@ -23,6 +23,7 @@ file is written atomically (a temporary file, then ``os.replace``).
 import argparse
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -407,6 +408,11 @@ def _error(msg, code: int) -> int:
     return code
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    # e.g. a damaged sweep chunk being recomputed: one line, like the errors
+    print(f"lbcs: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv=None) -> int:
     """Run the CLI; return the exit status (see the module docstring). Expected errors are one line."""
     parser = build_parser()
@@ -414,7 +420,9 @@ def main(argv=None) -> int:
     args._created = []  # output folders this run created: removed again if the run fails and they stay empty
     rc = EXIT_BAD_INPUT
     try:
-        rc = args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning
+            rc = args.func(args)
     except KeyboardInterrupt:
         resume = "; rerun the same command to resume" if args.command in ("sweep", "tune") else ""
         rc = _error("interrupted" + resume, EXIT_INTERRUPTED)

@@ -222,3 +222,20 @@ def test_a_damaged_tuning_checkpoint_is_one_clear_error(tmp_path):
     (ck / "checkpoint.npz").write_bytes(b"not a zip file at all")
     with pytest.raises(ValueError, match="checkpoint.npz cannot be read .*delete it to start this tuning run over"):
         lb.tune(p, x0s, x0s, 1.0, steps=1, checkpoint_dir=ck, progress=False)
+
+
+def test_the_cli_reports_a_recomputed_chunk_in_one_line(tmp_path, capsys):
+    from lbcs_jax.cli import main
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(
+        'n = 4\nt1 = 0.5\nchunk_size = 2\nlanes = 2\n[sampler]\ncoords = ["x"]\nlow = [-0.5]\nhigh = [0.5]\n'
+        '[settings]\nsolver = "tsit5"\nrtol = 1e-6\natol = 1e-8\nn_save = 11\nmax_steps = 3000\n'
+    )
+    args = ["sweep", str(cfg), "--out", str(tmp_path / "d"), "--no-progress", "--workers", "1"]
+    assert main(args) == 0
+    (tmp_path / "d" / "chunks" / "chunk_00000.npz").write_bytes(b"junk")
+    capsys.readouterr()
+    assert main(args) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lbcs: warning: ") and "chunk_00000.npz cannot be read" in err[0]
