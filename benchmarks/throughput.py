@@ -259,6 +259,85 @@ def markdown_table(report) -> str:
     return "\n".join(lines)
 
 
+def numba_rows(params, x0s, t1, args, ref_x, ns, row) -> dict:
+    """The numba DOP853 baseline on every start (benchmarks/numba_baseline.py), prange over samples, at
+    the base tolerance tightened ×1/10 (up to ×1/1000) until its error on the first ``ns`` starts
+    against the reference is no larger than the most accurate lbcs_jax solver's, and serial at that
+    tolerance. Each lbcs_jax solver's ratio at equal accuracy is its best rate over the fastest numba
+    prange run at least as accurate as it (measured one after the other, in the same run)."""
+    import numba_baseline as nb
+
+    if nb.numba is None:
+        return {"error": "numba is not installed (pip install -e '.[bench]')"}
+    target = min(v["max_err_vs_reference"] for v in row["jax"].values())
+    k, out = 1, {}
+    while True:
+        rtol, atol = args.rtol / k, args.atol / k
+        X, wall, steps, comp = nb.run(params, x0s, t1, rtol, atol, parallel=True)
+        fin = np.all(np.isfinite(X[:ns]), axis=1)
+        err = float(np.max(np.abs(X[:ns][fin] - ref_x[fin]))) if fin.any() else float("inf")
+        out[f"rtol {rtol:g}"] = {"traj_per_s": len(x0s) / wall, "max_err_vs_reference": err}
+        if err <= target or k >= 1000:
+            break
+        k *= 10
+    Xs, wall_s, steps_s, comp_s = nb.run(params, x0s, t1, rtol, atol, parallel=False)
+    prange = {
+        "traj_per_s": len(x0s) / wall,
+        "wall_s": wall,
+        "steps_per_traj": steps,
+        "compile_s": comp,
+        "n_failed": int(np.sum(~np.all(np.isfinite(X), axis=1))),
+    }
+    serial = {
+        "traj_per_s": len(x0s) / wall_s,
+        "wall_s": wall_s,
+        "steps_per_traj": steps_s,
+        "compile_s": comp_s,
+        "n_failed": int(np.sum(~np.all(np.isfinite(Xs), axis=1))),
+    }
+    best = {s: v["by_batch"][v["best_batch"]]["traj_per_s"] for s, v in row["jax"].items()}
+    ratio = {}
+    for solver, v in row["jax"].items():  # each solver against the fastest numba run at least as accurate
+        ok = [r["traj_per_s"] for r in out.values() if r["max_err_vs_reference"] <= v["max_err_vs_reference"]]
+        ratio[solver] = best[solver] / (max(ok) if ok else prange["traj_per_s"])
+    return {
+        "rtol": rtol,
+        "atol": atol,
+        "reached": err <= target,
+        "max_err_vs_reference": err,
+        "target_err": target,
+        "prange": prange,
+        "serial": serial,
+        "tightened": out,
+        "rhs_ns": nb.rhs_ns(params),
+        "threads": int(nb.numba.get_num_threads()),
+        "ratio_at_equal_accuracy": ratio,
+    }
+
+
+def numba_table(report) -> str:
+    """lbcs_jax against the numba DOP853 loop, per workload (printed after :func:`markdown_table`)."""
+    lines = [
+        "| workload | numba DOP853 rtol (equal accuracy) | numba prange / serial traj/s | numba steps/traj "
+        "| numba RHS ns | error vs reference, numba (m) | lbcs_jax best traj/s (solver) | lbcs_jax / numba prange |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for wl, row in report["workloads"].items():
+        nbr = row.get("numba")
+        if not nbr or "error" in nbr:
+            continue
+        solver = max(nbr["ratio_at_equal_accuracy"], key=nbr["ratio_at_equal_accuracy"].get)  # the best ratio
+        v = row["jax"][solver]
+        rate = {int(b): q for b, q in v["by_batch"].items()}[int(v["best_batch"])]["traj_per_s"]  # JSON keys: str
+        lines.append(
+            f"| {wl} | {nbr['rtol']:g}{'' if nbr['reached'] else ' (not reached)'} | "
+            f"{nbr['prange']['traj_per_s']:.1f} / {nbr['serial']['traj_per_s']:.1f} | "
+            f"{nbr['prange']['steps_per_traj']:.0f} | {nbr['rhs_ns']:.0f} | {nbr['max_err_vs_reference']:.1e} | "
+            f"{rate:.1f} ({solver}) | {nbr['ratio_at_equal_accuracy'][solver]:.2f}× |"
+        )
+    return "\n".join(lines)
+
+
 DEFAULT_SOLVERS = {"benign": ["dopri8", "tsit5"], "stiff": ["tsit5", "kvaerno5"]}
 SOLVER_SETTINGS = {
     "tsit5": {},
@@ -298,6 +377,12 @@ def parse_args(argv=None):
     )
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None)
+    ap.add_argument(
+        "--no-numba",
+        dest="numba",
+        action="store_false",
+        help="skip the numba DOP853 baseline (benchmarks/numba_baseline.py)",
+    )
     args = ap.parse_args(argv)
     if args.quick:
         vars(args).update(QUICK)
@@ -432,6 +517,8 @@ def main(argv=None):
                 f"{m} rtol {args.rtol / k:g}": {"traj_per_s": r, "max_err_vs_reference": e}
                 for (m, k), (r, e) in sorted(runs.items())
             }
+        if args.numba and args.coords == "barrier":
+            row["numba"] = numba_rows(params, x0s, t1, args, ref_x, ns, row)
         report["workloads"][wl] = row
         print(f"== {wl}: n={args.n} (scipy: first {ns}), t1={t1:g} s, rtol={args.rtol:g}, {args.coords} coordinates")
         for m, v in row["scipy"].items():
@@ -462,6 +549,20 @@ def main(argv=None):
                 )
             for bb, q in sorted(v["by_batch"].items()):
                 print(f"      batch {bb:6d}: {q['traj_per_s']:9.2f} traj/s, max steps {q['max_steps_in_batch']}")
+        if "numba" in row:
+            nbr = row["numba"]
+            if "error" in nbr:
+                print(f"  numba: {nbr['error']}")
+            else:
+                for mode in ("prange", "serial"):
+                    q = nbr[mode]
+                    print(
+                        f"  numba DOP853 {mode:6s}: {q['traj_per_s']:9.2f} traj/s at rtol {nbr['rtol']:g} "
+                        f"({q['steps_per_traj']:.0f} steps/traj, compile {q['compile_s']:.1f} s, "
+                        f"{q['n_failed']} failed); error vs reference {nbr['max_err_vs_reference']:.1e}"
+                    )
+                for solver, r in nbr["ratio_at_equal_accuracy"].items():
+                    print(f"      lbcs_jax {solver} / numba prange at equal accuracy: ×{r:.2f}")
     report["peak_rss_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
         f"FLOPs per RHS evaluation: {fpr:.0f}; {report['rhs_ns_per_lane']:.0f} ns per RHS evaluation and lane "
@@ -470,6 +571,8 @@ def main(argv=None):
         f" peak RSS {report['peak_rss_MiB']:.0f} MiB"
     )
     print(markdown_table(report))
+    if any("numba" in row for row in report["workloads"].values()):
+        print(numba_table(report))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(report, f, indent=2, default=str)

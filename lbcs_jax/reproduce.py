@@ -227,16 +227,24 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
             f"{float(tr.final_distance):.2e} m from the target centre): at the arrival the barrier term γ3·G/D3 "
             "makes the lateral restoring gain diverge and x, y oscillate ever faster (docs/paper-notes.md)."
         )
+        s = Settings()
         L_last, trap = float(L[-1]), float(trap_level(sc.params.target.radius, sc.params))
-        ev += (
-            f" Nor can the trap certificate settle it: L = {L_last:.7g} at the last saved time is far above "
-            f"the {trap:.6g} at or below which L would keep the vehicle within r_τ for good."
-            if L_last > trap
-            else f" The trap certificate holds there (L = {L_last:.7g} ≤ {trap:.6g}): the vehicle stays within "
-            "r_τ for good."
-        )
-        if L_last <= trap:
-            v_hover = "reproduced"
+        slack = s.lyap_atol + s.lyap_rtol * abs(L_last)  # the saved L is as accurate as the integration
+        left = t_reach is not None and bool(np.any(run.dist[run.ts >= t_reach] > r_tau))
+        if left:  # the trusted part already shows it leaving the sphere after the arrival
+            v_hover = "contradicted"
+            ev += f" The trusted part shows it leaving r_τ after the arrival at t = {t_reach} s."
+        elif t_reach is not None and L_last + slack <= trap:
+            v_hover = "reproduced"  # inside since the arrival, and the trap keeps it inside from here on
+            ev += (
+                f" Inside r_τ since t = {t_reach} s, and the trap certificate holds at the last saved time "
+                f"(L = {L_last:.7g} ≤ {trap:.6g}): the vehicle stays within r_τ for good."
+            )
+        else:
+            ev += (
+                f" Nor can the trap certificate settle it: L = {L_last:.7g} at the last saved time is above "
+                f"the {trap:.6g} at or below which L would keep the vehicle within r_τ for good."
+            )
     rows.append(
         _claim(
             "hovering",

@@ -2,7 +2,7 @@
 
 Every stored array file (sweep chunks and inputs, tuning checkpoints) is written to a temporary
 file in the same folder and moved into place with :func:`os.replace`, so a reader sees either the
-old file or the new one, never half of one (an interrupted write leaves at most a ``.tmp`` file,
+old file or the new one, never half of one (an interrupted write leaves at most a ``.NAME.*.tmp`` file,
 which nothing reads). Files that belong to a computation carry its :func:`fingerprint` and are
 checked with :func:`load_npz`: a file that cannot be read, lacks a field or belongs to other inputs
 raises :class:`StoredFileError`, a ``ValueError`` whose one-line message names the file and the
@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import socket
+import tempfile
 import time
 import zipfile
 from pathlib import Path
@@ -42,9 +43,12 @@ def fingerprint(meta, *arrays) -> str:
 def atomic_savez(path, **arrays) -> None:
     """``np.savez(path, **arrays)`` through a temporary file in the same folder and ``os.replace``."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+    # a unique temporary (no two writers share one), readable like a file written in place
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.fchmod(fd, 0o644)
+    tmp = Path(tmp)
     try:
-        with open(tmp, "wb") as f:
+        with os.fdopen(fd, "wb") as f:
             np.savez(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
@@ -56,9 +60,11 @@ def atomic_savez(path, **arrays) -> None:
 def atomic_write_text(path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.fchmod(fd, 0o644)
+    tmp = Path(tmp)
     try:
-        with open(tmp, "w", encoding="utf-8") as f:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
@@ -147,57 +153,44 @@ def load_npz(path, *, fields=(), fingerprint_value: str | None = None) -> dict:
     return data
 
 
-def _pid_alive(pid: int) -> bool:
-    if pid <= 0:  # os.kill(0 or -1, ...) would address process groups, not one process
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 class FolderLock:
     """An exclusive claim on a folder for one run: ``with FolderLock(d): ...``.
 
-    The claim is a file ``.lock`` created with ``O_CREAT | O_EXCL`` (atomic on local file systems),
-    holding the owner's host, pid and start time. A second run finds it and raises
-    :class:`StoredFileError` naming the owner; a lock left by a process that no longer runs on this
-    host is taken over (a killed run leaves one behind).
+    An advisory ``fcntl.flock`` on the file ``.lock`` in the folder (it stays there; the lock is what
+    counts, and the kernel drops it when the holding process ends, however it ends, so a killed run
+    leaves no stale claim). The file records the holder's host, pid and start time, for the message a
+    second run gets: :class:`StoredFileError` naming the holder. Local file systems only: on network
+    file systems ``flock`` may not be exclusive across machines.
     """
 
     def __init__(self, folder):
         self.path = Path(folder) / ".lock"
-        self._held = False
+        self._fd = None
 
     def __enter__(self):
-        me = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
-        for _ in range(2):
+        import fcntl
+
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
             try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                try:
-                    owner = json.loads(self.path.read_text())
-                except (OSError, ValueError):
-                    owner = {}
-                stale = owner.get("host") == me["host"] and not _pid_alive(int(owner.get("pid", -1)))
-                if stale:
-                    self.path.unlink(missing_ok=True)
-                    continue
-                raise StoredFileError(
-                    f"{self.path.parent} is in use by another run (pid {owner.get('pid', '?')} on "
-                    f"{owner.get('host', '?')}); wait for it, or delete {self.path} if that run is gone"
-                ) from None
-            with os.fdopen(fd, "w") as f:
-                json.dump(me, f)
-            self._held = True
-            return self
-        raise StoredFileError(f"could not claim {self.path}")  # pragma: no cover (a race lost twice)
+                owner = json.loads(os.pread(fd, 4096, 0).decode() or "{}")
+            except (OSError, ValueError):
+                owner = {}
+            os.close(fd)
+            raise StoredFileError(
+                f"{self.path.parent} is in use by another run (pid {owner.get('pid', '?')} on "
+                f"{owner.get('host', '?')}); wait for it to finish"
+            ) from None
+        me = json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()})
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, me.encode(), 0)
+        self._fd = fd
+        return self
 
     def __exit__(self, *exc):
-        if self._held:
-            self.path.unlink(missing_ok=True)
-            self._held = False
+        if self._fd is not None:
+            os.close(self._fd)  # releases the lock
+            self._fd = None
         return False

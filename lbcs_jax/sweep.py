@@ -72,6 +72,11 @@ class SweepResult(NamedTuple):
             (L deflated by the ``lyap_*`` tolerances), or from x0 alone.
         settle_bound_x0: the same from L(x0) alone (no integration involved), s (n,).
         reach_bound: no trajectory is within r_τ before this time, from the velocity bounds, s (n,).
+        closest_bound: a lower bound on the distance to the target over [0, ``trusted_until``], m (n,):
+            between trusted saved times the centre moves at most |(vmax, wmax, umax)|·Δt; NaN if nothing
+            is trusted.
+        misses_target: ``closest_bound`` > r_τ: the trusted part of the run provably never comes within
+            r_τ, between saved times included (n,), bool.
     """
 
     outcome: jax.Array
@@ -89,6 +94,8 @@ class SweepResult(NamedTuple):
     num_steps: jax.Array
     solver_result: jax.Array
     parted_at: jax.Array
+    closest_bound: jax.Array
+    misses_target: jax.Array
     trusted_until: jax.Array
     trapped_time: jax.Array
     settle_bound: jax.Array
@@ -107,8 +114,8 @@ class SweepResult(NamedTuple):
         return f"SweepResult({o.size} samples: {counts})"
 
 
-def _certified_rows(traj, params, settings: Settings, L, v):
-    """The certificate columns of a row (:mod:`lbcs_jax.certify`) from the saved L; pure."""
+def _certified_rows(traj, params, settings: Settings, L, v, dist):
+    """The certificate columns of a row (:mod:`lbcs_jax.certify`) from the saved L and distances; pure."""
     s = settings
     ts = traj.ts
     trusted_label = (traj.outcome == CONVERGED) | (traj.outcome == NOT_CONVERGED) | (traj.outcome == MAX_STEPS)
@@ -125,8 +132,21 @@ def _certified_rows(traj, params, settings: Settings, L, v):
     ls = settled_level(params, radius=None, speed_tol=s.speed_tol, rate_tol=s.rate_tol, angle_tol_frac=s.angle_tol_frac)
     R = dissipation_rate_bound(params)
     bound0 = settle_time_bound(L0, params, speed_tol=s.speed_tol, rate_tol=s.rate_tol, angle_tol_frac=s.angle_tol_frac)
-    restart = jnp.where(ok & jnp.isfinite(ls), ts + jnp.maximum(L - slack - ls, 0.0) / R, 0.0)
+    # From a state with L > L_Σ the band rules out the settled set for (L − L_Σ)/R more seconds; a state
+    # with L ≤ L_Σ rules out nothing (not even its own time).
+    above = ok & jnp.isfinite(ls) & (L - slack > ls)
+    restart = jnp.where(above, ts + (L - slack - ls) / R, 0.0)
+    # Between two trusted saved times the centre moves at most |vmax_{1:3}|·Δt, so it cannot have been
+    # closer to the target than ½(d_k + d_{k+1} − |vmax_{1:3}|·Δt) there.
+    cell = ok[:-1] & ok[1:]
+    speed = jnp.linalg.norm(params.limits.vel_max[0:3])
+    low = 0.5 * (dist[:-1] + dist[1:] - speed * (ts[1:] - ts[:-1]))
+    closest = jnp.min(jnp.where(cell, low, jnp.inf))
+    closest = jnp.where(ok[0] & ~jnp.any(cell), dist[0], closest)
+    closest = jnp.where(jnp.any(ok), jnp.minimum(closest, dist[0]), jnp.nan)
     return dict(
+        closest_bound=closest,
+        misses_target=closest > params.target.radius,
         trusted_until=until,
         trapped_time=trapped_time,
         settle_bound=jnp.maximum(bound0, jnp.max(restart)),
@@ -170,7 +190,7 @@ def _reduce(traj, params, settings: Settings) -> SweepResult:
         num_steps=traj.num_steps,
         solver_result=traj.solver_result,
         parted_at=traj.parted_at,
-        **_certified_rows(traj, params, settings, L, v),
+        **_certified_rows(traj, params, settings, L, v, dist),
     )
 
 
@@ -475,8 +495,15 @@ def _chunk_path(chunk_dir: Path, c: int) -> Path:
     return chunk_dir / f"chunk_{c:05d}.npz"
 
 
+ROW_SCHEMA = 3
+"""Revision of how a :class:`SweepResult` row is computed; part of every sweep folder's fingerprint, so
+chunks written by code that computed rows differently are recomputed instead of mixed in (3: the
+certificate columns, with settle restarts only above the settled level and ``misses_target``)."""
+
+
 def _inputs_meta(job: _Job) -> dict:
     inputs = {
+        "row_schema": [ROW_SCHEMA, *SweepResult._fields],
         "t1": job.t1,
         "settings": job.settings._asdict(),
         "verify": job.vs and job.vs._asdict(),
@@ -591,10 +618,17 @@ def roa_summary(res: SweepResult, t1: float | None = None) -> dict:
     }
 
 
-def _answer(yes, no) -> dict:
+def _answer(yes, no, name: str) -> dict:
     yes, no = np.asarray(yes, bool), np.asarray(no, bool)
-    if np.any(yes & no):
-        raise AssertionError("a sample was answered both yes and no")  # a bug, not an input error
+    both = yes & no  # a certificate and a trusted integration disagree: the integration was not accurate
+    if np.any(both):
+        warnings.warn(
+            f"{int(both.sum())} sample(s) answer '{name}' both yes and no (an inaccurate integration against "
+            "a certificate); counted as unresolved",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        yes, no = yes & ~both, no & ~both
     k, m, n = int(np.sum(yes)), int(np.sum(yes | no)), int(yes.size)
     lo, hi = wilson_interval(k, m)
     return {
@@ -607,6 +641,7 @@ def _answer(yes, no) -> dict:
         # of all samples, whatever the unresolved ones turn out to be
         "fraction_if_unresolved_no": k / n if n else None,
         "fraction_if_unresolved_yes": (k + n - m) / n if n else None,
+        "n_inconsistent": int(both.sum()),
     }
 
 
@@ -614,16 +649,22 @@ def question_answers(res: SweepResult, t1: float) -> dict:
     """Per-sample yes/no masks (n,) for the questions of :func:`question_summary`:
     ``{name: (yes, no)}``; a sample in neither is unresolved for that question."""
     o = np.asarray(res.outcome)
+    finished = np.isin(o, RESOLVED)
+    off = finished & ~np.isclose(np.asarray(res.t_end, float), t1, rtol=1e-9, atol=0.0)
+    if np.any(off):
+        raise ValueError(
+            f"t1 = {t1} is not the sweep's horizon (finished samples end at {np.asarray(res.t_end)[off][0]})"
+        )
     until = np.asarray(res.trusted_until)
-    full = np.isin(o, RESOLVED) & (until >= t1)  # trusted over the whole horizon
+    full = finished & (until >= t1)  # trusted over the whole horizon
     reach = np.asarray(res.reach_time)
-    reached = np.isfinite(reach) & (reach <= until)
+    reached = np.isfinite(reach) & (reach <= np.minimum(until, t1))
     trapped_t = np.asarray(res.trapped_time)
     trapped = (trapped_t == 0) | (np.isfinite(trapped_t) & (trapped_t <= np.minimum(until, t1)))
     cannot_settle = np.asarray(res.settle_bound) > t1
     settled = o == CONVERGED
     return {
-        "reaches": (reached, ~reached & ((full & ~reached) | (np.asarray(res.reach_bound) > t1))),
+        "reaches": (reached, (full & np.asarray(res.misses_target, bool)) | (np.asarray(res.reach_bound) > t1)),
         "certified_trapped": (trapped, ~trapped & full),
         "settled": (settled, ~settled & ((o == NOT_CONVERGED) | cannot_settle)),
         "cannot_settle": (cannot_settle, settled),
@@ -634,8 +675,9 @@ def question_summary(res: SweepResult, t1: float) -> dict:
     """The questions a sweep answers, each over the samples where it is resolved, with a Wilson
     95 % interval and its own unresolved count (docs/certificates.md):
 
-    - ``reaches``: within r_τ of the target at a trusted saved time ≤ t1 (yes), or never within r_τ
-      over a run trusted to t1, or the velocity bounds forbid it before t1 (no);
+    - ``reaches``: within r_τ of the target at a trusted saved time ≤ t1 (yes), or provably never within
+      r_τ over a run trusted to t1 (``misses_target``: between saved times too), or the velocity bounds
+      forbid it before t1 (no);
     - ``certified_trapped``: the trap certificate holds at a trusted time ≤ t1 (or at x0), so the
       vehicle stays within r_τ for all later time (yes); "no" means not certified over a run
       trusted to t1 — not that it escapes;
@@ -644,12 +686,15 @@ def question_summary(res: SweepResult, t1: float) -> dict:
     - ``cannot_settle``: the band decides "not settled at t1" (yes; ``n_from_x0`` of them from L(x0)
       alone, without integration); "no" are the settled samples.
 
-    Each answer has ``n_yes``, ``n_no``, ``n_unresolved``, ``fraction`` = yes/(yes + no) with its
+    ``t1`` must be the sweep's horizon (``ValueError`` otherwise). A sample answered both yes and no (a
+    trusted integration against a certificate: it was not accurate enough) is counted as unresolved,
+    in ``n_inconsistent``, with a warning. Each answer has ``n_yes``, ``n_no``, ``n_unresolved``,
+    ``fraction`` = yes/(yes + no) with its
     Wilson interval ``ci_low``/``ci_high``, and the fractions of all samples if every unresolved one
     were no or yes (``fraction_if_unresolved_no``/``_yes``): for ``certified_trapped`` on stalled
     samples only "yes" can be resolved, so ``fraction_if_unresolved_no`` is the honest lower bound.
     """
-    out = {k: _answer(*v) for k, v in question_answers(res, t1).items()}
+    out = {k: _answer(*v, k) for k, v in question_answers(res, t1).items()}
     out["cannot_settle"]["n_from_x0"] = int(np.sum(np.asarray(res.settle_bound_x0) > t1))
     out["t1"] = float(t1)
     return out

@@ -15,8 +15,9 @@ states (``vmap``); each trajectory contributes (:func:`trajectory_loss_terms`)
 
 With ``LossWeights(to_entry=1)`` every term is taken only up to the first saved time within the
 target sphere r_τ (the paper's t_τ), the position integrand becomes |x − τ|² − r_τ² (zero at the
-entry, so the loss does not jump when the entry moves by a grid step), and a ``max_steps`` sample
-that entered the sphere before it stalled is trusted: its reached part is. This is the objective
+entry, so the position term does not jump when the entry moves by a grid step; the tilt, effort and
+margin terms do, by one cell's worth, which finite differences see and autodiff does not), and a
+``max_steps`` sample that entered the sphere before it stalled is trusted: its reached part is. This is the objective
 that the paper's own gains can be tuned with (docs/certificates.md, docs/studies/tuning.md): with
 Table 1's δ every lateral start stalls *after* it arrives.
 

@@ -5,9 +5,15 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
+import numba_baseline  # noqa: E402
 import throughput  # noqa: E402
+
+needs_numba = pytest.mark.skipif(numba_baseline.numba is None, reason="numba not installed (the bench extra)")
 
 
 def test_numpy_baseline_is_the_closed_loop():
@@ -52,6 +58,14 @@ def test_throughput_smoke(tmp_path):
         for b in ("1", "2"):
             q = j["by_batch"][b]
             assert q["traj_per_s"] > 0 and q["steps_per_traj"] > 0 and q["compile_s"] > 0 and q["n"] == 2
+        if numba_baseline.numba is not None:
+            nb = row["numba"]
+            assert nb["prange"]["traj_per_s"] > 0 and nb["serial"]["traj_per_s"] > 0 and nb["rhs_ns"] > 0
+            # a start may fail at the crossing by rounding luck (see test_numba_dop853_is_scipys_dop853)
+            assert nb["prange"]["n_failed"] <= 1 and nb["max_err_vs_reference"] < 1e-5
+            assert math.isfinite(nb["ratio_at_equal_accuracy"]["tsit5"])
+    if numba_baseline.numba is not None:
+        assert "numba prange / serial traj/s" in throughput.numba_table(d)
 
 
 def test_quick_sets_the_small_run():
@@ -88,3 +102,48 @@ def test_lane_step_ab_smoke(monkeypatch):
     r = lane_step.main(["--n", "3", "--lanes", "2", "--repeats", "1", "--solvers", "tsit5"])["solvers"]["tsit5"]
     assert r["labels_agree"] and r["max_abs_x_end_diff"] < 1e-6
     assert r["speedup"] > 0 and r["unrolled_traj_per_s"] > 0 and r["diffrax_step_traj_per_s"] > 0
+
+
+@needs_numba
+def test_numba_field_is_the_tools_to_rounding():
+    from conftest import random_states
+
+    import lbcs_jax as lb
+    from lbcs_jax.formulation import FORMULATIONS
+
+    vf = FORMULATIONS["barrier"].vector_field
+    for n in (1, 2):
+        p = lb.scenario(n).params
+        states = np.concatenate(
+            [
+                random_states(p, 20, seed=90 + n, tilt=0.5),
+                random_states(p, 20, seed=95 + n, tilt=0.99, vel_frac=0.999999),
+            ]
+        )
+        for x in states:
+            y = throughput.to_barrier_np(np.asarray(x), p)
+            want = np.asarray(vf(y, p))
+            np.testing.assert_allclose(
+                numba_baseline.field_np(y, p), want, rtol=1e-12, atol=1e-12 * np.max(np.abs(want))
+            )
+
+
+@needs_numba
+def test_numba_dop853_is_scipys_dop853():
+    from scipy.integrate import solve_ivp
+
+    # The stiff workload (δ3 = 1000) over 1 s: an over-damped approach, no crossing of the target at the
+    # velocity bound. There (the benign workload) DOP853 runs into steps of 1e-15 s and gets through or
+    # fails by rounding luck — scipy's and this loop's rounding differ — which the benchmark reports as
+    # failed samples (numba_rows' n_failed).
+    params, x0s, _ = throughput.workload("stiff", 3)
+    t1 = 1.0
+    f = throughput.numpy_barrier_closed_loop(params)
+    field, dop853, _, _ = numba_baseline.compiled()
+    tab = numba_baseline._tableau()
+    for x0 in x0s:
+        y0 = throughput.to_barrier_np(np.asarray(x0), params)
+        sol = solve_ivp(f, (0.0, t1), y0, method="DOP853", rtol=1e-8, atol=1e-10)
+        y, steps, _, ok = dop853(y0.copy(), numba_baseline.param_vector(params), t1, 1e-8, 1e-10, 10**6, *tab)
+        assert ok and abs(steps - (sol.t.size - 1)) <= 2  # the same method; summation order differs
+        np.testing.assert_allclose(y, sol.y[:, -1], rtol=1e-6, atol=1e-8)

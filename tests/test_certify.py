@@ -334,11 +334,14 @@ def test_questions_on_a_hand_labelled_batch():
         trapped_time=[5.0, np.nan, np.nan, 1.0, np.nan, 0.0, np.nan, np.nan],
         settle_bound=[2.0, 3.0, 1.0, 4.0, 11.0, 30.0, 20.0, 0.0],
         settle_bound_x0=[0.0, 0.0, 0.0, 0.0, 0.0, 30.0, 20.0, 0.0],
+        t_end=[10.0, 10.0, 10.0, 2.0, 2.0, 2.0, 1.5, 10.0],
+        # sample 7 was never within r_τ at a saved time, but could have been between two of them
+        misses_target=[False, True, False, False, False, False, False, False],
     )
     a = question_answers(res, t1)
     #                                 C      N      N      M      M      M      LI     N
     np.testing.assert_array_equal(a["reaches"][0], [1, 0, 1, 1, 0, 0, 0, 0])
-    np.testing.assert_array_equal(a["reaches"][1], [0, 1, 0, 0, 0, 1, 0, 1])
+    np.testing.assert_array_equal(a["reaches"][1], [0, 1, 0, 0, 0, 1, 0, 0])
     np.testing.assert_array_equal(a["certified_trapped"][0], [1, 0, 0, 1, 0, 1, 0, 0])
     np.testing.assert_array_equal(a["certified_trapped"][1], [0, 1, 1, 0, 0, 0, 0, 1])
     np.testing.assert_array_equal(a["settled"][0], [1, 0, 0, 0, 0, 0, 0, 0])
@@ -346,9 +349,16 @@ def test_questions_on_a_hand_labelled_batch():
     q = question_summary(res, t1)
     assert q["settled"] == {**q["settled"], "n_yes": 1, "n_no": 6, "n_unresolved": 1}
     assert q["cannot_settle"]["n_yes"] == 3 and q["cannot_settle"]["n_from_x0"] == 2
-    assert q["reaches"]["n_unresolved"] == 2
-    lo, hi = lb.wilson_interval(3, 6)
+    assert q["reaches"]["n_unresolved"] == 3
+    lo, hi = lb.wilson_interval(3, 5)
     assert (q["reaches"]["ci_low"], q["reaches"]["ci_high"]) == (lo, hi)
+    with pytest.raises(ValueError, match="not the sweep's horizon"):
+        question_summary(res, 11.0)  # finished samples end at 10 s
+    # a certificate and an (inaccurate) trusted integration that disagree: unresolved, with a warning
+    bad = res._replace(reach_bound=np.where(np.arange(8) == 0, 12.0, res.reach_bound))
+    with pytest.warns(RuntimeWarning, match="both yes and no"):
+        qb = question_summary(bad, t1)
+    assert qb["reaches"]["n_inconsistent"] == 1 and qb["reaches"]["n_yes"] == 2
 
 
 def test_sweep_rows_carry_the_certificates(sc1):
@@ -361,6 +371,9 @@ def test_sweep_rows_carry_the_certificates(sc1):
     np.testing.assert_allclose(res.settle_bound_x0, cert.settle_time_bound, rtol=1e-12)
     np.testing.assert_allclose(res.reach_bound, cert.reach_time_bound, rtol=1e-12)
     assert np.all(res.settle_bound >= res.settle_bound_x0)
+    # a start below the settled set's level rules out nothing, whatever its later L (review finding)
+    assert float(cert.L0[0]) < float(cert.settled_level[0]) and res.settle_bound[0] == 0.0
+    assert np.all(res.closest_bound <= res.final_distance + 1e-12) and not np.any(res.misses_target[:2])
     trapped0 = cert.L0 <= cert.trap_level
     np.testing.assert_array_equal(res.trapped_time == 0, trapped0)
     assert trapped0[0] and not trapped0[3]

@@ -106,22 +106,35 @@ def test_a_damaged_inputs_file_is_rewritten_and_a_foreign_one_refused(sc1, ref, 
         lb.sweep(_starts(sc1.params, 1), sc1.params, T1, S, out_dir=d, **KW)
 
 
-def test_two_runs_cannot_share_a_folder_and_a_stale_claim_is_taken_over(sc1, ref, tmp_path):
+def test_two_runs_cannot_share_a_folder_and_a_dead_runs_claim_does_not_block(sc1, ref, tmp_path):
     d = tmp_path / "d"
     (d / "chunks").mkdir(parents=True)
     with FolderLock(d / "chunks"):
         with pytest.raises(StoredFileError, match=f"in use by another run \\(pid {os.getpid()}"):
             lb.sweep(_starts(sc1.params, 0), sc1.params, T1, S, out_dir=d, **KW)
-    assert not (d / "chunks" / ".lock").exists()
-    gone = subprocess.Popen(["true"])
-    gone.wait()
-    import json
-    import socket
+    with FolderLock(d / "chunks"):  # released on exit
+        pass
+    # A run killed while it held the claim leaves the file behind; the kernel has dropped its lock.
+    script = (
+        "import sys, time; from lbcs_jax.store import FolderLock; FolderLock(sys.argv[1]).__enter__(); time.sleep(60)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", script, str(d / "chunks")])
+    for _ in range(1200):  # wait (up to a minute: importing lbcs_jax) until it holds the claim
+        try:
+            with FolderLock(d / "chunks"):
+                pass
+        except StoredFileError as exc:
+            assert f"pid {holder.pid}" in str(exc)
+            break
+        import time
 
-    (d / "chunks" / ".lock").write_text(json.dumps({"host": socket.gethostname(), "pid": gone.pid}))
-    res, _ = _run(sc1, d)  # the dead run's claim does not block
+        time.sleep(0.05)
+    else:
+        pytest.fail("the holder never took the claim")
+    holder.kill()
+    holder.wait()
+    res, _ = _run(sc1, d)
     _same(res, ref[0])
-    assert not (d / "chunks" / ".lock").exists()
 
 
 def test_atomic_savez_leaves_the_old_file_when_the_write_fails(tmp_path, monkeypatch):
@@ -175,7 +188,7 @@ KILL_POINTS += [("mid_write", 1), ("mid_write", 3), ("mid_write", 4)]
 
 
 @pytest.mark.parametrize(("point", "k"), KILL_POINTS)
-def test_kill_minus_9_at_a_write_then_rerun_equals_an_uninterrupted_run(tmp_path, point, k):
+def test_kill_minus_9_at_a_write_then_rerun_equals_an_uninterrupted_run(tmp_path, capsys, point, k):
     cfg = tmp_path / "c.toml"
     cfg.write_text(
         textwrap.dedent(
@@ -203,7 +216,10 @@ def test_kill_minus_9_at_a_write_then_rerun_equals_an_uninterrupted_run(tmp_path
     assert killed.returncode == -9, killed.stderr.decode()[-2000:]
     from lbcs_jax.cli import main
 
+    capsys.readouterr()
     assert main(args) == 0
+    # An atomic write never leaves half a file in place: nothing had to be recomputed as unreadable.
+    assert "cannot be read" not in capsys.readouterr().err
     assert main(["sweep", str(cfg), "--out", str(tmp_path / "clean"), "--no-progress", "--workers", "1"]) == 0
     a, b = np.load(tmp_path / "d" / "samples.npz"), np.load(tmp_path / "clean" / "samples.npz")
     for f in SweepResult._fields:
