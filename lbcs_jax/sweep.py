@@ -350,7 +350,7 @@ def _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     if not float(t1) > 0 or not math.isfinite(float(t1)):
-        raise ValueError(f"t1 must be a finite time > 0 (the sweep starts at t = 0), got {t1}")
+        raise ValueError(f"t1 must be > 0 and finite (the sweep starts at t = 0), got {t1}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     # numpy ints: JSON, static

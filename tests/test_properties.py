@@ -516,7 +516,16 @@ def hand_built_rows(draw, consistent=False):
     """
     t1 = draw(st.floats(0.1, 100.0))
     n = draw(st.integers(1, 12))
-    time_or = lambda *special: st.one_of(*(st.just(v) for v in special), st.floats(0.0, 3.0).map(lambda f: f * t1))
+
+    def time_or(*special):
+        """One of the special values, a time before t1 or one after it, about equally often."""
+        which = draw(st.sampled_from([*range(len(special)), "before", "after"]))
+        if which == "before":
+            return draw(st.floats(0.0, 1.0, exclude_max=True)) * t1
+        if which == "after":
+            return draw(st.floats(1.0, 3.0, exclude_min=True)) * t1
+        return special[which]
+
     rows = []
     for _ in range(n):
         o = draw(st.integers(0, len(lb.OUTCOMES) - 1))
@@ -527,10 +536,10 @@ def hand_built_rows(draw, consistent=False):
             outcome=o,
             t_end=t_end,
             trusted_until=until if o in (C, N, lb.OUTCOMES.index("max_steps")) else 0.0,
-            reach_time=draw(time_or(np.nan, 0.0, t1)),
-            trapped_time=draw(time_or(np.nan, 0.0, t1)),
-            settle_bound=draw(time_or(0.0, t1)),
-            reach_bound=draw(time_or(0.0, t1)),
+            reach_time=time_or(np.nan, 0.0, t1),
+            trapped_time=time_or(np.nan, 0.0, t1),
+            settle_bound=time_or(0.0, t1),
+            reach_bound=time_or(0.0, t1),
             misses_target=draw(st.booleans()),
         )
         if consistent:
