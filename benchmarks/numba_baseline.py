@@ -55,9 +55,12 @@ def param_vector(p) -> np.ndarray:
 
 
 def _build():
-    """Compile the field and the integrators (numba caches nothing here: a fresh process compiles)."""
+    """Compile the field and the integrators (numba caches nothing here: a fresh process compiles).
 
-    @njit(cache=False, fastmath=False)
+    ``error_model="numpy"``: a division by zero gives inf/NaN as in numpy (a trial stage far outside
+    the domain), which the error estimate then rejects, instead of raising ZeroDivisionError."""
+
+    @njit(cache=False, fastmath=False, error_model="numpy")
     def field(y, q, out):
         # Scalars and ``out`` as scratch only: no array is allocated per call.
         l = q[0]
@@ -99,14 +102,14 @@ def _build():
             d = out[6 + k]
             out[6 + k] = -nk * q[7 + k] * d / (2.0 * (d * d + q[16 + k] * G))
 
-    @njit(cache=False)
+    @njit(cache=False, error_model="numpy")
     def rms(v):
         s = 0.0
         for i in range(v.size):
             s += v[i] * v[i]
         return math.sqrt(s / v.size)
 
-    @njit(cache=False)
+    @njit(cache=False, error_model="numpy")
     def dop853(y0, q, t1, rtol, atol, max_steps, A, Bw, C, E3, E5):
         """Integrate from 0 to t1; return (y(t1), steps, rejected, ok) as scipy's DOP853 does."""
         n = y0.size
@@ -188,7 +191,7 @@ def _build():
             steps += 1
         return y, steps, rejected, True
 
-    @njit(cache=False, parallel=True)
+    @njit(cache=False, parallel=True, error_model="numpy")
     def batch(Y0, Q, t1, rtol, atol, max_steps, A, Bw, C, E3, E5):
         n = Y0.shape[0]
         out = np.empty_like(Y0)
@@ -201,7 +204,7 @@ def _build():
             ok[i] = good
         return out, steps, ok
 
-    @njit(cache=False)
+    @njit(cache=False, error_model="numpy")
     def batch_serial(Y0, Q, t1, rtol, atol, max_steps, A, Bw, C, E3, E5):
         n = Y0.shape[0]
         out = np.empty_like(Y0)
@@ -264,7 +267,7 @@ def rhs_ns(params, reps=200_000) -> float:
     field = compiled()[0]
     q = param_vector(params)
 
-    @njit(cache=False)
+    @njit(cache=False, error_model="numpy")
     def loop(y, q, reps):
         out = np.empty(12)
         acc = 0.0

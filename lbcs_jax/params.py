@@ -272,8 +272,8 @@ def validate_state(x0, params: Params, name: str = "x0") -> jax.Array:
     return x0
 
 
-def _f(a):
-    return as_f64(a)
+def _f(a, name: str):
+    return as_f64(a, name)
 
 
 def make_params(
@@ -307,20 +307,20 @@ def make_params(
         thrust_max = 2.0 * np.asarray(m) * np.asarray(g)
     p = Params(
         physical=Physical(
-            m=_f(m),
-            l=_f(l),
-            g=_f(g),
-            Ix=_f(Ix),
-            Iy=_f(Iy),
-            Iz=_f(Iz),
-            kappa=_f(kappa),
-            k_F=_f(k_F),
-            k_M=_f(k_M),
-            thrust_max=_f(thrust_max),
+            m=_f(m, "physical.m"),
+            l=_f(l, "physical.l"),
+            g=_f(g, "physical.g"),
+            Ix=_f(Ix, "physical.Ix"),
+            Iy=_f(Iy, "physical.Iy"),
+            Iz=_f(Iz, "physical.Iz"),
+            kappa=_f(kappa, "physical.kappa"),
+            k_F=_f(k_F, "physical.k_F"),
+            k_M=_f(k_M, "physical.k_M"),
+            thrust_max=_f(thrust_max, "physical.thrust_max"),
         ),
-        limits=Limits(angle_max=_f(angle_max), vel_max=_f(vel_max)),
-        target=Target(tau=_f(tau), radius=_f(radius)),
-        gains=Gains(xi=_f(xi), gamma=_f(gamma), delta=_f(delta), eps=_f(eps)),
+        limits=Limits(angle_max=_f(angle_max, "limits.angle_max"), vel_max=_f(vel_max, "limits.vel_max")),
+        target=Target(tau=_f(tau, "target.tau"), radius=_f(radius, "target.radius")),
+        gains=Gains(xi=_f(xi, "gains.xi"), gamma=_f(gamma, "gains.gamma"), delta=_f(delta, "gains.delta"), eps=_f(eps, "gains.eps")),
     )
     return validate_params(p)
 

@@ -575,7 +575,8 @@ def _load_chunk(chunk_dir: Path, c: int, job: _Job, fp: str) -> SweepResult | No
 def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
     """Wilson score interval for a binomial proportion k/n (default 95 %).
 
-    Returns (0, 1) for n = 0.
+    Returns (0, 1) for n = 0. At k = 0 the lower end is exactly 0 and at k = n the upper end exactly 1
+    (the formula's values there, which rounding would move off the observed fraction).
     """
     if n == 0:
         return 0.0, 1.0
@@ -583,7 +584,9 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, centre - half), min(1.0, centre + half)
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return lo, hi
 
 
 RESOLVED = (CONVERGED, NOT_CONVERGED)

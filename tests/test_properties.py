@@ -235,13 +235,8 @@ def test_validate_params_names_an_invalid_leaf(key, data):
         assert "float64" in str(err.value)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="make_params converts each keyword with as_f64(a) without its name: a float32 field is refused "
-    "with 'array has dtype float32; ...', which does not name the field (validate_params on a hand-built "
-    "Params does)",
-)
 def test_make_params_names_a_float32_field():
+    # found by this file (a strict xfail at first), fixed in make_params
     def check(case):
         kw, key = case
         kw[key] = np.asarray(kw[key], dtype=np.float32)
@@ -620,13 +615,8 @@ def test_wilson_interval_brackets_the_observed_fraction(data, n):
     assert lb.wilson_interval(0, 0) == (0.0, 1.0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="wilson_interval(k, n) at k = 0 and k = n rounds centre ∓ half: lo = 5.6e-17 > 0/3 for (0, 3) and "
-    "hi < 1 for (10, 10), so the interval excludes the observed fraction (for 18 % and 31 % of n ≤ 2000); "
-    "the closed form is lo = 0 at k = 0 and hi = 1 at k = n",
-)
 def test_wilson_interval_contains_an_observed_0_or_1():
+    # found by this file (a strict xfail at first), fixed in wilson_interval
     # exhaustive over n ≤ 200 (hypothesis's small-n bias missed every failing n in 30 examples)
     bad = []
     for n in range(1, 201):
