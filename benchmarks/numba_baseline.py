@@ -185,6 +185,8 @@ def _build():
                     h = abs(hh) * max(_MIN_FACTOR, _SAFETY * err ** (-1.0 / 8.0)) if math.isfinite(err) else hh * 0.2
                     was_rejected = True
                     rejected += 1
+                    if steps + rejected >= max_steps:
+                        return y, steps, rejected, False
             t = tn
             y[:] = ynew
             f[:] = K[12]
@@ -241,8 +243,11 @@ def field_np(y, p) -> np.ndarray:
     return out
 
 
-def run(params, x0s, t1, rtol, atol, *, parallel=True, max_steps=10_000_000):
+def run(params, x0s, t1, rtol, atol, *, parallel=True, max_steps=500_000):
     """Integrate every start; returns (final natural states (n, 12), wall s, mean steps, compile s).
+
+    ``max_steps`` (accepted steps per start) is the benchmark's cap for lbcs_jax too; a start that reaches
+    it, or whose step falls below the spacing of floating-point times, is a failure (NaN row).
 
     The first call compiles (timed separately on a 1 ms horizon, like lbcs_jax's)."""
     from throughput import from_barrier_np, to_barrier_np
