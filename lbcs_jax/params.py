@@ -320,7 +320,12 @@ def make_params(
         ),
         limits=Limits(angle_max=_f(angle_max, "limits.angle_max"), vel_max=_f(vel_max, "limits.vel_max")),
         target=Target(tau=_f(tau, "target.tau"), radius=_f(radius, "target.radius")),
-        gains=Gains(xi=_f(xi, "gains.xi"), gamma=_f(gamma, "gains.gamma"), delta=_f(delta, "gains.delta"), eps=_f(eps, "gains.eps")),
+        gains=Gains(
+            xi=_f(xi, "gains.xi"),
+            gamma=_f(gamma, "gains.gamma"),
+            delta=_f(delta, "gains.delta"),
+            eps=_f(eps, "gains.eps"),
+        ),
     )
     return validate_params(p)
 
