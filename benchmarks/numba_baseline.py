@@ -193,31 +193,20 @@ def _build():
             steps += 1
         return y, steps, rejected, True
 
-    @njit(cache=False, parallel=True, error_model="numpy")
-    def batch(Y0, Q, t1, rtol, atol, max_steps, A, Bw, C, E3, E5):
+    def batch_body(Y0, Q, t1, rtol, atol, max_steps, A, Bw, C, E3, E5):
         n = Y0.shape[0]
         out = np.empty_like(Y0)
         steps = np.zeros(n, np.int64)
         ok = np.zeros(n, np.bool_)
-        for i in prange(n):
+        for i in prange(n):  # a plain range where numba compiles without parallel=True
             y, s, _, good = dop853(Y0[i], Q[i], t1, rtol, atol, max_steps, A, Bw, C, E3, E5)
             out[i] = y
             steps[i] = s
             ok[i] = good
         return out, steps, ok
 
-    @njit(cache=False, error_model="numpy")
-    def batch_serial(Y0, Q, t1, rtol, atol, max_steps, A, Bw, C, E3, E5):
-        n = Y0.shape[0]
-        out = np.empty_like(Y0)
-        steps = np.zeros(n, np.int64)
-        ok = np.zeros(n, np.bool_)
-        for i in range(n):
-            y, s, _, good = dop853(Y0[i], Q[i], t1, rtol, atol, max_steps, A, Bw, C, E3, E5)
-            out[i] = y
-            steps[i] = s
-            ok[i] = good
-        return out, steps, ok
+    batch = njit(cache=False, parallel=True, error_model="numpy")(batch_body)
+    batch_serial = njit(cache=False, error_model="numpy")(batch_body)
 
     return field, dop853, batch, batch_serial
 

@@ -280,21 +280,19 @@ def numba_rows(params, x0s, t1, args, ref_x, ns, row) -> dict:
         if err <= target or k >= 1000:
             break
         k *= 10
-    Xs, wall_s, steps_s, comp_s = nb.run(params, x0s, t1, rtol, atol, parallel=False)
-    prange = {
-        "traj_per_s": len(x0s) / wall,
-        "wall_s": wall,
-        "steps_per_traj": steps,
-        "compile_s": comp,
-        "n_failed": int(np.sum(~np.all(np.isfinite(X), axis=1))),
-    }
-    serial = {
-        "traj_per_s": len(x0s) / wall_s,
-        "wall_s": wall_s,
-        "steps_per_traj": steps_s,
-        "compile_s": comp_s,
-        "n_failed": int(np.sum(~np.all(np.isfinite(Xs), axis=1))),
-    }
+
+    def stats(X, wall, steps, comp):
+        failed = int(np.sum(~np.all(np.isfinite(X), axis=1)))
+        return {
+            "traj_per_s": len(x0s) / wall,
+            "wall_s": wall,
+            "steps_per_traj": steps,
+            "compile_s": comp,
+            "n_failed": failed,
+        }
+
+    prange = stats(X, wall, steps, comp)
+    serial = stats(*nb.run(params, x0s, t1, rtol, atol, parallel=False))
     best = {s: v["by_batch"][v["best_batch"]]["traj_per_s"] for s, v in row["jax"].items()}
     ratio = {}
     for solver, v in row["jax"].items():  # each solver against the fastest numba run at least as accurate

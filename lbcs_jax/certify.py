@@ -32,6 +32,7 @@ import numpy as np
 from .controller import closed_loop
 from .lyapunov import lyapunov
 from .params import Params, validate_params, validate_state
+from .store import jsonable
 
 ROUNDING_SLACK = 1e-12
 """Relative outward rounding applied to every certified bound (see the module docstring)."""
@@ -225,17 +226,7 @@ class Certificate(NamedTuple):
 
     def as_dict(self) -> dict:
         """JSON-ready dict (lists and floats; non-finite numbers as ``None``)."""
-
-        def conv(v):
-            a = np.asarray(v)
-            if a.dtype == bool:
-                return a.tolist()
-            out = a.astype(float).tolist()
-            if isinstance(out, list):
-                return [x if np.isfinite(x) else None for x in np.ravel(out)]
-            return out if np.isfinite(out) else None
-
-        return {k: conv(v) for k, v in self._asdict().items()}
+        return jsonable(self._asdict())
 
 
 def certificate(x0, params: Params, t1=jnp.nan, **tolerances) -> Certificate:

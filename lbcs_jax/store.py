@@ -40,37 +40,31 @@ def fingerprint(meta, *arrays) -> str:
     return h.hexdigest()[:32]
 
 
-def atomic_savez(path, **arrays) -> None:
-    """``np.savez(path, **arrays)`` through a temporary file in the same folder and ``os.replace``."""
+def _atomic_write(path, mode: str, write) -> None:
+    """Call ``write(f)`` on a unique temporary file in ``path``'s folder (0644, like a file written in
+    place), fsync it and move it over ``path`` with ``os.replace``; the temporary never outlives the call."""
     path = Path(path)
-    # a unique temporary (no two writers share one), readable like a file written in place
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")  # no two writers share one
     os.fchmod(fd, 0o644)
     tmp = Path(tmp)
     try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def atomic_savez(path, **arrays) -> None:
+    """``np.savez(path, **arrays)`` through a temporary file in the same folder and ``os.replace``."""
+    _atomic_write(path, "wb", lambda f: np.savez(f, **arrays))
 
 
 def atomic_write_text(path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.fchmod(fd, 0o644)
-    tmp = Path(tmp)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    _atomic_write(path, "w", lambda f: f.write(text))
 
 
 def jsonable(obj):

@@ -142,7 +142,6 @@ def _certified_rows(traj, params, settings: Settings, L, v, dist):
     speed = jnp.linalg.norm(params.limits.vel_max[0:3])
     low = 0.5 * (dist[:-1] + dist[1:] - speed * (ts[1:] - ts[:-1]))
     closest = jnp.min(jnp.where(cell, low, jnp.inf))
-    closest = jnp.where(ok[0] & ~jnp.any(cell), dist[0], closest)
     closest = jnp.where(jnp.any(ok), jnp.minimum(closest, dist[0]), jnp.nan)
     return dict(
         closest_bound=closest,

@@ -360,14 +360,19 @@ def remove_empty_dirs(created) -> None:
 # ---- the sweep config ---------------------------------------------------------------------------
 
 
+def load_validated(path, validate) -> dict:
+    """``validate(read_toml(path))``, its ``ValueError`` prefixed with the file's path (one line)."""
+    cfg = read_toml(path)
+    try:
+        return validate(cfg)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+
+
 def load_config(path) -> dict:
     """Parse and validate a sweep config; return a normalised dict. Every error is a one-line
     ``ValueError`` that names the file and the key (``OSError`` if the file cannot be read)."""
-    cfg = read_toml(path)
-    try:
-        return validate_config(cfg)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
+    return load_validated(path, validate_config)
 
 
 def validate_sampler(smp: dict) -> dict:

@@ -43,8 +43,8 @@ from .sweep_config import (
     check_settings_table,
     check_str,
     check_table,
+    load_validated,
     prepare_out_dir,
-    read_toml,
     sample_states,
     validate_start_tables,
     write_json,
@@ -78,11 +78,7 @@ _OPT_DEFAULTS = {
 def load_tune_config(path) -> dict:
     """Parse and validate a tuning config; return a normalised dict. Every error is a one-line
     ``ValueError`` that names the file and the key (``OSError`` if the file cannot be read)."""
-    cfg = read_toml(path)
-    try:
-        return validate_tune_config(cfg)
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
+    return load_validated(path, validate_tune_config)
 
 
 def tune_memory_bytes(n: int, n_save: int, n_theta: int) -> int:
