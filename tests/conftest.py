@@ -1,8 +1,13 @@
+import sys
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+# The study scripts and their extended-precision reference (studies/mp_reference.py) import as modules.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 
 import lbcs_jax  # noqa: E402
 

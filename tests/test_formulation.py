@@ -68,7 +68,7 @@ def test_two_formulations_agree_before_the_arrival(which, t1):
 
 # ---- extended-precision reference: the vertical sub-system ------------------------------
 # With l → 0 (l = 1e-12 here), x = y = 0, level attitude and v = w = q = p = r = 0 the closed
-# loop reduces exactly to (e, u) (see tests/mp_reference.py). From 5 m below the target at
+# loop reduces exactly to (e, u) (see studies/mp_reference.py). From 5 m below the target at
 # rest, u runs to its bound within milliseconds, hugs it (1 − u/umax ≈ 4e-18 at the
 # crossing, t ≈ 5.000167 s), flies through the target without braking and comes back
 # against the lower bound: a target arrival at the velocity bound, computed at 30 digits.
