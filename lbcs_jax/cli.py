@@ -1,4 +1,4 @@
-"""Command-line interface: ``lbcs simulate | certify | reproduce | sweep | tune``.
+"""Command-line interface: ``lbcs simulate | certify | reproduce | sweep | merge | tune``.
 
 Run ``lbcs --help`` or ``lbcs COMMAND --help``.
 
@@ -7,7 +7,8 @@ Every expected error is one line on stderr, ``lbcs: error: ...``, and a distinct
 - 0: success;
 - 1: ``lbcs tune --check-grad`` found the gradient and finite differences in disagreement;
 - 2: bad input: a bad option, an unreadable or invalid config file (the line names the file and
-  the key), a value out of range, a run too large for this machine's memory;
+  the key), a value out of range, a run too large for this machine's memory; for ``lbcs merge``,
+  shard folders that are not the finished, undamaged shards of one sweep, each exactly once;
 - 3: partial result: ``lbcs sweep`` computed only some of the samples (only ``summary.json``, with
   ``complete: false``, is written; rerunning the same command resumes);
 - 4: OS error: the output folder cannot be created or written (checked with a probe file before
@@ -44,7 +45,8 @@ _DEF = Settings()
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL, EXIT_OS_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 _EPILOG = (
-    "exit status: 0 success; 1 'tune --check-grad' disagreement; 2 bad input (option, config file, value); "
+    "exit status: 0 success; 1 'tune --check-grad' disagreement; 2 bad input (option, config file, value; "
+    "'merge': folders that are not the shards of one sweep); "
     "3 partial result ('sweep' computed only some samples: rerun to resume); 4 OS error (output folder not "
     "writable, a file cannot be written, out of memory); 130 interrupted. Errors are one line 'lbcs: error: "
     "...'. JSON output is strict: NaN and infinities are written as null."
@@ -220,20 +222,47 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    from .shard import parse_shard, run_shard
     from .sweep_config import load_config, run_config
 
     cfg = _load(load_config, args.config)
     if args.workers is not None:
         check_int(args.workers, "--workers", ge=1, label="option")
+    shard = None if args.shard is None else parse_shard(args.shard)
     out = _out_dir(args)
-    summary = run_config(cfg, out, progress=not args.no_progress, workers=args.workers)
+    if shard is None:
+        summary = run_config(cfg, out, progress=not args.no_progress, workers=args.workers)
+    else:
+        summary = run_shard(cfg, out, shard=shard, progress=not args.no_progress, workers=args.workers)
     if not summary.get("complete", True):
+        total = cfg["n"] if shard is None else summary["shard"]["rows"][1] - summary["shard"]["rows"][0]
         print(
-            f"lbcs: error: partial result: {summary.get('n', 0)} of {cfg['n']} samples computed; wrote only "
-            f"{out / 'summary.json'} (complete: false), no samples.npz; rerun the same command to resume",
+            f"lbcs: error: partial result: {summary.get('n', 0)} of {total} samples computed; wrote only "
+            f"{out / 'summary.json'} (complete: false), no {'samples.npz' if shard is None else 'shard.npz'}; "
+            "rerun the same command to resume",
             file=sys.stderr,
         )
         return EXIT_PARTIAL
+    if shard is None:
+        _print_summary(summary, f"{out}/samples.npz, summary.json, summary.csv, figures")
+        return 0
+    lo, hi = summary["shard"]["rows"]
+    print(f"shard {shard[0]}/{shard[1]}: samples {lo} .. {hi - 1} of {cfg['n']}")
+    _print_summary(summary, f"{out}/shard.npz, summary.json; once all {shard[1]} are done: lbcs merge DIR... --out DIR")
+    return 0
+
+
+def cmd_merge(args) -> int:
+    from .shard import merge_shards
+
+    out = _out_dir(args)
+    summary = merge_shards(args.dirs, out)
+    print(f"merged {summary['merged']['n_shards']} shard(s) of one sweep")
+    _print_summary(summary, f"{out}/samples.npz, summary.json, summary.csv, figures")
+    return 0
+
+
+def _print_summary(summary: dict, wrote: str) -> None:
     frac = summary["roa_fraction"]
     shown = "n/a" if frac is None else f"{frac:.4f} [{summary['ci_low']:.4f}, {summary['ci_high']:.4f}]"
     print(f"n={summary['n']} attracted fraction of resolved samples: {shown}; unresolved: {summary['n_unresolved']}")
@@ -243,8 +272,7 @@ def cmd_sweep(args) -> int:
             print(f"  {q} by t1: yes {a['n_yes']}, no {a['n_no']}, unresolved {a['n_unresolved']}; fraction {f}")
     rate = summary.get("samples_per_s")
     shown = "n/a" if rate is None else f"{rate:.2f}"
-    print(f"{shown} samples/s; wrote {out}/samples.npz, summary.json, summary.csv, figures")
-    return 0
+    print(f"{shown} samples/s; wrote {wrote}")
 
 
 def _g(v) -> str:
@@ -370,7 +398,27 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K",
         help="chunks run at once (default: one per CPU core, at most 8; one per device on an accelerator)",
     )
+    p.add_argument(
+        "--shard",
+        default=None,
+        metavar="K/N",
+        help="compute only shard K of N (whole chunks) into DIR: DIR/shard.npz, summary.json; join the N "
+        "folders with 'lbcs merge' (docs/cluster.md)",
+    )
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser(
+        "merge",
+        help="merge the shard folders of one sweep ('lbcs sweep --shard K/N') into a single run's files",
+        description=(
+            "Check that the folders DIR... are the N finished shards of one sweep, each exactly once, and write "
+            "OUT/samples.npz, OUT/summary.json, OUT/summary.csv and figures as a single 'lbcs sweep' run would "
+            "(the same rows, bit for bit). See docs/cluster.md."
+        ),
+    )
+    p.add_argument("dirs", nargs="+", metavar="DIR", help="shard folders ('lbcs sweep CONFIG --shard K/N --out DIR')")
+    p.add_argument("--out", required=True, metavar="OUT", help="output directory (created if missing)")
+    p.set_defaults(func=cmd_merge)
 
     p = sub.add_parser(
         "tune",

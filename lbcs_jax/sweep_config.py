@@ -507,14 +507,34 @@ def build_inputs(cfg: dict):
     return sc, base, vals, x0s, pb
 
 
-def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, workers: int | None = None) -> dict:
-    """Run a validated config; write samples.npz, summary.json, summary.csv and figures.
+def sweep_summary(cfg: dict, res, *, complete: bool, timing: dict, wall_time_s: float) -> dict:
+    """The summary of a sweep's rows ``res`` (:func:`~lbcs_jax.sweep.roa_summary` with the questions),
+    with the run's timing (``timing`` as filled by :func:`~lbcs_jax.sweep.sweep`), horizon, settings,
+    devices and provenance."""
+    summary = roa_summary(res, t1=cfg["t1"])
+    computed, compute_s = timing["n_computed"], timing["compute_s"]
+    summary.update(
+        complete=complete,
+        # A rerun that only loads stored chunks computes nothing: its rate is not a rate of this sweep.
+        wall_time_s=wall_time_s,
+        compute_s=compute_s,
+        load_s=timing["load_s"],
+        n_computed=computed,
+        n_loaded=timing["n_loaded"],
+        samples_per_s=computed / compute_s if computed and compute_s > 0 else None,
+        t1=cfg["t1"],
+        scenario=cfg["scenario"],
+        settings=cfg["settings"]._asdict(),
+        devices=[str(d) for d in jax.local_devices()],
+        provenance=provenance(),
+    )
+    return summary
 
-    Every file is written atomically; summary.json is strict JSON (non-finite numbers as ``null``).
-    An incomplete run (``max_chunks``) writes only summary.json, with ``complete: false``.
-    """
-    out = prepare_out_dir(out_dir)
-    sc, base, vals, x0s, pb = build_inputs(cfg)
+
+def run_inputs(cfg: dict, x0s, pb, out: Path, *, progress: bool = True, max_chunks=None, workers=None):
+    """Sweep the samples ``x0s`` with per-sample params ``pb`` under ``cfg``'s horizon, settings,
+    chunks and lanes, with chunk files in ``out/chunks``; return ``(rows, summary)``
+    (:func:`sweep_summary`, ``complete`` when every sample has its row)."""
     t = time.perf_counter()
     timing: dict = {}
     res = sweep(
@@ -533,26 +553,37 @@ def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, worke
     )
     wall = time.perf_counter() - t
     complete = len(res.outcome) == len(x0s)
-    summary = roa_summary(res, t1=cfg["t1"])
-    computed, compute_s = timing["n_computed"], timing["compute_s"]
-    summary.update(
-        complete=complete,
-        # A rerun that only loads stored chunks computes nothing: its rate is not a rate of this sweep.
-        wall_time_s=wall,
-        compute_s=compute_s,
-        load_s=timing["load_s"],
-        n_computed=computed,
-        n_loaded=timing["n_loaded"],
-        samples_per_s=computed / compute_s if computed and compute_s > 0 else None,
-        t1=cfg["t1"],
-        scenario=cfg["scenario"],
-        settings=cfg["settings"]._asdict(),
-        devices=[str(d) for d in jax.local_devices()],
-        provenance=provenance(),
-    )
-    if not complete:
+    return res, sweep_summary(cfg, res, complete=complete, timing=timing, wall_time_s=wall)
+
+
+def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, workers: int | None = None) -> dict:
+    """Run a validated config; write samples.npz, summary.json, summary.csv and figures.
+
+    Every file is written atomically; summary.json is strict JSON (non-finite numbers as ``null``).
+    An incomplete run (``max_chunks``) writes only summary.json, with ``complete: false``.
+    """
+    out = prepare_out_dir(out_dir)
+    inputs = build_inputs(cfg)
+    res, summary = run_inputs(cfg, inputs[3], inputs[4], out, progress=progress, max_chunks=max_chunks, workers=workers)
+    if not summary["complete"]:
         write_json(out / "summary.json", summary)
         return summary
+    return write_outputs(cfg, out, inputs, res, summary)
+
+
+def write_outputs(cfg: dict, out: Path, inputs, res, summary: dict) -> dict:
+    """Write a complete sweep's files into the folder ``out``: samples.npz (inputs, sampled values,
+    every per-sample parameter and row), the ``[rays]`` bisection (added to ``summary``), summary.json,
+    summary.csv and figures; return ``summary``.
+
+    Args:
+        cfg: the validated config.
+        out: an existing, writable folder.
+        inputs: :func:`build_inputs` of ``cfg``.
+        res: the rows of every sample (:class:`~lbcs_jax.SweepResult`).
+        summary: :func:`sweep_summary` of ``res``.
+    """
+    sc, base, vals, x0s, pb = inputs
     leaves = jax.tree_util.tree_leaves_with_path(pb)
     atomic_savez(
         out / "samples.npz",
