@@ -68,7 +68,9 @@ from .params import (
 )
 from .shard import load_shard, merge_shards, run_shard, shard_rows, sweep_fingerprint
 from .simulate import (
+    CROSSING_SOLVERS,
     OUTCOMES,
+    SOLVER_NAMES,
     SOLVERS,
     STIFF_STEP_CONTROL,
     Settings,
@@ -117,6 +119,7 @@ __all__ = [
     "BatchLoss",
     "CONTROL_NAMES",
     "Certificate",
+    "CROSSING_SOLVERS",
     "DEFAULT_WEIGHTS",
     "Gains",
     "Limits",
@@ -127,6 +130,7 @@ __all__ = [
     "Partials",
     "Physical",
     "SOLVERS",
+    "SOLVER_NAMES",
     "STATE_NAMES",
     "STIFF_STEP_CONTROL",
     "Scenario",

@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from .params import STATE_NAMES, scenario
-from .simulate import OUTCOMES, SOLVERS, Settings, _check_settings, simulate
+from .simulate import OUTCOMES, SOLVER_NAMES, Settings, _check_settings, simulate
 from .store import atomic_savez, provenance
 from .sweep_config import (
     MAX_STEPS_MAX,
@@ -95,9 +95,7 @@ def _load(loader, path):
 
 def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, formulation: bool = True) -> None:
     g = p.add_argument_group("numerics (see README: outcome labels)")
-    g.add_argument(
-        "--solver", choices=sorted(SOLVERS), default=defaults.solver, help="diffrax solver (default %(default)s)"
-    )
+    g.add_argument("--solver", choices=SOLVER_NAMES, default=defaults.solver, help="solver (default %(default)s)")
     g.add_argument("--rtol", type=float, default=defaults.rtol, help="relative tolerance (default %(default)g)")
     g.add_argument("--atol", type=float, default=defaults.atol, help="absolute tolerance (default %(default)g)")
     g.add_argument("--max-steps", type=int, default=defaults.max_steps, help="solver step cap (default %(default)d)")

@@ -20,6 +20,7 @@ import numpy as np
 # diffrax's marker for "take the root finder's tolerance from the step-size controller" (not re-exported).
 from diffrax._root_finder import use_stepsize_tol
 
+from . import crossing
 from ._precision import as_f64, require_x64
 from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
@@ -44,7 +45,15 @@ SOLVERS = {
     "dopri5": diffrax.Dopri5,
     "dopri8": diffrax.Dopri8,
 }
-"""Names accepted by ``simulate(solver=...)``: diffrax solvers, implicit (Kvaerno) or explicit."""
+"""diffrax solvers accepted by ``simulate(solver=...)``, implicit (Kvaerno) or explicit."""
+
+CROSSING_SOLVERS = ("sundman_dp5",)
+"""Solvers of :mod:`lbcs_jax.crossing` (not diffrax): Dormand–Prince 5(4) in a Sundman time with errors
+measured against the distance to the target — the one that integrates through the target crossing.
+Barrier-type formulations only; no persistent lanes (a sweep vmaps it); not reverse-differentiable."""
+
+SOLVER_NAMES = tuple(sorted(SOLVERS)) + CROSSING_SOLVERS
+"""Every name accepted by ``simulate(solver=...)``."""
 
 ADJOINTS = {
     "recursive": diffrax.RecursiveCheckpointAdjoint,
@@ -63,7 +72,8 @@ class Settings(NamedTuple):
         formulation: key of :data:`~lbcs_jax.formulation.FORMULATIONS`: ``"barrier"``
             (error + tanh-velocity coordinates, the default: faithful where the velocities
             hug their bounds) or ``"natural"`` (the paper's coordinates, for reference).
-        solver: key of :data:`SOLVERS`.
+        solver: key of :data:`SOLVERS` (diffrax) or ``"sundman_dp5"`` (:mod:`lbcs_jax.crossing`, the
+            one that integrates through the target crossing; see docs/numerics.md).
         rtol, atol: step-size controller tolerances (diffrax ``PIDController``).
         pcoeff, icoeff: the ``PIDController``'s proportional and integral coefficients.
             The default (0, 1) is diffrax's plain integral controller; (0.3, 0.4) is a PI
@@ -240,9 +250,11 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     """
     s = settings
     form = FORMULATIONS[s.formulation]
+    ts = jnp.linspace(t0, t1, s.n_save)
+    if s.solver in CROSSING_SOLVERS:
+        return _simulate_crossing(x0, params, ts, s, form)
     args = (params, form)
     solver = make_solver(s)
-    ts = jnp.linspace(t0, t1, s.n_save)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(_vector_field),
         solver,
@@ -280,6 +292,15 @@ _SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED = (
     int(_R.max_steps_reached._value),
     int(_R.event_occurred._value),
 )
+
+
+def _simulate_crossing(x0, params, ts, s: Settings, form) -> Trajectory:
+    y0 = form.to_internal(x0, params)
+    ts_saved, ys_saved, t_end, y_end, code, stats = crossing.solve(
+        y0, params, form, ts, rtol=s.rtol, atol=s.atol, max_steps=s.max_steps
+    )
+    result = jnp.asarray((_SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED))[code]
+    return label_solution(ts, ts_saved, ys_saved, t_end, y_end, result, stats, params, s)
 
 
 def label_solution(
@@ -379,6 +400,8 @@ def label_solution(
 def verification_partner(settings: Settings) -> Settings:
     """Default second integration for ``verify=True``: the other solver family
     (implicit Kvaerno5 ↔ explicit Tsit5) at 10× tighter tolerances, same formulation and grid."""
+    if settings.solver in CROSSING_SOLVERS:  # the others stall at the crossing: a convergence check
+        return settings._replace(rtol=settings.rtol / 10, atol=settings.atol / 10)
     other = "tsit5" if settings.solver in IMPLICIT_SOLVERS else "kvaerno5"
     tighter = {k: getattr(settings, k) / 10 for k in ("newton_rtol", "newton_atol") if getattr(settings, k) is not None}
     return settings._replace(solver=other, rtol=settings.rtol / 10, atol=settings.atol / 10, **tighter)
@@ -482,8 +505,10 @@ def _is_number(v) -> bool:
 def _check_settings(s: Settings) -> None:
     if s.formulation not in FORMULATIONS:
         raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {s.formulation!r}")
-    if s.solver not in SOLVERS:
-        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {s.solver!r}")
+    if s.solver not in SOLVER_NAMES:
+        raise ValueError(f"solver must be one of {list(SOLVER_NAMES)}, got {s.solver!r}")
+    if s.solver in CROSSING_SOLVERS and s.formulation == "natural":
+        raise ValueError(f"solver {s.solver!r} needs error coordinates: formulation 'barrier' or 'physical'")
     if s.adjoint not in ADJOINTS:
         raise ValueError(f"adjoint must be one of {sorted(ADJOINTS)}, got {s.adjoint!r}")
     for k in ("n_save", "max_steps"):

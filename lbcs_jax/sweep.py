@@ -29,6 +29,7 @@ from .lanes import lane_solve
 from .params import STATE_NAMES, Params, validate_params, validate_state
 from .simulate import (
     CONVERGED,
+    CROSSING_SOLVERS,
     IMPLICIT_SOLVERS,
     MAX_STEPS,
     NOT_CONVERGED,
@@ -216,6 +217,8 @@ def sweep_rows(
         n_valid: with ``lanes``, only the first ``n_valid`` samples are integrated (may be traced);
             the rows after it are padding.
     """
+    if lanes is not None and CROSSING_SOLVERS[0] in (settings.solver, verify and verify.solver):
+        lanes = None  # the crossing solver is its own loop: it has no diffrax step to put in lanes
     if lanes is not None:
         tr = lane_solve(x0s, params_batch, t1, settings, lanes, n_valid)
         if verify is not None:

@@ -36,7 +36,7 @@ import jax
 import numpy as np
 
 from .params import _SHAPES, STATE_NAMES, make_params, scenario
-from .simulate import OUTCOMES, SOLVERS, Settings, _check_settings
+from .simulate import OUTCOMES, SOLVER_NAMES, Settings, _check_settings
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 from .sweep import (
     broadcast_params,
@@ -254,7 +254,7 @@ def check_settings_table(st, base: Settings, key: str = "settings", exclude=()) 
     for k, v in st.items():
         d, kk = getattr(Settings(), k), f"{key}.{k}"
         if isinstance(d, str):
-            vals[k] = check_str(v, kk, sorted(SOLVERS) if k == "solver" else None)
+            vals[k] = check_str(v, kk, list(SOLVER_NAMES) if k == "solver" else None)
         elif isinstance(d, int):
             vals[k] = check_int(v, kk, le=MAX_STEPS_MAX if k == "max_steps" else None)
         else:

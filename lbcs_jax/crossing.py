@@ -1,0 +1,206 @@
+"""Through the arrival: an explicit integrator in a Sundman time, with errors measured against the
+distance to the target.
+
+Near the target crossing the paper's closed loop (Table 1 gains) has no intrinsic length or time scale
+down to ε (docs/numerics.md, "The crossing"): the vertical velocity stays at its bound, the margin
+D3 shrinks in proportion to G = ½|e|² + ε², and the lateral motion oscillates at ω ≈ sqrt(γ3 G/D3)/sqrt(G),
+about 1.5e3/sqrt(G) rad/s, with an amplitude ∝ sqrt(G). A fixed clock and fixed absolute tolerances
+cannot follow that: at 1e-9 m from the crossing the lateral period (3e-12 s) is 200 float64 spacings
+of t = 85 s, and the lateral amplitude is below atol = 1e-12 m. This module removes both:
+
+* **Sundman time** s with dt/ds = κ(y) = sqrt(G/(G + g_ref)): the lateral frequency in s stays below
+  sqrt(γ3 G/D3)/sqrt(g_ref), the crossing of the ε-ball takes Δs ≈ sqrt(2 g_ref)/umax, and t is carried
+  as a state (with compensated summation), so no step is limited by the spacing of floating-point times.
+  Far from the target (G ≫ g_ref) s is t.
+* **Scale-covariant error control**: the position components are measured against
+  ``atol·min(1, σ) + rtol·σ`` with σ = sqrt(2G) (the distance to the target, ≥ √2 ε), the other
+  components against ``atol + rtol·|y|`` as usual.
+
+The method is Dormand–Prince 5(4) (FSAL) with an integral step-size controller, in one
+``lax.while_loop`` (≈ 3.4 µs per step on this CPU, against ≈ 20 µs per step of diffrax's loop on one
+trajectory). Saved states are interpolated by cubic Hermite polynomials in s at the exact save times
+(t(s) is inverted by Newton's method on the same cubic); the integration itself never steps to them.
+
+It is explicit: on the stiff δ3 = 1000 start it is stability-bound (≈ 3e-3 s steps), which costs
+≈ 1e5 steps over 300 s, small against the ≈ 1e7 steps a crossing needs to resolve ≈ 2e4 lateral
+periods. Use it through :func:`lbcs_jax.simulate` with ``solver="sundman_dp5"``.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from .params import Params
+
+# Dormand–Prince 5(4): nodes, stages, 5th-order weights (= the last stage row, FSAL), error weights.
+_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (44 / 45, -56 / 15, 32 / 9),
+    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+    (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+)
+_B4 = (5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40)
+_E = tuple(b5 - b4 for b5, b4 in zip((*_A[6], 0.0), _B4, strict=True))
+_SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 5.0
+
+DEFAULT_G_REF = 1.0
+"""g_ref of the Sundman clock, m²: the clock slows down inside ≈ sqrt(2 g_ref) = 1.4 m of the target."""
+
+
+def sundman_rate(y: jax.Array, params: Params, g_ref=DEFAULT_G_REF) -> jax.Array:
+    """dt/ds = sqrt(G/(G + g_ref)) at the barrier state ``y`` (12,); G = ½|e|² + ε² (eq. 21)."""
+    G = 0.5 * jnp.sum(y[0:3] ** 2) + params.gains.eps**2
+    return jnp.sqrt(G / (G + g_ref))
+
+
+def _distance(y, params):
+    return jnp.sqrt(jnp.sum(y[0:3] ** 2) + 2.0 * params.gains.eps**2)  # sqrt(2G), m
+
+
+def _error_ratio(err, y0, y1, params, rtol, atol):
+    sigma = jnp.minimum(_distance(y0, params), _distance(y1, params))
+    mag = jnp.maximum(jnp.abs(y0), jnp.abs(y1))
+    scale = atol + rtol * mag
+    scale = scale.at[0:3].set(atol * jnp.minimum(1.0, sigma) + rtol * mag[0:3])
+    return jnp.sqrt(jnp.mean((err / scale) ** 2))
+
+
+def _hermite(theta, p0, m0, p1, m1, h):
+    t2, t3 = theta * theta, theta * theta * theta
+    return (2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + theta) * h * m0 + (-2 * t3 + 3 * t2) * p1 + (t3 - t2) * h * m1
+
+
+def _theta_at(dt_target, dt_step, k0, k1, h):
+    """θ ∈ [0, 1] where the cubic Hermite t(θ) − t0 equals ``dt_target`` (Newton from the linear guess)."""
+
+    def newton(_, th):
+        th2 = th * th
+        p = _hermite(th, 0.0, k0, dt_step, k1, h) - dt_target
+        dp = (3 * th2 - 4 * th + 1) * h * k0 + (-6 * th2 + 6 * th) * dt_step + (3 * th2 - 2 * th) * h * k1
+        return jnp.clip(th - p / jnp.where(dp > 0, dp, 1.0), 0.0, 1.0)
+
+    return jax.lax.fori_loop(0, 4, newton, jnp.clip(dt_target / dt_step, 0.0, 1.0))
+
+
+def dp5_step(field, y, f, k, h):
+    """One Dormand–Prince 5(4) step of dz/ds = (κ·F(y), κ) from y with FSAL values f = κF(y), k = κ.
+
+    Returns:
+        (y1, f1, k1, dt, err): the 5th-order state, its field and clock rate, the elapsed time t(s+h) − t(s)
+        (integrated by the same method) and the embedded error estimate of y (12,).
+    """
+    ks, kts = [f], [k]
+    for s in range(1, 7):
+        ys = y + h * sum(a * kk for a, kk in zip(_A[s], ks, strict=False) if a != 0.0)
+        fs, kt = field(ys)
+        ks.append(fs)
+        kts.append(kt)
+    dt = h * sum(a * kk for a, kk in zip(_A[6], kts, strict=False) if a != 0.0)
+    err = h * sum(e * kk for e, kk in zip(_E, ks, strict=True) if e != 0.0)
+    return ys, ks[6], kts[6], dt, err  # the last stage is the 5th-order solution (FSAL)
+
+
+def _kahan_add(t, c, dt):
+    """Compensated t + dt: t carries ≈ 1e7 increments of down to 1e-16 s without losing them."""
+    yk = dt - c
+    t1 = t + yk
+    return t1, (t1 - t) - yk
+
+
+def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_G_REF, h0=1e-4):
+    """Integrate the formulation's vector field from ``ts[0]`` to ``ts[-1]`` in Sundman time.
+
+    Args:
+        y0: initial internal state (12,) (barrier coordinates: the position components must be the
+            error e = position − τ).
+        params: :class:`~lbcs_jax.Params`; form: a :class:`~lbcs_jax.formulation.Formulation`.
+        ts: save times (n_save,), increasing, s.
+        rtol, atol: tolerances (see the module docstring for the position components).
+        max_steps: cap on accepted + rejected steps.
+        g_ref: the clock's reference G, m².
+        h0: first step in s.
+
+    Returns:
+        ``(ts_saved, ys_saved, t_end, y_end, code, (steps, accepted, rejected))`` with ``code`` 0
+        (reached ts[-1]), 1 (max_steps) or 2 (left D(L) or non-finite), ``ts_saved`` inf where not
+        reached — the arguments :func:`lbcs_jax.simulate.label_solution` takes.
+    """
+    n_save = ts.shape[0]
+    t_final = ts[-1]
+
+    def field(y):
+        k = sundman_rate(y, params, g_ref)
+        return k * form.vector_field(y, params), k
+
+    def save_until(t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i, ys_saved, ts_saved):
+        dt_step = (t_hi - t_lo) + 0.0
+
+        def cond(c):
+            i, _, _ = c
+            return (i < n_save) & (ts[jnp.minimum(i, n_save - 1)] <= t_hi)
+
+        def body(c):
+            i, ys_saved, ts_saved = c
+            target = (ts[i] - t_lo) - tc_lo
+            th = _theta_at(target, dt_step, k_lo, k_hi, h)
+            y = _hermite(th, y_lo, f_lo, y_hi, f_hi, h)
+            return i + 1, ys_saved.at[i].set(y), ts_saved.at[i].set(ts[i])
+
+        return jax.lax.while_loop(cond, body, (i, ys_saved, ts_saved))
+
+    f0, k0 = field(y0)
+    ys_saved = jnp.zeros((n_save, 12), y0.dtype).at[0].set(y0)
+    ts_saved = jnp.full((n_save,), jnp.inf, ts.dtype).at[0].set(ts[0])
+    init = (ts[0], 0.0 * ts[0], y0, f0, k0, jnp.asarray(h0, y0.dtype), 1, ys_saved, ts_saved, 0, 0, 0)
+
+    def cond(c):
+        t, _, _, _, _, _, i, _, _, acc, rej, code = c
+        return (i < n_save) & (acc + rej < max_steps) & (code == 0)
+
+    def body(c):
+        t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code = c
+        y1, f1, k1, dt, err = dp5_step(field, y, f, k, h)
+        r = _error_ratio(err, y, y1, params, rtol, atol)
+        inside = jnp.all(jnp.isfinite(y1)) & jnp.all(form.margins(y1, params) > 0) & jnp.isfinite(r)
+        ok = (r <= 1.0) & inside
+        factor = jnp.where(ok, jnp.clip(_SAFETY * jnp.maximum(r, 1e-10) ** -0.2, _MIN_FACTOR, _MAX_FACTOR), _MIN_FACTOR)
+        factor = jnp.where(ok | ~jnp.isfinite(r) | ~inside, factor, jnp.maximum(_SAFETY * r**-0.2, _MIN_FACTOR))
+        t1, tc1 = _kahan_add(t, tc, dt)
+        i1, ys1, ts1 = jax.lax.cond(
+            ok,
+            lambda: save_until(t, tc, y, f, k, t1, y1, f1, k1, h, i, ys_saved, ts_saved),
+            lambda: (i, ys_saved, ts_saved),
+        )
+        # D(L) is open and the barrier velocities cannot leave it: a step that leaves it (an angle
+        # past its bound, a non-finite stage) is retried smaller; only a vanishing step stops (code 2).
+        stuck = (~ok) & (h * factor < 1e-200)
+        keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+        return (
+            keep(t1, t),
+            keep(tc1, tc),
+            keep(y1, y),
+            keep(f1, f),
+            keep(k1, k),
+            h * factor,
+            i1,
+            ys1,
+            ts1,
+            acc + ok,
+            rej + (~ok),
+            jnp.where(stuck, 2, code),
+        )
+
+    out = jax.lax.while_loop(cond, body, init)
+    t, _, y, _, _, _, i, ys_saved, ts_saved, acc, rej, code = out
+    reached = i >= n_save
+    code = jnp.where(reached, 0, jnp.where(code == 2, 2, 1))
+    t_end = jnp.where(reached, t_final, t)
+    y_end = jnp.where(reached, ys_saved[-1], y)
+    return ts_saved, ys_saved, t_end, y_end, code, (acc + rej, acc, rej)
+
+
+def stage_count() -> int:
+    """Vector-field evaluations per step (FSAL): 6."""
+    return len(_A) - 1
