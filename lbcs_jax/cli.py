@@ -29,6 +29,7 @@ import warnings
 import numpy as np
 
 from .params import STATE_NAMES, scenario
+from .reproduce import REPRODUCE_SETTINGS
 from .simulate import OUTCOMES, SOLVER_NAMES, Settings, _check_settings, simulate
 from .store import atomic_savez, provenance
 from .sweep_config import (
@@ -42,6 +43,7 @@ from .sweep_config import (
 )
 
 _DEF = Settings()
+_SCENARIO_DEF = REPRODUCE_SETTINGS  # lbcs simulate --scenario N integrates as lbcs reproduce does
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL, EXIT_OS_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 _EPILOG = (
@@ -126,10 +128,27 @@ def _settings_from(args, defaults: Settings = _DEF) -> Settings:
     return s
 
 
+def explain_outcome(traj, params) -> str:
+    """One sentence on what a scenario run's label means, for a reader who has not read the docs."""
+    label, t_end = traj.label, float(traj.t_end)
+    d = float(traj.final_distance)
+    speed = float(np.max(np.abs(np.asarray(traj.x_end)[6:9])))
+    if label == "converged":
+        return f"it ends at rest within r_τ = {float(params.target.radius):g} m of the target ({d:.3g} m away)."
+    if label == "not_converged":
+        return (
+            f"integrated faithfully to t1 = {t_end:g} s, where it is {d:.3g} m from the target moving at "
+            f"{speed:.3g} m/s: not at rest there (docs/numerics.md: what the gains do after the arrival)."
+        )
+    if label == "max_steps":
+        return f"the solver used up its step cap at t = {t_end:.7g} s; raise --max-steps or see docs/numerics.md."
+    return f"the run stopped at t = {t_end:.7g} s and is not trusted past it (README: outcome labels)."
+
+
 def cmd_simulate(args) -> int:
     _check_t1(args.t1)
     sc = scenario(args.scenario, t1=args.t1 if args.t1 is not None else 300.0)
-    settings = _settings_from(args)
+    settings = _settings_from(args, _SCENARIO_DEF)
     out = _out_dir(args)
     print(f"simulating {sc.name} over [0, {sc.t1:g}] s with {settings.solver} (rtol={settings.rtol:g}) ...")
     t_start = time.perf_counter()
@@ -172,6 +191,7 @@ def cmd_simulate(args) -> int:
     fig = plot_trajectory(traj, sc.params, title=sc.name)
     fig.savefig(out / "trajectory.png", dpi=110)
     print(f"outcome: {label}  (t_end={float(traj.t_end):.6g} s, steps={int(traj.num_steps)}, wall={wall:.1f} s)")
+    print(f"  {explain_outcome(traj, sc.params)}")
     print(f"wrote {out / 'trajectory.npz'}, {out / 'summary.json'}, {out / 'trajectory.png'}")
     return 0
 
@@ -330,13 +350,15 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Integrate the closed loop (eq. 31, sign-corrected) for the paper's Table 1 or Table 2 scenario. "
             "Writes DIR/trajectory.npz (ts, xs in the order x,y,z,phi,theta,psi,v,w,u,q,p,r, L, valid, "
-            "outcome), DIR/summary.json and DIR/trajectory.png."
+            "outcome), DIR/summary.json and DIR/trajectory.png. The default numerics are lbcs reproduce's: "
+            "the crossing solver, which integrates through the target crossings over the whole horizon "
+            "(docs/numerics.md; about 2-3 minutes for 300 s)."
         ),
     )
     p.add_argument("--scenario", type=int, choices=(1, 2), required=True, help="paper scenario (Table 1 or 2)")
     p.add_argument("--t1", type=float, default=None, help="horizon in s (default 300, as in the paper's figures)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
-    _add_settings_args(p)
+    _add_settings_args(p, _SCENARIO_DEF)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser(

@@ -27,10 +27,12 @@ from .simulate import Settings, Trajectory, simulate
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 
 REPRODUCE_SETTINGS = Settings(
-    formulation="barrier", solver="tsit5", rtol=1e-10, atol=1e-12, max_steps=1_000_000, n_save=3001
+    formulation="barrier", solver="sundman_dp5", rtol=1e-8, atol=1e-10, max_steps=60_000_000, n_save=3001
 )
-"""Settings of ``lbcs reproduce``: barrier coordinates with Tsit5 — it gets as close to the
-arrival as Kvaerno5 at a tenth of the wall time (docs/paper-notes.md)."""
+"""Settings of ``lbcs reproduce``: barrier coordinates with the crossing solver (:mod:`lbcs_jax.crossing`),
+the one that integrates through the target crossings over the paper's 300 s (≈ 1e7 steps per crossing;
+docs/numerics.md). The vertical channel agrees with rtol 1e-10 and with the extended-precision
+reduction; the lateral motion after a crossing (≤ 1e-4 m) does not converge and decides no claim."""
 
 PAPER_REACH_TIME = {1: 90.0, 2: 70.0}
 """t_τ claimed in the paper (Fig. 5 caption: hovering from t = 90; section VI-B: t_τ = 70)."""

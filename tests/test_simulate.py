@@ -156,16 +156,22 @@ def test_pi_control_and_loose_newton_cut_kvaerno5_steps_at_equal_accuracy():
 
 
 def test_cli_simulate_writes_three_files(tmp_path, capsys):
-    rc = main(["simulate", "--scenario", "1", "--t1", "3", "--solver", "tsit5", "--out", str(tmp_path)])
+    from lbcs_jax.reproduce import REPRODUCE_SETTINGS
+
+    rc = main(["simulate", "--scenario", "1", "--t1", "3", "--out", str(tmp_path)])  # reproduce's numerics
     assert rc == 0
     d = np.load(tmp_path / "trajectory.npz")
     assert set(d.files) >= {"ts", "xs", "L", "outcome"}
-    assert d["xs"].shape == (lb.Settings().n_save, 12)
+    assert d["xs"].shape == (REPRODUCE_SETTINGS.n_save, 12)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["outcome"] == str(d["outcome"]) == "not_converged"
+    assert summary["settings"]["solver"] == "sundman_dp5"
     assert summary["final_distance_m"] > 70
     assert (tmp_path / "trajectory.png").stat().st_size > 10_000
-    assert "outcome: not_converged" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "outcome: not_converged" in out and "integrated faithfully to t1 = 3 s" in out
+    rc = main(["simulate", "--scenario", "1", "--t1", "3", "--solver", "tsit5", "--out", str(tmp_path)])
+    assert rc == 0 and json.loads((tmp_path / "summary.json").read_text())["settings"]["solver"] == "tsit5"
 
 
 def test_cli_help_and_errors(capsys):
