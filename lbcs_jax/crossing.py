@@ -18,8 +18,10 @@ of t = 85 s, and the lateral amplitude is below atol = 1e-12 m. This module remo
 
 The method is Dormand–Prince 5(4) (FSAL) with an integral step-size controller, in one
 ``lax.while_loop`` (≈ 3.4 µs per step on this CPU, against ≈ 20 µs per step of diffrax's loop on one
-trajectory). Saved states are interpolated by cubic Hermite polynomials in s at the exact save times
-(t(s) is inverted by Newton's method on the same cubic); the integration itself never steps to them.
+trajectory). A step that would pass a save time is shortened to end just past it (by ≈ 0.1 %; the
+step after it resumes the controller's size), and the saved state is the cubic Hermite interpolant in s
+at the exact save time (t(s) inverted by Newton's method on the same cubic), whose error ∝ θ²(1 − θ)²
+nearly vanishes there: saving costs one short step per saved time, not accuracy.
 
 It is explicit: on the stiff δ3 = 1000 start it is stability-bound (≈ 3e-3 s steps), which costs
 ≈ 1e5 steps over 300 s, small against the ≈ 1e7 steps a crossing needs to resolve ≈ 2e4 lateral
@@ -44,6 +46,7 @@ _A = (
 _B4 = (5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40)
 _E = tuple(b5 - b4 for b5, b4 in zip((*_A[6], 0.0), _B4, strict=True))
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 5.0
+_AIM_PAST = 1e-3  # an aimed step ends ≈ 0.1 % of itself past the save time
 
 DEFAULT_G_REF = 1.0
 """g_ref of the Sundman clock, m²: the clock slows down inside ≈ sqrt(2 g_ref) = 1.4 m of the target."""
@@ -161,7 +164,12 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
 
     def body(c):
         t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code = c
-        y1, f1, k1, dt, err = dp5_step(field, y, f, k, h)
+        # Aim a step that would pass the next save time to end just past it, where the cubic Hermite
+        # interpolant's error (∝ θ²(1 − θ)²) vanishes; the controller's h is kept for the step after.
+        to_save = (ts[jnp.minimum(i, n_save - 1)] - t) - tc
+        aimed = to_save < k * h
+        h_use = jnp.where(aimed, to_save / k * (1.0 + _AIM_PAST), h)
+        y1, f1, k1, dt, err = dp5_step(field, y, f, k, h_use)
         r = _error_ratio(err, y, y1, params, rtol, atol)
         inside = jnp.all(jnp.isfinite(y1)) & jnp.all(form.margins(y1, params) > 0) & jnp.isfinite(r)
         ok = (r <= 1.0) & inside
@@ -170,12 +178,12 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
         t1, tc1 = _kahan_add(t, tc, dt)
         i1, ys1, ts1 = jax.lax.cond(
             ok,
-            lambda: save_until(t, tc, y, f, k, t1, y1, f1, k1, h, i, ys_saved, ts_saved),
+            lambda: save_until(t, tc, y, f, k, t1, y1, f1, k1, h_use, i, ys_saved, ts_saved),
             lambda: (i, ys_saved, ts_saved),
         )
         # D(L) is open and the barrier velocities cannot leave it: a step that leaves it (an angle
         # past its bound, a non-finite stage) is retried smaller; only a vanishing step stops (code 2).
-        stuck = (~ok) & (h * factor < 1e-200)
+        stuck = (~ok) & (h_use * factor < 1e-200)
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         return (
             keep(t1, t),
@@ -183,7 +191,7 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
             keep(y1, y),
             keep(f1, f),
             keep(k1, k),
-            h * factor,
+            jnp.where(aimed & ok, jnp.maximum(h, h_use), h_use * factor),
             i1,
             ys1,
             ts1,
