@@ -333,6 +333,17 @@ def cmd_tune(args) -> int:
     return 0
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("lbcs_jax")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        import lbcs_jax
+
+        return getattr(lbcs_jax, "__version__", "unknown")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="lbcs",
@@ -343,6 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
             "lyapunov_increase, max_steps, nonfinite or solver_failed (see README)."
         ),
     )
+    parser.add_argument("--version", action="version", version=f"lbcs_jax {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p = sub.add_parser(
         "simulate",

@@ -31,7 +31,6 @@ from typing import NamedTuple
 import diffrax
 import jax
 import jax.numpy as jnp
-from diffrax._term import WrapTerm  # what diffeqsolve wraps its terms in (not re-exported)
 
 from .formulation import FORMULATIONS
 from .params import Params
@@ -47,6 +46,41 @@ from .simulate import (
     make_controller,
     make_solver,
 )
+
+
+class _WrapTerm(diffrax.AbstractTerm):
+    """What ``diffeqsolve`` wraps its terms in for the direction of time (not re-exported by diffrax).
+
+    Vendored from diffrax 0.7.2, ``diffrax/_term.py`` (``class WrapTerm``, Apache-2.0), with
+    ``equinox.internal.ω`` written out as ``tree_map``. Being no ``ODETerm``, it gets the
+    controller's fixed first step 0.01 s as a wrapped term does in ``diffeqsolve``
+    (tests/test_reprs.py pins it against diffrax's own class; tests/test_lanes.py: bitwise results).
+    """
+
+    term: diffrax.AbstractTerm
+    direction: jax.Array
+
+    def vf(self, t, y, args):
+        t = t * self.direction
+        return self.term.vf(t, y, args)
+
+    def contr(self, t0, t1, **kwargs):
+        _t0 = jnp.where(self.direction == 1, t0, -t1)
+        _t1 = jnp.where(self.direction == 1, t1, -t0)
+        return jax.tree_util.tree_map(lambda c: self.direction * c, self.term.contr(_t0, _t1, **kwargs))
+
+    def prod(self, vf, control):
+        with jax.numpy_dtype_promotion("standard"):
+            return self.term.prod(vf, control)
+
+    def vf_prod(self, t, y, args, control):
+        t = t * self.direction
+        return self.term.vf_prod(t, y, args, control)
+
+    def is_vf_expensive(self, t0, t1, y, args) -> bool:
+        _t0 = jnp.where(self.direction == 1, t0, -t1)
+        _t1 = jnp.where(self.direction == 1, t1, -t0)
+        return self.term.is_vf_expensive(_t0, _t1, y, args)
 
 
 class _Lane(NamedTuple):
@@ -137,7 +171,7 @@ def lane_solve(
     n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)  # more than n would never end
     # diffeqsolve wraps its terms for the direction of time; wrapped, the controller's initial
     # step is diffrax's fixed 0.01 s instead of its heuristic, so wrap the same way to match it.
-    term = WrapTerm(diffrax.ODETerm(_vector_field), jnp.asarray(1))
+    term = _WrapTerm(diffrax.ODETerm(_vector_field), jnp.asarray(1))
     solver = make_solver(s)
     ctrl = make_controller(s).wrap(1)
     order = solver.error_order(term)

@@ -17,9 +17,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-# diffrax's marker for "take the root finder's tolerance from the step-size controller" (not re-exported).
-from diffrax._root_finder import use_stepsize_tol
-
 from . import crossing
 from ._precision import as_f64, require_x64
 from .formulation import FORMULATIONS
@@ -179,6 +176,22 @@ class Trajectory(NamedTuple):
             return OUTCOMES[int(o)]
         return np.asarray(OUTCOMES, dtype=object)[o]
 
+    def __repr__(self) -> str:
+        # Short: label, horizon, steps and shape (a batch: its label counts), not 16 arrays.
+        xs = f"xs {tuple(np.shape(self.xs))}"
+        try:
+            o = np.asarray(self.outcome)
+            if o.ndim == 0:
+                return (
+                    f"Trajectory({OUTCOMES[int(o)]}, t_end={float(self.t_end):g} s, {int(self.num_steps)} steps, {xs})"
+                )
+            counts = np.bincount(o.ravel(), minlength=len(OUTCOMES))
+            labels = ", ".join(f"{c} {k}" for k, c in zip(OUTCOMES, counts, strict=False) if c)
+            n = o.shape[0] if o.ndim == 1 else o.shape
+            return f"Trajectory(batch of {n}: {labels}; {xs})"
+        except Exception:  # traced or placeholder fields (jit, tree_map): no values to show
+            return f"Trajectory({xs})"
+
 
 def _vector_field(t, y, args):
     params, form = args
@@ -224,6 +237,9 @@ def make_solver(settings: Settings):
         solver = cls()
     ctrl = make_controller(settings)
     rf = solver.root_finder
+    # diffrax's marker for "take the root finder's tolerance from the step-size controller": not
+    # re-exported, but public diffrax.with_stepsize_controller_tols sets it (the object itself).
+    use_stepsize_tol = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)().rtol
     unset = [a for a in ("rtol", "atol", "norm") if getattr(rf, a) is use_stepsize_tol]
     if unset:
         rf = eqx.tree_at(lambda r: [getattr(r, a) for a in unset], rf, [getattr(ctrl, a) for a in unset])

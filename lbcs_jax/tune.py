@@ -544,6 +544,20 @@ class TuneResult(NamedTuple):
     wall_time_s: float
     groups: tuple
 
+    def __repr__(self) -> str:
+        # Short: why it stopped, the best step and its held-out loss, not three Params and the history.
+        try:
+            val = next((r["val"] for r in self.history if r.get("step") == self.best_step), {})
+            loss = val.get("loss")
+            best = f"val loss {loss:.4g}" if loss is not None else "val loss n/a"
+            best += f" ({val['n_masked']} masked)" if "n_masked" in val else ""
+            return (
+                f"TuneResult({self.stopped} after {len(self.history)} evaluated steps, "
+                f"best step {self.best_step}: {best}; groups {', '.join(self.groups)}; {float(self.wall_time_s):.1f} s)"
+            )
+        except Exception:  # placeholder fields (tree_map): no values to show
+            return f"TuneResult(stopped={self.stopped!r})"
+
     def gains(self, which: str = "best") -> dict:
         """The tuned groups of ``initial``, ``best`` or ``final`` params as lists."""
         p = {"initial": self.initial_params, "best": self.best_params, "final": self.final_params}[which]

@@ -1,0 +1,121 @@
+"""Hygiene: short reprs of the result types, ``lbcs --version``, and what stands in for diffrax's
+private names (the root finder's tolerance marker, the vendored ``WrapTerm``)."""
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import lbcs_jax as lb
+from lbcs_jax import cli
+from lbcs_jax.lanes import _WrapTerm
+from lbcs_jax.simulate import make_solver
+from lbcs_jax.tune import TuneResult
+
+FAST = lb.Settings(solver="tsit5", n_save=11)
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return lb.scenario(1)
+
+
+def test_trajectory_repr_is_short(sc):
+    tr = lb.simulate(sc.x0, sc.params, 1.0, settings=FAST)
+    r = repr(tr)
+    assert len(r) < 200, r
+    assert r.startswith(f"Trajectory({tr.label}, t_end=1 s, {int(tr.num_steps)} steps") and "xs (11, 12)" in r
+
+
+def test_batched_trajectory_repr_counts_labels(sc):
+    x0s = jnp.stack([sc.x0] * 3)
+    batch = jax.vmap(lb.simulate_batchable, (0, None, None, None, None))(x0s, sc.params, 0.0, 1.0, FAST)
+    r = repr(batch)
+    assert len(r) < 200, r
+    label = batch.label[0]
+    assert r == f"Trajectory(batch of 3: 3 {label}; xs (3, 11, 12))"
+
+
+def test_trajectory_repr_survives_placeholder_fields(sc):
+    # Under jit or tree_map the fields are tracers or arbitrary objects: still a short repr.
+    tr = lb.simulate(sc.x0, sc.params, 1.0, settings=FAST)
+    assert repr(jax.tree_util.tree_map(lambda _: None, tr)) == "Trajectory(xs ())"
+    seen = []
+    jax.jit(lambda t: seen.append(repr(t)) or t.t_end)(tr)
+    assert seen == ["Trajectory(xs (11, 12))"]
+
+
+def test_tune_result_repr_is_short(sc):
+    p = sc.params
+    row = {"step": 1, "val": {"loss": 0.125, "n_masked": 0}}
+    history = [{"step": 0, "val": {"loss": 0.5, "n_masked": 1}}, row] + [
+        {"step": k, "val": {"loss": 1.0, "n_masked": 0}} for k in range(2, 40)
+    ]
+    res = TuneResult(p, p, p, 1, history, "early_stopping", 12.34, ("xi", "delta"))
+    r = repr(res)
+    assert len(r) < 200, r
+    assert r == (
+        "TuneResult(early_stopping after 40 evaluated steps, best step 1: val loss 0.125 (0 masked); "
+        "groups xi, delta; 12.3 s)"
+    )
+    res = res._replace(history=[{"step": 1, "val": {"loss": None, "n_masked": 3}}])
+    assert "val loss n/a (3 masked)" in repr(res)
+
+
+def test_cli_version(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--version"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert out.strip() == f"lbcs_jax {lb.__version__}"
+
+
+def test_no_private_diffrax_imports():
+    from pathlib import Path
+
+    src = Path(lb.__file__).parent
+    bad = [f.name for f in src.glob("*.py") if "diffrax._" in f.read_text()]
+    assert bad == []
+
+
+@pytest.mark.parametrize("name", ["kvaerno3", "kvaerno5"])
+def test_make_solver_fills_root_finder_tolerances_from_the_controller(name):
+    # The marker make_solver looks for is diffrax's own (what the default root finder carries).
+    marker = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)().rtol
+    assert lb.SOLVERS[name]().root_finder.rtol is marker
+    s = lb.Settings(solver=name, rtol=1e-7, atol=1e-9)
+    rf = make_solver(s).root_finder
+    assert (rf.rtol, rf.atol) == (1e-7, 1e-9) and rf.norm is diffrax.PIDController(rtol=1, atol=1).norm
+    rf = make_solver(s._replace(newton_rtol=1e-5, newton_atol=1e-6)).root_finder
+    assert (rf.rtol, rf.atol) == (1e-5, 1e-6)
+
+
+def test_vendored_wrap_term_matches_diffrax():
+    # diffrax's own class, imported here only to pin the vendored copy (lbcs_jax does not import it).
+    private = pytest.importorskip("diffrax._term")
+    f = lambda t, y, args: -y * (1.0 + t) + args
+    y = jnp.linspace(-1.0, 2.0, 12)
+    ctrl = diffrax.PIDController(rtol=1e-8, atol=1e-10).wrap(1)
+    outs = []
+    for cls in (_WrapTerm, private.WrapTerm):
+        term = cls(diffrax.ODETerm(f), jnp.asarray(1))
+        c = term.contr(0.25, 0.5)
+        solver = diffrax.Tsit5()
+        ss = solver.init(term, 0.0, 0.01, y, 0.5)
+        step = solver.step(term, 0.0, 0.01, y, 0.5, ss, False)
+        outs.append(
+            [
+                term.vf(0.3, y, 0.5),
+                c,
+                term.prod(term.vf(0.3, y, 0.5), c),
+                term.vf_prod(0.3, y, 0.5, c),
+                ctrl.init(term, 0.0, 1.0, y, None, 0.5, solver.func, 5)[0],  # 0.01: not an ODETerm
+                step[0],
+                step[1],
+            ]
+        )
+        assert not term.is_vf_expensive(0.0, 1.0, y, 0.5)
+    for a, b in zip(*outs, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(outs[0][4]) == 0.01
