@@ -12,6 +12,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 import lbcs_jax  # noqa: E402
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _release_compiled_programs():
+    """Drop JAX's compiled programs after each test module: one pytest process compiles hundreds of
+    them, and holding them all once ended the suite in a segfault inside XLA's compiler (every module
+    passes alone)."""
+    yield
+    jax.clear_caches()
+
+
 @pytest.fixture(scope="session")
 def sc1():
     return lbcs_jax.scenario(1)
