@@ -43,7 +43,6 @@ from .sweep_config import (
 )
 
 _DEF = Settings()
-_SCENARIO_DEF = REPRODUCE_SETTINGS  # lbcs simulate --scenario N integrates as lbcs reproduce does
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL, EXIT_OS_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 _EPILOG = (
@@ -148,7 +147,7 @@ def explain_outcome(traj, params) -> str:
 def cmd_simulate(args) -> int:
     _check_t1(args.t1)
     sc = scenario(args.scenario, t1=args.t1 if args.t1 is not None else 300.0)
-    settings = _settings_from(args, _SCENARIO_DEF)
+    settings = _settings_from(args, REPRODUCE_SETTINGS)  # lbcs simulate integrates as lbcs reproduce does
     out = _out_dir(args)
     print(f"simulating {sc.name} over [0, {sc.t1:g}] s with {settings.solver} (rtol={settings.rtol:g}) ...")
     t_start = time.perf_counter()
@@ -225,7 +224,7 @@ def cmd_certify(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .reproduce import ANGLE_SETS, REPRODUCE_SETTINGS, reproduce
+    from .reproduce import ANGLE_SETS, reproduce
 
     _check_t1(args.t1)
     settings = _settings_from(args, REPRODUCE_SETTINGS)
@@ -370,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", type=int, choices=(1, 2), required=True, help="paper scenario (Table 1 or 2)")
     p.add_argument("--t1", type=float, default=None, help="horizon in s (default 300, as in the paper's figures)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
-    _add_settings_args(p, _SCENARIO_DEF)
+    _add_settings_args(p, REPRODUCE_SETTINGS)
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser(
@@ -390,8 +389,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="also write DIR/certificate.json")
     p.set_defaults(func=cmd_certify)
 
-    from .reproduce import REPRODUCE_SETTINGS as R
-
     p = sub.add_parser(
         "reproduce",
         help="run scenarios 1 and 2 and write the claims table, trajectories and figures",
@@ -408,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--angle-sets", choices=("all", "default"), default="all", help="angle-limit choices to run (default all)"
     )
-    _add_settings_args(p, R, formulation=False)
+    _add_settings_args(p, REPRODUCE_SETTINGS, formulation=False)
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser(

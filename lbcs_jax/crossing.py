@@ -52,14 +52,18 @@ DEFAULT_G_REF = 1.0
 """g_ref of the Sundman clock, m²: the clock slows down inside ≈ sqrt(2 g_ref) = 1.4 m of the target."""
 
 
+def _auxiliary(y, params):
+    return 0.5 * jnp.sum(y[0:3] ** 2) + params.gains.eps**2  # G of eq. (21) from the error coordinates
+
+
 def sundman_rate(y: jax.Array, params: Params, g_ref=DEFAULT_G_REF) -> jax.Array:
     """dt/ds = sqrt(G/(G + g_ref)) at the barrier state ``y`` (12,); G = ½|e|² + ε² (eq. 21)."""
-    G = 0.5 * jnp.sum(y[0:3] ** 2) + params.gains.eps**2
+    G = _auxiliary(y, params)
     return jnp.sqrt(G / (G + g_ref))
 
 
 def _distance(y, params):
-    return jnp.sqrt(jnp.sum(y[0:3] ** 2) + 2.0 * params.gains.eps**2)  # sqrt(2G), m
+    return jnp.sqrt(2.0 * _auxiliary(y, params))  # sqrt(2G), m
 
 
 def _error_ratio(err, y0, y1, params, rtol, atol):
@@ -138,7 +142,7 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
         return k * form.vector_field(y, params), k
 
     def save_until(t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i, ys_saved, ts_saved):
-        dt_step = (t_hi - t_lo) + 0.0
+        dt_step = t_hi - t_lo
 
         def cond(c):
             i, _, _ = c
@@ -173,8 +177,10 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
         r = _error_ratio(err, y, y1, params, rtol, atol)
         inside = jnp.all(jnp.isfinite(y1)) & jnp.all(form.margins(y1, params) > 0) & jnp.isfinite(r)
         ok = (r <= 1.0) & inside
-        factor = jnp.where(ok, jnp.clip(_SAFETY * jnp.maximum(r, 1e-10) ** -0.2, _MIN_FACTOR, _MAX_FACTOR), _MIN_FACTOR)
-        factor = jnp.where(ok | ~jnp.isfinite(r) | ~inside, factor, jnp.maximum(_SAFETY * r**-0.2, _MIN_FACTOR))
+        # the usual factor on an error ratio (below 1 after a rejection); the smallest where none is usable
+        factor = jnp.where(
+            inside, jnp.clip(_SAFETY * jnp.maximum(r, 1e-10) ** -0.2, _MIN_FACTOR, _MAX_FACTOR), _MIN_FACTOR
+        )
         t1, tc1 = _kahan_add(t, tc, dt)
         i1, ys1, ts1 = jax.lax.cond(
             ok,
@@ -207,8 +213,3 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
     t_end = jnp.where(reached, t_final, t)
     y_end = jnp.where(reached, ys_saved[-1], y)
     return ts_saved, ys_saved, t_end, y_end, code, (acc + rej, acc, rej)
-
-
-def stage_count() -> int:
-    """Vector-field evaluations per step (FSAL): 6."""
-    return len(_A) - 1

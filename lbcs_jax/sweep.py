@@ -217,7 +217,7 @@ def sweep_rows(
         n_valid: with ``lanes``, only the first ``n_valid`` samples are integrated (may be traced);
             the rows after it are padding.
     """
-    if lanes is not None and CROSSING_SOLVERS[0] in (settings.solver, verify and verify.solver):
+    if lanes is not None and any(s.solver in CROSSING_SOLVERS for s in (settings, verify) if s is not None):
         lanes = None  # the crossing solver is its own loop: it has no diffrax step to put in lanes
     if lanes is not None:
         tr = lane_solve(x0s, params_batch, t1, settings, lanes, n_valid)
