@@ -3,6 +3,8 @@
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 
 import probe_integrators  # noqa: E402
@@ -65,3 +67,14 @@ def test_tune_study_smoke(tmp_path):
     assert out["tune"]["steps"] == 1 and len(out["pareto"]) == 1
     text = (tmp_path / "doc" / "tuning.md").read_text()
     assert "| held-out loss |" in text and (tmp_path / "doc" / "tune_run" / "before_after.png").exists()
+
+
+def test_probe_crossing_smoke():
+    pytest.importorskip("numba")
+    import probe_crossing
+
+    rows = probe_crossing.main(["--decades", "1"])
+    assert [r["before_crossing_s"] for r in rows] == [1.0, 0.1]
+    # the invariant D3/G of docs/numerics.md, and the recorded table's first column
+    assert rows[0]["D3_over_G"] == pytest.approx(rows[1]["D3_over_G"], rel=1e-3)
+    assert rows[0]["rho2_over_G"] == pytest.approx(2.98e-5, rel=0.01)
