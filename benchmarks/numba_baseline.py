@@ -38,7 +38,7 @@ def _tableau():
 
 
 def param_vector(p) -> np.ndarray:
-    """The parameters the closed loop reads, as one float64 vector (48,): l, τ (3), amax (3), vmax (6),
+    """The parameters the closed loop reads, as one float64 vector (29,): l, τ (3), amax (3), vmax (6),
     ξ (3), γ (6), δ (6), ε (per-sample gains would be one vector per sample)."""
     return np.concatenate(
         [
@@ -54,13 +54,16 @@ def param_vector(p) -> np.ndarray:
     )
 
 
-def _build():
+def _build(boundscheck=False):
     """Compile the field and the integrators (numba caches nothing here: a fresh process compiles).
+
+    ``boundscheck=True`` makes every array index checked (an IndexError instead of reading past ``q``;
+    the tests use it, the timings do not).
 
     ``error_model="numpy"``: a division by zero gives inf/NaN as in numpy (a trial stage far outside
     the domain), which the error estimate then rejects, instead of raising ZeroDivisionError."""
 
-    @njit(cache=False, fastmath=False, error_model="numpy")
+    @njit(cache=False, fastmath=False, error_model="numpy", boundscheck=boundscheck)
     def field(y, q, out):
         # Scalars and ``out`` as scratch only: no array is allocated per call.
         l = q[0]
@@ -75,7 +78,7 @@ def _build():
         a4 = x + l * sf * st * cp - l * cf * sp - t1
         a5 = yy + l * cf * cp + l * sf * st * sp - (t2 + l)
         a6 = z + l * sf * ct - t3
-        G = 0.5 * (e0 * e0 + e1 * e1 + e2 * e2) + q[47] * q[47]
+        G = 0.5 * (e0 * e0 + e1 * e1 + e2 * e2) + q[28] * q[28]
         S0 = 0.5 * (q[4] - ph) * (q[4] + ph)
         S1 = 0.5 * (q[5] - th) * (q[5] + th)
         S2 = 0.5 * (q[6] - ps) * (q[6] + ps)
@@ -102,14 +105,14 @@ def _build():
             d = out[6 + k]
             out[6 + k] = -nk * q[7 + k] * d / (2.0 * (d * d + q[16 + k] * G))
 
-    @njit(cache=False, error_model="numpy")
+    @njit(cache=False, error_model="numpy", boundscheck=boundscheck)
     def rms(v):
         s = 0.0
         for i in range(v.size):
             s += v[i] * v[i]
         return math.sqrt(s / v.size)
 
-    @njit(cache=False, error_model="numpy")
+    @njit(cache=False, error_model="numpy", boundscheck=boundscheck)
     def dop853(y0, q, t1, rtol, atol, max_steps, A, Bw, C, E3, E5):
         """Integrate from 0 to t1; return (y(t1), steps, rejected, ok) as scipy's DOP853 does."""
         n = y0.size
@@ -205,28 +208,27 @@ def _build():
             ok[i] = good
         return out, steps, ok
 
-    batch = njit(cache=False, parallel=True, error_model="numpy")(batch_body)
-    batch_serial = njit(cache=False, error_model="numpy")(batch_body)
+    batch = njit(cache=False, parallel=True, error_model="numpy", boundscheck=boundscheck)(batch_body)
+    batch_serial = njit(cache=False, error_model="numpy", boundscheck=boundscheck)(batch_body)
 
     return field, dop853, batch, batch_serial
 
 
-_COMPILED = None
+_COMPILED = {}
 
 
-def compiled():
+def compiled(*, boundscheck=False):
     """(field, dop853, batch (prange), batch_serial), compiled on first use; None without numba."""
-    global _COMPILED
     if numba is None:
         return None
-    if _COMPILED is None:
-        _COMPILED = _build()
-    return _COMPILED
+    if boundscheck not in _COMPILED:
+        _COMPILED[boundscheck] = _build(boundscheck)
+    return _COMPILED[boundscheck]
 
 
-def field_np(y, p) -> np.ndarray:
-    """The numba field at one barrier-coordinate state y (12,) (for tests)."""
-    field = compiled()[0]
+def field_np(y, p, *, boundscheck=True) -> np.ndarray:
+    """The numba field at one barrier-coordinate state y (12,), indices checked (for tests)."""
+    field = compiled(boundscheck=boundscheck)[0]
     out = np.empty(12)
     field(np.asarray(y, float), param_vector(p), out)
     return out

@@ -123,8 +123,11 @@ def test_numba_field_is_the_tools_to_rounding():
                 random_states(p, 20, seed=95 + n, tilt=0.99, vel_frac=0.999999),
             ]
         )
-        for x in states:
-            y = throughput.to_barrier_np(np.asarray(x), p)
+        ys = [throughput.to_barrier_np(np.asarray(x), p) for x in states]
+        # At the target with the velocities 1e-13 from their bounds, D² ~ γ·ε², so ε itself matters
+        # (a read past the parameter vector once replaced ε and passed the random states by luck).
+        at_target = np.concatenate([np.zeros(3), [0.01, -0.02, 0.03], np.full(6, 15.0) * [1, -1, 1, 1, -1, 1]])
+        for y in [*ys, at_target]:
             want = np.asarray(vf(y, p))
             np.testing.assert_allclose(
                 numba_baseline.field_np(y, p), want, rtol=1e-12, atol=1e-12 * np.max(np.abs(want))
@@ -142,7 +145,7 @@ def test_numba_dop853_is_scipys_dop853():
     params, x0s, _ = throughput.workload("stiff", 3)
     t1 = 1.0
     f = throughput.numpy_barrier_closed_loop(params)
-    field, dop853, _, _ = numba_baseline.compiled()
+    field, dop853, _, _ = numba_baseline.compiled(boundscheck=True)
     tab = numba_baseline._tableau()
     for x0 in x0s:
         y0 = throughput.to_barrier_np(np.asarray(x0), params)
