@@ -22,15 +22,17 @@ file is written atomically (a temporary file, then ``os.replace``).
 """
 
 import argparse
+import os
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
 from .params import STATE_NAMES, scenario
 from .reproduce import REPRODUCE_SETTINGS
-from .simulate import OUTCOMES, SOLVER_NAMES, Settings, _check_settings, simulate
+from .simulate import OUTCOMES, SOLVER_NAMES, Settings, simulate
 from .store import atomic_savez, provenance
 from .sweep_config import (
     MAX_STEPS_MAX,
@@ -112,19 +114,17 @@ def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, fo
 
 def _settings_from(args, defaults: Settings = _DEF) -> Settings:
     _check_settings_flags(args)
-    s = defaults._replace(
-        formulation=getattr(args, "formulation", defaults.formulation),
-        solver=args.solver,
-        rtol=args.rtol,
-        atol=args.atol,
-        max_steps=args.max_steps,
-        n_save=args.n_save,
-    )
-    try:
-        _check_settings(s)
+    try:  # a Settings checks itself
+        return defaults._replace(
+            formulation=getattr(args, "formulation", defaults.formulation),
+            solver=args.solver,
+            rtol=args.rtol,
+            atol=args.atol,
+            max_steps=args.max_steps,
+            n_save=args.n_save,
+        )
     except ValueError as exc:
         raise ValueError(f"numerics options: {exc}") from None
-    return s
 
 
 def explain_outcome(traj, params) -> str:
@@ -490,10 +490,44 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"lbcs: warning: {message}", file=sys.stderr if file is None else file)
 
 
+CACHE_ENV = "LBCS_CACHE_DIR"
+"""Environment variable naming the folder of JAX's persistent compilation cache for CLI runs
+(default ``$XDG_CACHE_HOME/lbcs_jax/jax``, else ``~/.cache/lbcs_jax/jax``; ``off`` disables it)."""
+
+
+def compile_cache_dir() -> Path | None:
+    """The folder of the CLI's compilation cache (:data:`CACHE_ENV`), or None when it is off."""
+    d = os.environ.get(CACHE_ENV, "").strip()
+    if d.lower() == "off":
+        return None
+    if d:
+        return Path(d).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "lbcs_jax" / "jax"
+
+
+def _enable_compile_cache() -> None:
+    """Use JAX's persistent compilation cache, so that a second run of a command does not compile again.
+
+    A cache folder that cannot be created is not an error: the run compiles as without a cache."""
+    path = compile_cache_dir()
+    if path is None:
+        return
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
 def main(argv=None) -> int:
     """Run the CLI; return the exit status (see the module docstring). Expected errors are one line."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    _enable_compile_cache()
     args._created = []  # output folders this run created: removed again if the run fails and they stay empty
     rc = EXIT_BAD_INPUT
     try:

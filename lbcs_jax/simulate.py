@@ -62,8 +62,73 @@ ADJOINTS = {
 few parameters are differentiated, see :mod:`lbcs_jax.tune`). Forward values are identical."""
 
 
-class Settings(NamedTuple):
+def _is_number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int | float | np.floating)
+
+
+def _check_settings(s) -> None:
+    """The checks a :class:`Settings` runs on itself when it is built."""
+    if s.formulation not in FORMULATIONS:
+        raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {s.formulation!r}")
+    if s.solver not in SOLVER_NAMES:
+        raise ValueError(f"solver must be one of {list(SOLVER_NAMES)}, got {s.solver!r}")
+    if s.solver in CROSSING_SOLVERS and s.formulation == "natural":
+        raise ValueError(f"solver {s.solver!r} needs error coordinates: formulation 'barrier' or 'physical'")
+    if s.adjoint not in ADJOINTS:
+        raise ValueError(f"adjoint must be one of {sorted(ADJOINTS)}, got {s.adjoint!r}")
+    for k in ("n_save", "max_steps"):
+        v = getattr(s, k)
+        if isinstance(v, bool) or not isinstance(v, int | np.integer):
+            raise ValueError(f"{k} must be an integer, got {v!r}")
+    if s.n_save < 2 or s.max_steps < 1:
+        raise ValueError("n_save must be >= 2 and max_steps >= 1")
+    for k in ("rtol", "atol", "lyap_rtol", "lyap_atol", "speed_tol", "rate_tol", "verify_atol", "verify_rtol"):
+        v = getattr(s, k)
+        if not _is_number(v) or not v >= 0:
+            raise ValueError(f"{k} must be a number >= 0, got {v!r}")
+    if not (s.rtol > 0 and s.atol > 0):
+        raise ValueError("rtol and atol must be > 0")
+    if not _is_number(s.angle_tol_frac) or not 0 <= s.angle_tol_frac < 1:
+        raise ValueError(f"angle_tol_frac must be a number in [0, 1), got {s.angle_tol_frac!r}")
+    for k in ("pcoeff", "icoeff"):
+        v = getattr(s, k)
+        if not _is_number(v) or not 0 <= v <= 2:
+            raise ValueError(f"{k} must be a number in [0, 2], got {v!r}")
+    if not s.icoeff > 0:
+        raise ValueError("icoeff must be > 0 (with icoeff = 0 the step size never adapts to the error)")
+    for k in ("newton_rtol", "newton_atol"):
+        v = getattr(s, k)
+        if v is not None and (not _is_number(v) or not v > 0):
+            raise ValueError(f"{k} must be None or a number > 0, got {v!r}")
+
+
+class _SettingsFields(NamedTuple):
+    formulation: str = "barrier"
+    solver: str = "kvaerno5"
+    rtol: float = 1e-10
+    atol: float = 1e-12
+    pcoeff: float = 0.0
+    icoeff: float = 1.0
+    newton_rtol: float | None = None
+    newton_atol: float | None = None
+    max_steps: int = 200_000
+    n_save: int = 601
+    lyap_rtol: float = 1e-6
+    lyap_atol: float = 1e-9
+    speed_tol: float = 0.05
+    rate_tol: float = 0.05
+    angle_tol_frac: float = 0.5
+    verify_atol: float = 1e-6
+    verify_rtol: float = 1e-6
+    adjoint: str = "recursive"
+
+
+class Settings(_SettingsFields):
     """Numerical settings of :func:`simulate` (hashable: static under ``jit``).
+
+    A ``Settings`` checks itself when it is built (and on ``_replace``): an unknown solver,
+    a tolerance ≤ 0 or a non-integer step cap raises ``ValueError`` naming the field, so an
+    invalid value never reaches an integration.
 
     Attributes:
         formulation: key of :data:`~lbcs_jax.formulation.FORMULATIONS`: ``"barrier"``
@@ -102,24 +167,22 @@ class Settings(NamedTuple):
         adjoint: key of :data:`ADJOINTS`; only matters when differentiating the solve.
     """
 
-    formulation: str = "barrier"
-    solver: str = "kvaerno5"
-    rtol: float = 1e-10
-    atol: float = 1e-12
-    pcoeff: float = 0.0
-    icoeff: float = 1.0
-    newton_rtol: float | None = None
-    newton_atol: float | None = None
-    max_steps: int = 200_000
-    n_save: int = 601
-    lyap_rtol: float = 1e-6
-    lyap_atol: float = 1e-9
-    speed_tol: float = 0.05
-    rate_tol: float = 0.05
-    angle_tol_frac: float = 0.5
-    verify_atol: float = 1e-6
-    verify_rtol: float = 1e-6
-    adjoint: str = "recursive"
+    __slots__ = ()
+
+    def __new__(cls, *args, **kwargs):
+        self = super().__new__(cls, *args, **kwargs)
+        _check_settings(self)
+        return self
+
+    @classmethod
+    def _make(cls, iterable):
+        return cls(*iterable)
+
+    def _replace(self, **changes):
+        bad = set(changes) - set(self._fields)
+        if bad:
+            raise ValueError(f"unknown setting(s) {sorted(bad)}; valid: {self._fields}")
+        return type(self)(**{**self._asdict(), **changes})
 
 
 class Trajectory(NamedTuple):
@@ -494,8 +557,9 @@ def simulate(
     bad = set(overrides) - set(Settings._fields)
     if bad:
         raise ValueError(f"unknown simulate setting(s) {sorted(bad)}; valid: {Settings._fields}")
-    s = s._replace(**overrides)
-    _check_settings(s)
+    if not isinstance(s, Settings):
+        raise ValueError(f"settings must be an lbcs_jax.Settings, got {type(s).__name__}")
+    s = s._replace(**overrides)  # a Settings checks itself
     validate_params(params)
     x0 = validate_state(x0, params)
     if np.ndim(x0) != 1:
@@ -509,45 +573,7 @@ def simulate(
     if verify is False:
         return traj
     sb = verification_partner(s) if verify is True else verify
-    _check_settings(sb)
+    if not isinstance(sb, Settings):
+        raise ValueError(f"verify must be True, False or an lbcs_jax.Settings, got {type(sb).__name__}")
     other = _simulate_jit(x0, params, t0, t1, settings=sb)
     return _verify_jit(traj, other, params, sa=s, sb=sb)
-
-
-def _is_number(v) -> bool:
-    return not isinstance(v, bool) and isinstance(v, int | float | np.floating)
-
-
-def _check_settings(s: Settings) -> None:
-    if s.formulation not in FORMULATIONS:
-        raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {s.formulation!r}")
-    if s.solver not in SOLVER_NAMES:
-        raise ValueError(f"solver must be one of {list(SOLVER_NAMES)}, got {s.solver!r}")
-    if s.solver in CROSSING_SOLVERS and s.formulation == "natural":
-        raise ValueError(f"solver {s.solver!r} needs error coordinates: formulation 'barrier' or 'physical'")
-    if s.adjoint not in ADJOINTS:
-        raise ValueError(f"adjoint must be one of {sorted(ADJOINTS)}, got {s.adjoint!r}")
-    for k in ("n_save", "max_steps"):
-        v = getattr(s, k)
-        if isinstance(v, bool) or not isinstance(v, int | np.integer):
-            raise ValueError(f"{k} must be an integer, got {v!r}")
-    if s.n_save < 2 or s.max_steps < 1:
-        raise ValueError("n_save must be >= 2 and max_steps >= 1")
-    for k in ("rtol", "atol", "lyap_rtol", "lyap_atol", "speed_tol", "rate_tol", "verify_atol", "verify_rtol"):
-        v = getattr(s, k)
-        if not _is_number(v) or not v >= 0:
-            raise ValueError(f"{k} must be a number >= 0, got {v!r}")
-    if not (s.rtol > 0 and s.atol > 0):
-        raise ValueError("rtol and atol must be > 0")
-    if not _is_number(s.angle_tol_frac) or not 0 <= s.angle_tol_frac < 1:
-        raise ValueError(f"angle_tol_frac must be a number in [0, 1), got {s.angle_tol_frac!r}")
-    for k in ("pcoeff", "icoeff"):
-        v = getattr(s, k)
-        if not _is_number(v) or not 0 <= v <= 2:
-            raise ValueError(f"{k} must be a number in [0, 2], got {v!r}")
-    if not s.icoeff > 0:
-        raise ValueError("icoeff must be > 0 (with icoeff = 0 the step size never adapts to the error)")
-    for k in ("newton_rtol", "newton_atol"):
-        v = getattr(s, k)
-        if v is not None and (not _is_number(v) or not v > 0):
-            raise ValueError(f"{k} must be None or a number > 0, got {v!r}")

@@ -35,7 +35,6 @@ from .simulate import (
     NOT_CONVERGED,
     OUTCOMES,
     Settings,
-    _check_settings,
     simulate_batchable,
     verification_partner,
     verify_trajectories,
@@ -344,10 +343,11 @@ def _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers):
     pb = params if _is_batched(params, n) else broadcast_params(params, n)
     if np.shape(pb.gains.eps) != (n,):
         raise ValueError(f"params batch has {np.shape(pb.gains.eps)} samples, x0s has {n}")
+    if not isinstance(settings, Settings):  # a Settings has checked itself
+        raise ValueError(f"settings must be an lbcs_jax.Settings, got {type(settings).__name__}")
+    if not (verify is None or isinstance(verify, bool | Settings)):
+        raise ValueError(f"verify must be True, False or an lbcs_jax.Settings, got {type(verify).__name__}")
     vs = verification_partner(settings) if verify is True else (verify or None)
-    _check_settings(settings)
-    if vs is not None:
-        _check_settings(vs)
     for name, v in (("chunk_size", chunk_size), ("lanes", 1 if lanes is None else lanes)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")

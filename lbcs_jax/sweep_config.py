@@ -36,7 +36,7 @@ import jax
 import numpy as np
 
 from .params import _SHAPES, STATE_NAMES, make_params, scenario
-from .simulate import OUTCOMES, SOLVER_NAMES, Settings, _check_settings
+from .simulate import OUTCOMES, SOLVER_NAMES, Settings
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 from .sweep import (
     broadcast_params,
@@ -259,12 +259,10 @@ def check_settings_table(st, base: Settings, key: str = "settings", exclude=()) 
             vals[k] = check_int(v, kk, le=MAX_STEPS_MAX if k == "max_steps" else None)
         else:
             vals[k] = check_number(v, kk)
-    s = base._replace(**vals)
-    try:
-        _check_settings(s)
+    try:  # a Settings checks itself
+        return base._replace(**vals)
     except ValueError as exc:
         raise ValueError(f"config key {key!r}: {exc}") from None
-    return s
 
 
 def check_params_table(params, key: str = "params") -> dict:

@@ -58,7 +58,7 @@ import optax
 from ._precision import require_x64
 from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
-from .simulate import MAX_STEPS, OUTCOMES, Settings, _check_settings, simulate_batchable
+from .simulate import MAX_STEPS, OUTCOMES, Settings, simulate_batchable
 from .store import StoredFileError, atomic_savez, atomic_write_text, load_npz
 from .sweep import RESOLVED, roa_summary
 
@@ -356,7 +356,8 @@ def _prepare(params, x0s, t1, settings, groups):
         validate_state(x, params)
     if not float(t1) > 0:
         raise ValueError(f"t1 must be > 0, got {t1}")
-    _check_settings(settings)
+    if not isinstance(settings, Settings):
+        raise ValueError(f"settings must be an lbcs_jax.Settings, got {type(settings).__name__}")
     return x0s, _check_groups(groups)
 
 

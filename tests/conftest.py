@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -6,6 +7,8 @@ import numpy as np
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+# No persistent compilation cache in the home folder from tests (the CLI's default; its subprocesses inherit this).
+os.environ["LBCS_CACHE_DIR"] = "off"
 # The study scripts and their extended-precision reference (studies/mp_reference.py) import as modules.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 

@@ -1,6 +1,10 @@
 """Hygiene: short reprs of the result types, ``lbcs --version``, and what stands in for diffrax's
 private names (the root finder's tolerance marker, the vendored ``WrapTerm``)."""
 
+import os
+import subprocess
+import sys
+
 import diffrax
 import jax
 import jax.numpy as jnp
@@ -119,3 +123,25 @@ def test_vendored_wrap_term_matches_diffrax():
     for a, b in zip(*outs, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert float(outs[0][4]) == 0.01
+
+
+def test_cli_compile_cache_is_used_and_gives_the_same_numbers(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    env = {**os.environ, "LBCS_CACHE_DIR": str(cache)}
+    cmd = [sys.executable, "-m", "lbcs_jax.cli", "simulate", "--scenario", "1", "--t1", "0.5", "--n-save", "11"]
+    runs = []
+    for k in range(2):
+        out = tmp_path / f"run{k}"
+        subprocess.run([*cmd, "--out", str(out)], env=env, check=True, capture_output=True)
+        runs.append(np.load(out / "trajectory.npz"))
+        if k == 0:
+            entries = sorted(p.name for p in cache.iterdir())
+            assert entries, "the first run wrote nothing to the compilation cache"
+    assert sorted(p.name for p in cache.iterdir()) == entries  # the second run compiled nothing new
+    for name in ("ts", "xs", "L", "outcome"):
+        np.testing.assert_array_equal(runs[0][name], runs[1][name])
+    monkeypatch.setenv("LBCS_CACHE_DIR", "off")
+    assert cli.compile_cache_dir() is None
+    monkeypatch.setenv("LBCS_CACHE_DIR", "")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cli.compile_cache_dir() == tmp_path / "xdg" / "lbcs_jax" / "jax"

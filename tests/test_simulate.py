@@ -123,6 +123,27 @@ def test_bad_settings_are_refused(sc1):
         lb.sweep(np.asarray(sc1.x0)[None], sc1.params, 1.0, lb.Settings(solver="euler"), progress=False)
 
 
+def test_settings_check_themselves_when_built():
+    import pickle
+
+    good = lb.Settings()
+    for build in (
+        lambda: lb.Settings(solver="euler"),
+        lambda: good._replace(rtol=-1.0),
+        lambda: good._replace(max_steps=1.5),
+        lambda: lb.Settings._make(["natural", "sundman_dp5", *good[2:]]),
+    ):
+        with pytest.raises(ValueError, match="solver must be one of|rtol|max_steps|error coordinates"):
+            build()
+    with pytest.raises(ValueError, match="unknown setting"):
+        good._replace(rtoll=1e-3)
+    s = good._replace(rtol=1e-9)
+    assert type(s) is lb.Settings and s.rtol == 1e-9 and pickle.loads(pickle.dumps(s)) == s
+    assert hash(lb.Settings()) == hash(good)  # static under jit
+    with pytest.raises(ValueError, match="must be an lbcs_jax.Settings"):
+        lb.simulate(np.zeros(12), lb.make_params(), 1.0, settings={"rtol": 1e-9})
+
+
 def test_make_solver_passes_the_newton_tolerances():
     from lbcs_jax.simulate import make_controller, make_solver
 
