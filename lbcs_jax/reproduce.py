@@ -23,6 +23,7 @@ from .certify import certify, trap_level
 from .formulation import FORMULATIONS
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
+from .realizability import summarize_realizability
 from .simulate import Settings, Trajectory, simulate
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 
@@ -155,45 +156,108 @@ def certificate_claims(sc: Scenario) -> list:
     ]
 
 
-def evaluate_claims_unchecked(n, run, finished, span, r_tau):
-    """The claim rows from the reached part of a run whose label is max_steps or better."""
-    tr, sc = run.traj, run.scenario
-    t1, t_end = sc.t1, float(tr.t_end)
-    rows = []
+# ---- the claims measured on a run: one function per claim -------------------------------------
+#
+# Every claim function takes ``(n, run, *, finished, span, r_tau)`` (see
+# :func:`evaluate_claims_unchecked`) and returns one row of :func:`_claim`; it reads only the
+# reached part of the run. :data:`RUN_CLAIMS` lists them in the order of the claims table.
 
-    L = np.asarray(tr.L)[np.asarray(tr.valid)]
+
+def _trusted_L(tr: Trajectory) -> np.ndarray:
+    """L at the reached saved times of ``tr``."""
+    return np.asarray(tr.L)[np.asarray(tr.valid)]
+
+
+def _entry_time(run: Run, r_tau: float) -> float | None:
+    """First saved time with |position − τ| ≤ r_τ (the measured t_τ), or None if there is none."""
+    inside = np.nonzero(run.dist <= r_tau)[0]
+    return float(run.ts[inside[0]]) if len(inside) else None
+
+
+def _leaves_after(run: Run, t_reach: float | None, r_tau: float) -> bool:
+    """Whether the run is farther than r_τ from τ at a saved time from ``t_reach`` on."""
+    return t_reach is not None and bool(np.any(run.dist[run.ts >= t_reach] > r_tau))
+
+
+def claim_lyapunov_nonincreasing(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
+    """Whether L never rises along the run: the paper's L̇ ≤ 0 (eq. (29)).
+
+    Measures the largest rise of the saved L above its running minimum, relative to min L.
+
+    Verdicts:
+        ``reproduced``: the rise is at most ``Settings().lyap_rtol`` and the run is not labelled
+        ``lyapunov_increase``. ``contradicted``: otherwise.
+
+    Returns:
+        The ``lyapunov_nonincreasing`` row.
+    """
+    tr = run.traj
+    L = _trusted_L(tr)
     rise = float(np.max(L - np.minimum.accumulate(L)) / np.min(L))
     ok_L = tr.label != "lyapunov_increase" and rise <= Settings().lyap_rtol
-    rows.append(
-        _claim(
-            "lyapunov_nonincreasing",
-            "L̇ ≤ 0 along the closed loop",
-            "eq. (29)",
-            {"max_relative_rise": rise, "L0": float(L[0]), "L_end": float(L[-1])},
-            "reproduced" if ok_L else "contradicted",
-            f"largest rise of L above its running minimum {span}: {rise:.2e} (relative); "
-            f"L fell from {L[0]:.7g} to {L[-1]:.7g}.",
-        )
+    return _claim(
+        "lyapunov_nonincreasing",
+        "L̇ ≤ 0 along the closed loop",
+        "eq. (29)",
+        {"max_relative_rise": rise, "L0": float(L[0]), "L_end": float(L[-1])},
+        "reproduced" if ok_L else "contradicted",
+        f"largest rise of L above its running minimum {span}: {rise:.2e} (relative); "
+        f"L fell from {L[0]:.7g} to {L[-1]:.7g}.",
     )
 
-    inside = np.nonzero(run.dist <= r_tau)[0]
-    t_reach = float(run.ts[inside[0]]) if len(inside) else None
+
+def claim_reaches_target(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
+    """Whether the vehicle gets to the target: "smooth trajectories from a designated initial
+    position to a designated target" (abstract, section VI).
+
+    Measures the closest approach to τ and the first saved time within r_τ.
+
+    Verdicts:
+        ``reproduced``: some saved time lies within r_τ of τ. ``unresolved``: none does (Theorem
+        2's convergence is as t → ∞, so a finite run that never arrives decides nothing).
+
+    Returns:
+        The ``reaches_target`` row.
+    """
+    t_reach = _entry_time(run, r_tau)
     dmin = float(np.min(run.dist))
-    rows.append(
-        _claim(
-            "reaches_target",
-            "a smooth trajectory from the initial position to the target",
-            "abstract, section VI",
-            {"min_distance_m": dmin, "t_first_inside_m": t_reach},
-            "reproduced" if t_reach is not None else "unresolved",
-            f"closest approach {dmin:.3g} m {span}; inside r_τ = {r_tau:g} m from t = {t_reach} s.",
-        )
+    return _claim(
+        "reaches_target",
+        "a smooth trajectory from the initial position to the target",
+        "abstract, section VI",
+        {"min_distance_m": dmin, "t_first_inside_m": t_reach},
+        "reproduced" if t_reach is not None else "unresolved",
+        f"closest approach {dmin:.3g} m {span}; inside r_τ = {r_tau:g} m from t = {t_reach} s.",
     )
 
-    paper_t = PAPER_REACH_TIME[n]
-    # Lower bound from the velocity limits alone: each axis needs |Δ_i| − r_τ at ≤ vmax_i.
+
+def _reach_time_lower_bound(sc: Scenario, r_tau: float) -> float:
+    """Earliest arrival within r_τ that the velocity limits allow: each axis needs |Δ_i| − r_τ at ≤ vmax_i."""
     delta = np.abs(np.asarray(sc.params.target.tau) - np.asarray(sc.x0[:3]))
-    t_min = float(np.max((delta - r_tau) / np.asarray(sc.params.limits.vel_max[:3])))
+    return float(np.max((delta - r_tau) / np.asarray(sc.params.limits.vel_max[:3])))
+
+
+def claim_reach_time(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
+    """Whether the vehicle arrives when the paper says: t_τ = 90 s in scenario 1 (Fig. 5 caption),
+    t_τ = 70 s in scenario 2 (Fig. 12 caption, section VI-B) (:data:`PAPER_REACH_TIME`).
+
+    Measures the first saved time within r_τ (our choice of r_τ; the paper gives none) and the
+    earliest arrival the velocity bounds allow (:func:`_reach_time_lower_bound`).
+
+    Verdicts:
+        ``contradicted``: the paper's t_τ is earlier than the velocity bounds allow, whatever the
+        run. ``reproduced``: the run arrives within ±:data:`REACH_TIME_RTOL` of the paper's t_τ.
+        ``not reproduced``: it arrives outside that window, or never arrives over a reached part
+        that runs past the window's end. ``unresolved``: it never arrives and the reached part
+        ends before the window does.
+
+    Returns:
+        The ``reach_time`` row.
+    """
+    tr, sc = run.traj, run.scenario
+    paper_t = PAPER_REACH_TIME[n]
+    t_reach = _entry_time(run, r_tau)
+    t_min = _reach_time_lower_bound(sc, r_tau)
     if paper_t < t_min:
         v_reach = "contradicted"
     elif t_reach is None:
@@ -201,132 +265,239 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
         v_reach = "not reproduced" if float(run.ts[-1]) > (1 + REACH_TIME_RTOL) * paper_t else "unresolved"
     else:
         v_reach = "reproduced" if abs(t_reach - paper_t) <= REACH_TIME_RTOL * paper_t else "not reproduced"
-    rows.append(
-        _claim(
-            "reach_time",
-            f"reach time t_τ ≈ {paper_t:g} s",
-            "Fig. 5 caption" if n == 1 else "section VI-B",
-            {"t_reach_s": t_reach, "paper_s": paper_t, "t_min_allowed_by_bounds_s": t_min},
-            v_reach,
-            f"first saved time within r_τ = {r_tau:g} m (our choice of r_τ): {t_reach} s (grid "
-            f"{t1 / (len(tr.ts) - 1):.3g} s); the paper says {paper_t:g} s; within ±{REACH_TIME_RTOL:.0%} counts as "
-            f"reproduced. The velocity bounds alone forbid arrival before {t_min:.4g} s.",
-        )
+    return _claim(
+        "reach_time",
+        f"reach time t_τ ≈ {paper_t:g} s",
+        "Fig. 5 caption" if n == 1 else "section VI-B",
+        {"t_reach_s": t_reach, "paper_s": paper_t, "t_min_allowed_by_bounds_s": t_min},
+        v_reach,
+        f"first saved time within r_τ = {r_tau:g} m (our choice of r_τ): {t_reach} s (grid "
+        f"{sc.t1 / (len(tr.ts) - 1):.3g} s); the paper says {paper_t:g} s; within ±{REACH_TIME_RTOL:.0%} counts as "
+        f"reproduced. The velocity bounds alone forbid arrival before {t_min:.4g} s.",
     )
 
-    if finished and t_reach is not None:
-        after = run.ts >= t_reach
-        left = bool(np.any(run.dist[after] > r_tau))
-        v_hover = "contradicted" if left else "reproduced"
-        ev = f"after t = {t_reach} s the distance stays ≤ {np.max(run.dist[after]):.3g} m up to t1 = {t1:g} s."
-    elif finished:
-        v_hover = "unresolved"
-        ev = f"the horizon t1 = {t1:g} s ends before the vehicle reaches the target."
-    else:
-        v_hover = "unresolved"
-        ev = (
-            f"no faithful integration past t = {t_end:.7g} s ({tr.label} after {int(tr.num_steps)} steps, "
-            f"{float(tr.final_distance):.2e} m from the target centre): at the arrival the barrier term γ3·G/D3 "
-            "makes the lateral restoring gain diverge and x, y oscillate ever faster (docs/paper-notes.md)."
+
+def _hovering_finished(run: Run, t_reach: float | None, r_tau: float) -> tuple[str, str]:
+    """Hovering verdict and evidence of a run integrated up to t1."""
+    t1 = run.scenario.t1
+    if t_reach is None:
+        return "unresolved", f"the horizon t1 = {t1:g} s ends before the vehicle reaches the target."
+    after = run.ts >= t_reach
+    ev = f"after t = {t_reach} s the distance stays ≤ {np.max(run.dist[after]):.3g} m up to t1 = {t1:g} s."
+    return ("contradicted" if _leaves_after(run, t_reach, r_tau) else "reproduced"), ev
+
+
+def _hovering_stopped(run: Run, t_reach: float | None, r_tau: float) -> tuple[str, str]:
+    """Hovering verdict and evidence of a run whose integration stopped before t1 (``max_steps``).
+
+    The reached part decides it when it already leaves r_τ after the arrival (``contradicted``), or
+    when it stays inside since the arrival and the last saved L is at or below the trap level
+    (:func:`~lbcs_jax.certify.trap_level`), which keeps the vehicle inside for good (``reproduced``).
+    """
+    tr, sc = run.traj, run.scenario
+    ev = (
+        f"no faithful integration past t = {float(tr.t_end):.7g} s ({tr.label} after {int(tr.num_steps)} steps, "
+        f"{float(tr.final_distance):.2e} m from the target centre): at the arrival the barrier term γ3·G/D3 "
+        "makes the lateral restoring gain diverge and x, y oscillate ever faster (docs/paper-notes.md)."
+    )
+    s = Settings()
+    L_last, trap = float(_trusted_L(tr)[-1]), float(trap_level(sc.params.target.radius, sc.params))
+    slack = s.lyap_atol + s.lyap_rtol * abs(L_last)  # the saved L is as accurate as the integration
+    if _leaves_after(run, t_reach, r_tau):  # the trusted part already shows it leaving the sphere after the arrival
+        return "contradicted", ev + f" The trusted part shows it leaving r_τ after the arrival at t = {t_reach} s."
+    if t_reach is not None and L_last + slack <= trap:
+        # inside since the arrival, and the trap keeps it inside from here on
+        return "reproduced", ev + (
+            f" Inside r_τ since t = {t_reach} s, and the trap certificate holds at the last saved time "
+            f"(L = {L_last:.7g} ≤ {trap:.6g}): the vehicle stays within r_τ for good."
         )
-        s = Settings()
-        L_last, trap = float(L[-1]), float(trap_level(sc.params.target.radius, sc.params))
-        slack = s.lyap_atol + s.lyap_rtol * abs(L_last)  # the saved L is as accurate as the integration
-        left = t_reach is not None and bool(np.any(run.dist[run.ts >= t_reach] > r_tau))
-        if left:  # the trusted part already shows it leaving the sphere after the arrival
-            v_hover = "contradicted"
-            ev += f" The trusted part shows it leaving r_τ after the arrival at t = {t_reach} s."
-        elif t_reach is not None and L_last + slack <= trap:
-            v_hover = "reproduced"  # inside since the arrival, and the trap keeps it inside from here on
-            ev += (
-                f" Inside r_τ since t = {t_reach} s, and the trap certificate holds at the last saved time "
-                f"(L = {L_last:.7g} ≤ {trap:.6g}): the vehicle stays within r_τ for good."
-            )
-        else:
-            ev += (
-                f" Nor can the trap certificate settle it: L = {L_last:.7g} at the last saved time is above "
-                f"the {trap:.6g} at or below which L would keep the vehicle within r_τ for good."
-            )
-    rows.append(
-        _claim(
-            "hovering",
-            "hovers about the target after arrival",
-            "section VI-A, Figs. 5–6, 12–13",
-            {"t_end_s": t_end, "final_distance_m": float(tr.final_distance)},
-            v_hover,
-            ev,
-        )
+    return "unresolved", ev + (
+        f" Nor can the trap certificate settle it: L = {L_last:.7g} at the last saved time is above "
+        f"the {trap:.6g} at or below which L would keep the vehicle within r_τ for good."
     )
 
+
+def claim_hovering(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
+    """Whether the vehicle stays about the target after it arrives: "the quadrotor hovers over the
+    target for t > t_τ" (section VI-A; Figs. 5–6, 12–13).
+
+    Hovering is taken as staying within r_τ of τ at every saved time from the first entry on.
+
+    Verdicts:
+        ``reproduced``: the run stays within r_τ from its entry up to t1, or (integration stopped
+        early) up to where it stopped, with the trap certificate keeping it inside from there on.
+        ``contradicted``: it is farther than r_τ at a saved time after its entry. ``unresolved``:
+        it never enters r_τ, or the integration stopped early and the trap certificate does not
+        hold at the last saved time.
+
+    Returns:
+        The ``hovering`` row.
+    """
+    tr = run.traj
+    t_reach = _entry_time(run, r_tau)
+    v_hover, ev = (_hovering_finished if finished else _hovering_stopped)(run, t_reach, r_tau)
+    return _claim(
+        "hovering",
+        "hovers about the target after arrival",
+        "section VI-A, Figs. 5–6, 12–13",
+        {"t_end_s": float(tr.t_end), "final_distance_m": float(tr.final_distance)},
+        v_hover,
+        ev,
+    )
+
+
+def claim_near_horizontal(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
+    """Whether roll and pitch stay small: "continuously minimise the roll and pitch of the quadrotor
+    en route" and "near-to-horizontal orientation" (abstract, section VI).
+
+    Measures max(|φ|, |θ|) over the reached saved times, the initial attitude included; yaw does
+    not count.
+
+    Verdicts:
+        ``reproduced``: at most :data:`NEAR_HORIZONTAL_RAD` (our threshold; the paper gives none).
+        ``contradicted``: above it.
+
+    Returns:
+        The ``near_horizontal`` row.
+    """
     tilt = float(np.max(np.abs(run.xs[:, 3:5])))
-    rows.append(
-        _claim(
-            "near_horizontal",
-            "near-horizontal attitude en route",
-            "abstract, section VI",
-            {"max_abs_roll_pitch_rad": tilt, "threshold_rad": NEAR_HORIZONTAL_RAD},
-            "reproduced" if tilt <= NEAR_HORIZONTAL_RAD else "contradicted",
-            f"max(|φ|, |θ|) = {tilt:.3g} rad {span} (threshold {NEAR_HORIZONTAL_RAD} rad).",
-        )
+    return _claim(
+        "near_horizontal",
+        "near-horizontal attitude en route",
+        "abstract, section VI",
+        {"max_abs_roll_pitch_rad": tilt, "threshold_rad": NEAR_HORIZONTAL_RAD},
+        "reproduced" if tilt <= NEAR_HORIZONTAL_RAD else "contradicted",
+        f"max(|φ|, |θ|) = {tilt:.3g} rad {span} (threshold {NEAR_HORIZONTAL_RAD} rad).",
     )
 
+
+def claim_constraints_respected(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
+    """Whether the angle and velocity bounds hold: the constraints of section III-B stay satisfied,
+    the solution stays in D(L) (Theorem 2).
+
+    Measures the smallest relative margins min(1 − |angle|/amax) over φ, θ, ψ and
+    min(1 − |vel|/vmax) over the six velocities (from the internal state, :class:`Run`).
+
+    Verdicts:
+        ``reproduced``: every margin is positive at every reached saved time and the run is not
+        labelled ``left_domain``. ``contradicted``: otherwise.
+
+    Returns:
+        The ``constraints_respected`` row.
+    """
+    tr, sc = run.traj, run.scenario
     amax = np.asarray(sc.params.limits.angle_max)
     ang_margin = float(np.min(1 - np.abs(run.xs[:, 3:6]) / amax))
     vel_margin = float(np.min(run.vel_margin))
     worst = STATE_NAMES[6 + int(np.argmin(np.min(run.vel_margin, axis=0)))]
     ok_c = tr.label != "left_domain" and ang_margin > 0 and vel_margin > 0
-    rows.append(
-        _claim(
-            "constraints_respected",
-            "angle and velocity constraints respected",
-            "section III-B, Theorem 2",
-            {"min_rel_angle_margin": ang_margin, "min_rel_velocity_margin": vel_margin, "worst_velocity": worst},
-            "reproduced" if ok_c else "contradicted",
-            f"min 1 − |angle|/amax = {ang_margin:.3g}, min 1 − |vel|/vmax = {vel_margin:.3g} ({worst}) {span}"
-            + (": respected, but the velocity rides its bound." if vel_margin < 1e-6 else "."),
-        )
+    return _claim(
+        "constraints_respected",
+        "angle and velocity constraints respected",
+        "section III-B, Theorem 2",
+        {"min_rel_angle_margin": ang_margin, "min_rel_velocity_margin": vel_margin, "worst_velocity": worst},
+        "reproduced" if ok_c else "contradicted",
+        f"min 1 − |angle|/amax = {ang_margin:.3g}, min 1 − |vel|/vmax = {vel_margin:.3g} ({worst}) {span}"
+        + (": respected, but the velocity rides its bound." if vel_margin < 1e-6 else "."),
     )
 
+
+def claim_inputs_bounded(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
+    """Whether the virtual inputs of eq. (30) are defined and bounded: "continuous nonlinear control
+    laws" (abstract; eq. (30), Figs. 10–11, 17–18).
+
+    Counts the saved (time, input) pairs where U1x or U1y is undefined (zero direction factor) and
+    takes max |U| of each input where defined.
+
+    Verdicts:
+        ``contradicted``: U1x or U1y is undefined somewhere, or max |U1x|, |U1y| or |U1z| exceeds
+        1e3 N. ``reproduced``: otherwise.
+
+    Returns:
+        The ``inputs_bounded`` row.
+    """
+    sc = run.scenario
     undefined = int(np.sum(~run.U_ok[:, :2]))
     finite_U = np.where(run.U_ok, np.abs(run.U), 0.0)
     umax_by = np.max(finite_U, axis=0)
-    rows.append(
-        _claim(
-            "inputs_bounded",
-            "bounded, continuous control inputs",
-            "eq. (30), Figs. 10–11, 17–18",
-            {
-                "saved_times_with_U1x_or_U1y_undefined": undefined,
-                "max_abs_U": {k: float(v) for k, v in zip(CONTROL_NAMES, umax_by, strict=True)},
-            },
-            "contradicted" if undefined > 0 or np.max(umax_by[:3]) > 1e3 else "reproduced",
-            f"U1x/U1y undefined (zero direction factor) at {undefined} saved (time, input) pairs, including t = 0; "
-            f"max |U1x|, |U1y|, |U1z| where defined: {umax_by[0]:.3g}, {umax_by[1]:.3g}, {umax_by[2]:.3g} N "
-            f"(the vehicle weighs {float(sc.params.physical.m * sc.params.physical.g):.3g} N).",
-        )
+    return _claim(
+        "inputs_bounded",
+        "bounded, continuous control inputs",
+        "eq. (30), Figs. 10–11, 17–18",
+        {
+            "saved_times_with_U1x_or_U1y_undefined": undefined,
+            "max_abs_U": {k: float(v) for k, v in zip(CONTROL_NAMES, umax_by, strict=True)},
+        },
+        "contradicted" if undefined > 0 or np.max(umax_by[:3]) > 1e3 else "reproduced",
+        f"U1x/U1y undefined (zero direction factor) at {undefined} saved (time, input) pairs, including t = 0; "
+        f"max |U1x|, |U1y|, |U1z| where defined: {umax_by[0]:.3g}, {umax_by[1]:.3g}, {umax_by[2]:.3g} N "
+        f"(the vehicle weighs {float(sc.params.physical.m * sc.params.physical.g):.3g} N).",
     )
-    from .realizability import summarize_realizability
 
-    rz = summarize_realizability(run.xs, run.acc, run.U, sc.params)
+
+def claim_physical_realizability(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
+    """Whether the decoupled inputs U1x, U1y, U1z can be one rotor thrust U1 along the body z-axis,
+    as the model's eq. (4) has it (section II, eqs. (4)–(6); docs/studies/realizability.md).
+
+    Measures, with :func:`~lbcs_jax.realizability.summarize_realizability`, the median fraction of
+    the commanded horizontal force that one thrust along the actual body z-axis delivers, and the
+    fraction of saved times at which the commanded force exceeds thrust_max.
+
+    Verdicts:
+        ``contradicted``: the median delivered fraction is below 0.5, or the force exceeds
+        thrust_max at more than half the saved times. ``reproduced``: otherwise (also when no saved
+        state has a horizontal command).
+
+    Returns:
+        The ``physical_realizability`` row.
+    """
+    rz = summarize_realizability(run.xs, run.acc, run.U, run.scenario.params)
     lat = rz["median_lateral_delivered"]
     bad = (lat is not None and lat < 0.5) or rz["fraction_over_thrust"] > 0.5
-    rows.append(
-        _claim(
-            "physical_realizability",
-            "the decoupled inputs U1x, U1y, U1z stand for one rotor thrust U1 (eq. 4)",
-            "section II, eqs. (4)–(6)",
-            rz,
-            "contradicted" if bad else "reproduced",
-            "one thrust along the actual body z-axis would deliver a median "
-            + ("n/a" if lat is None else f"{lat:.2%}")
-            + f" of the commanded horizontal force ({rz['n_states_with_lateral_command']} saved states with one); "
-            f"the paper's commands need a tilt of {rz['median_required_tilt_rad']:.3g} rad (median) while the "
-            f"attitude stays ≤ {rz['max_actual_tilt_rad']:.2g} rad; the force exceeds thrust_max = "
-            f"{rz['thrust_max_N']:.3g} N at {rz['fraction_over_thrust']:.1%} of the saved times "
-            "(docs/studies/realizability.md).",
-        )
+    return _claim(
+        "physical_realizability",
+        "the decoupled inputs U1x, U1y, U1z stand for one rotor thrust U1 (eq. 4)",
+        "section II, eqs. (4)–(6)",
+        rz,
+        "contradicted" if bad else "reproduced",
+        "one thrust along the actual body z-axis would deliver a median "
+        + ("n/a" if lat is None else f"{lat:.2%}")
+        + f" of the commanded horizontal force ({rz['n_states_with_lateral_command']} saved states with one); "
+        f"the paper's commands need a tilt of {rz['median_required_tilt_rad']:.3g} rad (median) while the "
+        f"attitude stays ≤ {rz['max_actual_tilt_rad']:.2g} rad; the force exceeds thrust_max = "
+        f"{rz['thrust_max_N']:.3g} N at {rz['fraction_over_thrust']:.1%} of the saved times "
+        "(docs/studies/realizability.md).",
     )
-    return rows
+
+
+RUN_CLAIMS = (
+    claim_lyapunov_nonincreasing,
+    claim_reaches_target,
+    claim_reach_time,
+    claim_hovering,
+    claim_near_horizontal,
+    claim_constraints_respected,
+    claim_inputs_bounded,
+    claim_physical_realizability,
+)
+"""The claims measured on a run, in the order of the claims table; each is called as
+``claim(n, run, finished=..., span=..., r_tau=...)`` and returns one row."""
+
+
+def evaluate_claims_unchecked(n, run, finished, span, r_tau):
+    """The claim rows from the reached part of a run whose label is max_steps or better.
+
+    Args:
+        n: scenario number (1 or 2; picks the paper's reach time).
+        run: the :class:`Run`.
+        finished: whether the integration reached t1 (label ``converged`` or ``not_converged``).
+        span: text naming the time span measured, for the evidence.
+        r_tau: target radius r_τ, m.
+
+    Returns:
+        One row per claim of :data:`RUN_CLAIMS`, in that order.
+    """
+    return [claim(n, run, finished=finished, span=span, r_tau=r_tau) for claim in RUN_CLAIMS]
 
 
 def _claims_markdown(claims: dict, sensitivity: dict) -> str:

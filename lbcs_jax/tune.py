@@ -656,6 +656,67 @@ def tune(
     loss (improvement > ``min_delta``).
     """
     t_start = time.perf_counter()
+    train, val, groups = _check_tune_inputs(
+        params, train_x0s, val_x0s, t1, settings, groups, steps, patience, checkpoint_every, gradient
+    )
+    optimizer = optimizer if optimizer is not None else make_optimizer()
+    t1 = float(t1)
+    meta = (t1, groups, settings, weights, gradient, min_delta, patience, problem_id)
+    job = _TuneJob(
+        params=params,
+        train=train,
+        val=val,
+        t1=t1,
+        settings=settings,
+        weights=weights,
+        groups=groups,
+        gradient=gradient,
+        train_ref=train_ref,
+        val_ref=val_ref,
+        steps=steps,
+        patience=patience,
+        min_delta=min_delta,
+        ckpt=Path(checkpoint_dir) if checkpoint_dir is not None else None,
+        checkpoint_every=checkpoint_every,
+        fingerprint=_fingerprint((params, train_ref, val_ref), train, val, meta),
+    )
+    theta, opt_state, history = _start_or_resume(job, optimizer)
+    if history:  # wall time accumulates across resumes (up to the last checkpointed row)
+        t_start -= history[-1]["wall_s"]
+    stopped = _resumed_stop(history, steps)
+    if stopped is None:
+        stopped = _run_steps(job, optimizer, theta, opt_state, history, t_start, progress, callback)
+    return _tune_result(job, history, stopped, t_start)
+
+
+class _TuneJob(NamedTuple):
+    """What stays fixed over one call of :func:`tune`: the checked problem and the loop's controls."""
+
+    params: Params
+    train: jax.Array
+    val: jax.Array
+    t1: float
+    settings: Settings
+    weights: LossWeights
+    groups: tuple
+    gradient: str
+    train_ref: object
+    val_ref: object
+    steps: int
+    patience: int
+    min_delta: float
+    ckpt: Path | None
+    checkpoint_every: int
+    fingerprint: str
+
+
+def _check_tune_inputs(params, train_x0s, val_x0s, t1, settings, groups, steps, patience, checkpoint_every, gradient):
+    """Check :func:`tune`'s arguments (``ValueError`` naming the first bad one).
+
+    Returns:
+        ``(train, val, groups)``: the training and held-out initial states as float64 (n, 12)
+        arrays and the checked groups.
+    """
     train, groups = _prepare(params, train_x0s, t1, settings, groups)
     val, _ = _prepare(params, val_x0s, t1, settings, groups)
     if not (isinstance(steps, int) and steps >= 0):
@@ -666,96 +727,152 @@ def tune(
         raise ValueError("patience and checkpoint_every must be integers >= 1")
     if gradient not in ("forward", "reverse"):
         raise ValueError(f"gradient must be 'forward' or 'reverse', got {gradient!r}")
-    optimizer = optimizer if optimizer is not None else make_optimizer()
-    theta = pack_gains(params, groups)
+    return train, val, groups
+
+
+def _start_or_resume(job: _TuneJob, optimizer):
+    """θ, optimiser state and history to start from.
+
+    Returns:
+        ``(theta, opt_state, history)``: the log gains of ``job.params`` with a fresh optimiser
+        state and an empty history, or what ``job.ckpt/checkpoint.npz`` holds when it exists
+        (:func:`_load_checkpoint`; a checkpoint of another problem raises ``ValueError``).
+    """
+    theta = pack_gains(job.params, job.groups)
     opt_state = optimizer.init(theta)
-    t1 = float(t1)
-    history = []
-    meta = (t1, groups, settings, weights, gradient, min_delta, patience, problem_id)
-    fp = _fingerprint((params, train_ref, val_ref), train, val, meta)
-    ckpt = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    if ckpt is not None and (ckpt / "checkpoint.npz").exists():
-        theta, opt_state, history = _load_checkpoint(ckpt, fp, opt_state)
-        if history:  # wall time accumulates across resumes (up to the last checkpointed row)
-            t_start -= history[-1]["wall_s"]
+    if job.ckpt is not None and (job.ckpt / "checkpoint.npz").exists():
+        return _load_checkpoint(job.ckpt, job.fingerprint, opt_state)
+    return theta, opt_state, []
+
+
+def _resumed_stop(history: list, steps: int) -> str | None:
+    """Why a resumed run has already ended, or None when it goes on (also for a new run).
+
+    A run that stopped after using up its steps goes on when ``steps`` asks for more: its last
+    row's ``stopped`` is removed (in place).
+    """
     stopped = history[-1].get("stopped") if history else None
     if stopped == "steps" and steps > history[-1]["step"]:
         history[-1].pop("stopped")  # a run that used up its steps continues when asked for more
         stopped = None
+    return stopped
+
+
+def _evaluate_step(job: _TuneJob, k: int, theta, t_start: float):
+    """Evaluate step ``k`` at θ: the training loss and its gradient, and the held-out metrics.
+
+    Returns:
+        ``(row, g, n_trusted, finite)``: the history row (see :func:`tune`), the gradient as a
+        NumPy array, the number of trusted training samples and whether every gradient entry
+        is finite.
+    """
+    r, g = _loss_and_grad_jit(
+        theta,
+        job.train,
+        job.params,
+        job.t1,
+        settings=job.settings,
+        weights=job.weights,
+        groups=job.groups,
+        gradient=job.gradient,
+        ref_xs=job.train_ref,
+    )
+    tr = _summary(r)
+    rv = _eval_batch(theta, job.val, job.params, job.t1, job.settings, job.weights, job.groups, ref_xs=job.val_ref)
+    vs = _summary(rv)
+    vs.pop("samples")
+    g = np.asarray(g)
+    finite = bool(np.all(np.isfinite(g)))
+    row = {
+        "step": k,
+        "theta": [float(v) for v in np.asarray(theta)],
+        "gains": _gains_dict(theta, job.params, job.groups),
+        "train": {key: tr[key] for key in ("loss", "n_trusted", "n_masked", "counts")},
+        "grad": [float(v) if np.isfinite(v) else None for v in g],
+        "grad_norm": float(np.linalg.norm(g)) if finite else None,
+        "val": vs,
+        "wall_s": time.perf_counter() - t_start,
+    }
+    return row, g, tr["n_trusted"], finite
+
+
+def _stop_reason(k: int, n_trusted: int, finite: bool, best_step: int, job: _TuneJob) -> str | None:
+    """Why the run ends after row ``k``, or None when it goes on.
+
+    Without a usable gradient (no trusted training sample, a non-finite entry) the next step
+    would repeat this one; otherwise it ends when the best row is ``job.patience`` rows old or
+    after row ``job.steps``.
+    """
+    if n_trusted == 0:
+        return "no_trusted_training_sample"
+    if not finite:
+        return "non_finite_gradient"
+    if k - best_step >= job.patience:
+        return "early_stopping"
+    if k == job.steps:
+        return "steps"
+    return None
+
+
+def _run_steps(job: _TuneJob, optimizer, theta, opt_state, history: list, t_start, progress, callback) -> str | None:
+    """Evaluate and update from the row after ``history``'s last up to ``job.steps``.
+
+    Appends each row to ``history`` (in place), updates θ after every row with a usable
+    gradient (also after the last, so that a checkpointed run can be continued) and writes the
+    checkpoint every ``job.checkpoint_every`` steps and at the end.
+
+    Returns:
+        Why the loop ended (:func:`_stop_reason`), or None when there was no step left to run.
+    """
     k0 = history[-1]["step"] + 1 if history else 0
     bar = None
-    if progress and stopped is None:
+    if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=steps + 1, initial=min(k0, steps + 1), desc="tune", unit="step")
-    for k in range(k0, steps + 1) if stopped is None else ():
-        r, g = _loss_and_grad_jit(
-            theta,
-            train,
-            params,
-            t1,
-            settings=settings,
-            weights=weights,
-            groups=groups,
-            gradient=gradient,
-            ref_xs=train_ref,
-        )
-        tr = _summary(r)
-        rv = _eval_batch(theta, val, params, t1, settings, weights, groups, ref_xs=val_ref)
-        vs = _summary(rv)
-        vs.pop("samples")
-        g = np.asarray(g)
-        finite = bool(np.all(np.isfinite(g)))
-        row = {
-            "step": k,
-            "theta": [float(v) for v in np.asarray(theta)],
-            "gains": _gains_dict(theta, params, groups),
-            "train": {key: tr[key] for key in ("loss", "n_trusted", "n_masked", "counts")},
-            "grad": [float(v) if np.isfinite(v) else None for v in g],
-            "grad_norm": float(np.linalg.norm(g)) if finite else None,
-            "val": vs,
-            "wall_s": time.perf_counter() - t_start,
-        }
+        bar = tqdm(total=job.steps + 1, initial=min(k0, job.steps + 1), desc="tune", unit="step")
+    stopped = None
+    for k in range(k0, job.steps + 1):
+        row, g, n_trusted, finite = _evaluate_step(job, k, theta, t_start)
         history.append(row)
-        best = _best_row(history, min_delta)
+        best = _best_row(history, job.min_delta)
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(train=tr["loss"], val=vs["loss"], masked=tr["n_masked"] + vs["n_masked"])
+            bar.set_postfix(
+                train=row["train"]["loss"],
+                val=row["val"]["loss"],
+                masked=row["train"]["n_masked"] + row["val"]["n_masked"],
+            )
         if callback is not None:
             callback(row)
-        # Without a usable gradient the next step would repeat this one: stop and say why.
-        if tr["n_trusted"] == 0:
-            stopped = "no_trusted_training_sample"
-        elif not finite:
-            stopped = "non_finite_gradient"
-        elif k - best["step"] >= patience:
-            stopped = "early_stopping"
-        elif k == steps:
-            stopped = "steps"
-        if tr["n_trusted"] > 0 and finite:
-            # Also after the last row, so that a checkpointed run can be continued.
+        stopped = _stop_reason(k, n_trusted, finite, best["step"], job)
+        if n_trusted > 0 and finite:
             updates, opt_state = optimizer.update(jnp.asarray(g), opt_state, theta)
             theta = optax.apply_updates(theta, updates)
         if stopped is not None:
             row["stopped"] = stopped
-        if ckpt is not None and (stopped is not None or (k + 1) % checkpoint_every == 0):
-            _save_checkpoint(ckpt, fp, theta, opt_state, history)
+        if job.ckpt is not None and (stopped is not None or (k + 1) % job.checkpoint_every == 0):
+            _save_checkpoint(job.ckpt, job.fingerprint, theta, opt_state, history)
         if stopped is not None:
             break
     if bar is not None:
         bar.close()
+    return stopped
+
+
+def _tune_result(job: _TuneJob, history: list, stopped: str | None, t_start: float) -> TuneResult:
+    """The :class:`TuneResult` of a finished loop (``ValueError`` when no row was evaluated)."""
     if not history:
         raise ValueError("no step was evaluated (steps < the checkpoint's last step?)")
-    best = _best_row(history, min_delta)
+    best = _best_row(history, job.min_delta)
     return TuneResult(
-        initial_params=params,
-        best_params=unpack_gains(jnp.asarray(best["theta"]), params, groups),
-        final_params=unpack_gains(jnp.asarray(history[-1]["theta"]), params, groups),
+        initial_params=job.params,
+        best_params=unpack_gains(jnp.asarray(best["theta"]), job.params, job.groups),
+        final_params=unpack_gains(jnp.asarray(history[-1]["theta"]), job.params, job.groups),
         best_step=best["step"],
         history=history,
         stopped=stopped or "steps",
         wall_time_s=time.perf_counter() - t_start,
-        groups=groups,
+        groups=job.groups,
     )
 
 

@@ -1,0 +1,186 @@
+"""One test per claim function of :mod:`lbcs_jax.reproduce`, each fed a hand-made run.
+
+Every expected verdict follows from the claim's definition (its docstring); the runs are built
+with the helpers of tests/test_wrong_answers.py. Scenario 1: τ = (0, 0, 85), r_τ = 1 m,
+vmax = 1, amax = (π/4, π/4, π/2), t_τ = 90 s in the paper; scenario 2: x0 = 0, τ = (50, 90, 85).
+"""
+
+import numpy as np
+import pytest
+from test_wrong_answers import MAX_STEPS, NOT_CONVERGED, RUN_KEYS, _approach, make_run
+
+import lbcs_jax as lb
+from lbcs_jax.certify import trap_level
+from lbcs_jax.reproduce import (
+    NEAR_HORIZONTAL_RAD,
+    PAPER_REACH_TIME,
+    REACH_TIME_RTOL,
+    RUN_CLAIMS,
+    claim_constraints_respected,
+    claim_hovering,
+    claim_inputs_bounded,
+    claim_lyapunov_nonincreasing,
+    claim_near_horizontal,
+    claim_physical_realizability,
+    claim_reach_time,
+    claim_reaches_target,
+    evaluate_claims_unchecked,
+)
+
+R_TAU = 1.0
+TS3 = np.array([0.0, 1.0, 2.0])
+TS5 = np.array([0.0, 30.0, 60.0, 90.0, 120.0])
+
+
+@pytest.fixture(scope="module")
+def p1():
+    return lb.scenario(1).params
+
+
+def verdict(claim, run, n=1, finished=True, r_tau=R_TAU):
+    return claim(n, run, finished=finished, span="over the test span", r_tau=r_tau)["verdict"]
+
+
+def test_the_registry_gives_one_row_per_claim_in_table_order(p1):
+    run = make_run(1, TS3, _approach(p1, [3.0, 2.0, 0.5]))
+    rows = evaluate_claims_unchecked(1, run, True, "over the test span", R_TAU)
+    assert [r["key"] for r in rows] == list(RUN_KEYS) and len(RUN_CLAIMS) == len(RUN_KEYS)
+    assert all(set(r) == {"key", "claim", "where", "measured", "verdict", "evidence"} for r in rows)
+
+
+def test_lyapunov_nonincreasing(p1):
+    xs = _approach(p1, [3.0, 2.0, 1.5, 0.5])
+    ts = np.arange(4.0)
+    assert verdict(claim_lyapunov_nonincreasing, make_run(1, ts, xs, L=[4.0, 3.0, 3.0, 2.0])) == "reproduced"
+    # a rise of 0.1 above the running minimum, 5 % of min L = 2: far above lyap_rtol
+    assert verdict(claim_lyapunov_nonincreasing, make_run(1, ts, xs, L=[4.0, 3.0, 3.1, 2.0])) == "contradicted"
+    # the solver's own label counts even when the saved L does not show the rise
+    flagged = make_run(1, ts, xs, L=[4.0, 3.0, 2.5, 2.0], outcome=lb.OUTCOMES.index("lyapunov_increase"))
+    assert verdict(claim_lyapunov_nonincreasing, flagged) == "contradicted"
+
+
+def test_reaches_target(p1):
+    arrives = make_run(1, TS3, _approach(p1, [3.0, 1.0, 0.5]))  # |x − τ| = r_τ exactly counts as inside
+    row = claim_reaches_target(1, arrives, finished=True, span="", r_tau=R_TAU)
+    assert row["verdict"] == "reproduced" and row["measured"]["t_first_inside_m"] == 1.0
+    assert row["measured"]["min_distance_m"] == 0.5
+    never = make_run(1, TS3, _approach(p1, [3.0, 2.0, 1.5]))
+    assert verdict(claim_reaches_target, never) == "unresolved"
+    assert verdict(claim_reaches_target, never, r_tau=1.5) == "reproduced"
+
+
+@pytest.mark.parametrize(
+    ("dists", "want"),
+    [
+        ([80.0, 50.0, 20.0, 0.5, 0.2], "reproduced"),  # arrives at 90 s, the paper's t_τ
+        ([80.0, 50.0, 0.5, 0.5, 0.2], "not reproduced"),  # 60 s: earlier than 90 s − 10 %
+        ([80.0, 50.0, 20.0, 5.0, 0.5], "not reproduced"),  # 120 s: later than 90 s + 10 %
+        ([80.0, 60.0, 40.0, 20.0, 5.0], "not reproduced"),  # never, over a run past 99 s
+    ],
+)
+def test_reach_time_scenario1(p1, dists, want):
+    assert PAPER_REACH_TIME[1] == 90.0 and REACH_TIME_RTOL == 0.1
+    assert verdict(claim_reach_time, make_run(1, TS5, _approach(p1, dists))) == want
+
+
+def test_reach_time_unresolved_when_the_run_ends_inside_the_window(p1):
+    # never inside, and the reached part ends at 90 s < 99 s: a later arrival would still count
+    run = make_run(1, TS5[:4], _approach(p1, [80.0, 60.0, 40.0, 20.0]), outcome=NOT_CONVERGED)
+    assert verdict(claim_reach_time, run) == "unresolved"
+
+
+def test_reach_time_scenario2_is_forbidden_by_the_velocity_bounds():
+    sc = lb.scenario(2)
+    p2 = sc.params
+    # each axis needs |τ_i − x0_i| − r_τ at ≤ vmax_i: (90 − 1)/1 = 89 s > the paper's 70 s
+    bound = np.max(
+        (np.abs(np.asarray(p2.target.tau) - np.asarray(sc.x0[:3])) - R_TAU) / np.asarray(p2.limits.vel_max[:3])
+    )
+    run = make_run(2, np.array([0.0, 35.0, 70.0]), _approach(p2, [90.0, 40.0, 0.5]))  # arrives at 70 s anyway
+    row = claim_reach_time(2, run, finished=True, span="", r_tau=R_TAU)
+    assert bound == 89.0 and row["measured"]["t_min_allowed_by_bounds_s"] == 89.0
+    assert row["verdict"] == "contradicted"
+
+
+def test_hovering_of_a_finished_run(p1):
+    stays = make_run(1, TS5, _approach(p1, [80.0, 50.0, 20.0, 0.5, 0.2]))
+    assert verdict(claim_hovering, stays) == "reproduced"
+    leaves = make_run(1, TS5, _approach(p1, [80.0, 50.0, 0.5, 0.9, 1.5]))
+    assert verdict(claim_hovering, leaves) == "contradicted"
+    never = make_run(1, TS5, _approach(p1, [80.0, 60.0, 40.0, 20.0, 5.0]))
+    assert verdict(claim_hovering, never) == "unresolved"
+
+
+def test_hovering_of_a_run_that_stopped_early(p1):
+    ts = TS5[:4]
+    trap = float(trap_level(p1.target.radius, p1))
+    inside = _approach(p1, [80.0, 50.0, 0.5, 0.3])
+
+    def stopped(xs, L):
+        return make_run(1, ts, xs, outcome=MAX_STEPS, t1=300.0, L=L)
+
+    # inside since the arrival, and L at the last saved time at or below the trap level
+    assert verdict(claim_hovering, stopped(inside, [8 * trap, 4 * trap, 2 * trap, 0.5 * trap]), finished=False) == (
+        "reproduced"
+    )
+    # inside since the arrival, but L still above the trap level: the rest of the run could leave
+    assert verdict(claim_hovering, stopped(inside, [8 * trap, 4 * trap, 3 * trap, 2 * trap]), finished=False) == (
+        "unresolved"
+    )
+    # the reached part already leaves r_τ after the arrival, whatever L says
+    leaves = _approach(p1, [80.0, 0.5, 20.0, 0.5])
+    assert verdict(claim_hovering, stopped(leaves, [4.0, 3.0, 2.0, 1e-9]), finished=False) == "contradicted"
+    never = _approach(p1, [80.0, 60.0, 40.0, 20.0])
+    assert verdict(claim_hovering, stopped(never, [4.0, 3.0, 2.0, 1e-9]), finished=False) == "unresolved"
+
+
+def test_near_horizontal(p1):
+    xs = _approach(p1, [3.0, 2.0, 0.5])
+    xs[1, 3:6] = (NEAR_HORIZONTAL_RAD, -NEAR_HORIZONTAL_RAD, 1.0)  # at the threshold; yaw does not count
+    assert verdict(claim_near_horizontal, make_run(1, TS3, xs)) == "reproduced"
+    xs[2, 4] = 2 * NEAR_HORIZONTAL_RAD
+    assert verdict(claim_near_horizontal, make_run(1, TS3, xs)) == "contradicted"
+    start_tilted = _approach(p1, [3.0, 2.0, 0.5])
+    start_tilted[0, 3] = -0.2  # the initial attitude counts too
+    assert verdict(claim_near_horizontal, make_run(1, TS3, start_tilted)) == "contradicted"
+
+
+def test_constraints_respected(p1):
+    xs = _approach(p1, [3.0, 2.0, 0.5], vel=(0.999, -0.999, 0.5, 0.9, -0.9, 0.0))
+    xs[1, 3:6] = (0.7, -0.7, 1.5)  # below amax = (π/4, π/4, π/2)
+    assert verdict(claim_constraints_respected, make_run(1, TS3, xs)) == "reproduced"
+    rides = xs.copy()
+    rides[2, 6] = 1 - 1e-9  # still inside: respected
+    assert verdict(claim_constraints_respected, make_run(1, TS3, rides)) == "reproduced"
+    for i, value in ((7, -1.0), (3, np.pi / 4), (5, -np.pi / 2)):  # a velocity or an angle at its bound
+        bad = xs.copy()
+        bad[1, i] = value
+        assert verdict(claim_constraints_respected, make_run(1, TS3, bad)) == "contradicted", i
+    left = make_run(1, TS3, xs, outcome=lb.OUTCOMES.index("left_domain"))
+    assert verdict(claim_constraints_respected, left) == "contradicted"
+
+
+def test_inputs_bounded(p1):
+    xs = _approach(p1, [3.0, 2.0, 0.5])
+    run = make_run(1, TS3, xs)  # U = 1 N everywhere, all defined
+    assert verdict(claim_inputs_bounded, run) == "reproduced"
+    for j in (0, 1):  # U1x or U1y undefined once
+        U_ok = np.ones((3, 6), bool)
+        U_ok[2, j] = False
+        assert verdict(claim_inputs_bounded, make_run(1, TS3, xs, U_ok=U_ok)) == "contradicted", j
+    big = run.U.copy()
+    big[1, 2] = 2e3  # |U1z| above 1e3 N
+    assert verdict(claim_inputs_bounded, run._replace(U=big)) == "contradicted"
+    torque = run.U.copy()
+    torque[1, 3] = 2e3  # only the thrust components count against 1e3 N
+    assert verdict(claim_inputs_bounded, run._replace(U=torque)) == "reproduced"
+
+
+def test_physical_realizability(p1):
+    xs = _approach(p1, [3.0, 2.0, 0.5], vel=(0.0,) * 6)  # level attitude
+    hover = make_run(1, TS3, xs)  # zero accelerations: m·g = 19.6 N straight up, one thrust delivers it
+    assert verdict(claim_physical_realizability, hover) == "reproduced"
+    sideways = np.tile([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], (3, 1))  # a level body z-axis delivers none of it
+    assert verdict(claim_physical_realizability, make_run(1, TS3, xs, acc=sideways)) == "contradicted"
+    heavy = np.tile([0.0, 0.0, 15.0, 0.0, 0.0, 0.0], (3, 1))  # 2·(15 + 9.8) = 49.6 N > thrust_max = 39.2 N
+    assert verdict(claim_physical_realizability, make_run(1, TS3, xs, acc=heavy)) == "contradicted"
