@@ -217,11 +217,11 @@ def machine_flops():
 # RHS evaluations per step: stages less the FSAL one (Tsit5 7 − 1, Dopri8 14 − 1; counted in
 # tests/test_benchmark.py); for Kvaerno5 a rough count: 4 implicit stages × ~2 chord iterations
 # + 1 explicit + 12 for the Jacobian by forward mode.
-EVALS_PER_STEP = {"tsit5": 6, "dopri8": 13, "kvaerno5": 21}
+EVALS_PER_STEP = {"tsit5": 6, "dopri8": 13, "kvaerno5": 21, "sundman_dp5": 6}  # DP5: 7 stages, FSAL
 
 
 def markdown_table(report) -> str:
-    """The README's "Performance" table from a report (tests/test_docs.py checks they match)."""
+    """The table of docs/performance.md from a report (tests/test_docs.py checks they match)."""
     names = {"tsit5": "Tsit5", "dopri8": "Dopri8", "kvaerno5": "Kvaerno5 (PI, Newton 1e-5/1e-7)"}
     lines = [
         "| workload | lbcs_jax solver | steps/traj | lbcs_jax traj/s at batch "
@@ -341,8 +341,9 @@ SOLVER_SETTINGS = {
     "tsit5": {},
     "dopri8": {},
     # Plain integral control and Newton tolerances as tight as the step's reject ~half of
-    # Kvaerno5's steps here; a PI controller and looser Newton tolerances do not (README).
+    # Kvaerno5's steps here; a PI controller and looser Newton tolerances do not (docs/performance.md).
     "kvaerno5": dict(lb.STIFF_STEP_CONTROL),
+    "sundman_dp5": {},
 }
 REFERENCE = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14}
 
@@ -363,7 +364,11 @@ def parse_args(argv=None):
     ap.add_argument("--workload", choices=("benign", "stiff", "both"), default="both")
     ap.add_argument("--batch-sizes", type=int, nargs="*", default=[1, 10, 100, 500, 1000])
     ap.add_argument("--lanes", type=int, default=16, help="sweep's lanes per chunk (default %(default)d)")
-    ap.add_argument("--solver", choices=("per-workload", "tsit5", "dopri8", "kvaerno5", "all"), default="per-workload")
+    ap.add_argument(
+        "--solver",
+        choices=("per-workload", "tsit5", "dopri8", "kvaerno5", "sundman_dp5", "all"),
+        default="per-workload",
+    )
     ap.add_argument("--coords", choices=("barrier", "natural"), default="barrier")
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--atol", type=float, default=1e-10)
@@ -428,7 +433,7 @@ def main(argv=None):
             if ok and (best is None or wall < row["scipy"][best]["wall_s"]):
                 best, best_x = method, xf
         row["scipy_best"] = best
-        solvers = {"per-workload": DEFAULT_SOLVERS[wl], "all": ["tsit5", "dopri8", "kvaerno5"]}.get(
+        solvers = {"per-workload": DEFAULT_SOLVERS[wl], "all": ["tsit5", "dopri8", "kvaerno5", "sundman_dp5"]}.get(
             args.solver, [args.solver]
         )
         base = lb.Settings(formulation=args.coords, rtol=args.rtol, atol=args.atol, n_save=11, max_steps=500_000)

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .formulation import FORMULATIONS
 from .params import STATE_NAMES, scenario
 from .reproduce import REPRODUCE_SETTINGS
 from .simulate import OUTCOMES, SOLVER_NAMES, Settings, simulate
@@ -39,6 +40,7 @@ from .sweep_config import (
     check_int,
     check_memory,
     check_number,
+    check_settings_table,
     prepare_out_dir,
     remove_empty_dirs,
     write_json,
@@ -97,7 +99,7 @@ def _load(loader, path):
 
 
 def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, formulation: bool = True) -> None:
-    g = p.add_argument_group("numerics (see README: outcome labels)")
+    g = p.add_argument_group("numerics (see docs/guide.md: outcome labels)")
     g.add_argument("--solver", choices=SOLVER_NAMES, default=defaults.solver, help="solver (default %(default)s)")
     g.add_argument("--rtol", type=float, default=defaults.rtol, help="relative tolerance (default %(default)g)")
     g.add_argument("--atol", type=float, default=defaults.atol, help="absolute tolerance (default %(default)g)")
@@ -106,16 +108,24 @@ def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, fo
     if formulation:
         g.add_argument(
             "--formulation",
-            choices=("barrier", "natural"),
+            choices=tuple(FORMULATIONS),
             default=defaults.formulation,
             help="coordinates (default %(default)s)",
         )
+    g.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other lbcs_jax.Settings field, e.g. --set pcoeff=0.3 --set newton_rtol=1e-5 (repeatable; applied "
+        "after the options above; VALUE as in a TOML [settings] table, 'none' for None)",
+    )
 
 
 def _settings_from(args, defaults: Settings = _DEF) -> Settings:
     _check_settings_flags(args)
     try:  # a Settings checks itself
-        return defaults._replace(
+        s = defaults._replace(
             formulation=getattr(args, "formulation", defaults.formulation),
             solver=args.solver,
             rtol=args.rtol,
@@ -125,6 +135,37 @@ def _settings_from(args, defaults: Settings = _DEF) -> Settings:
         )
     except ValueError as exc:
         raise ValueError(f"numerics options: {exc}") from None
+    return _apply_set(s, args.set, formulation=hasattr(args, "formulation"))
+
+
+def _apply_set(s: Settings, pairs: list, *, formulation: bool = True) -> Settings:
+    """``--set KEY=VALUE`` pairs on top of ``s``; VALUE is read as a TOML value (a bare word as a string)."""
+    import tomllib
+
+    table, none = {}, []
+    for pair in pairs:
+        key, eq, raw = pair.partition("=")
+        key, raw = key.strip(), raw.strip()
+        if not eq or not key or not raw:
+            raise ValueError(f"option '--set': expected KEY=VALUE, got {pair!r}")
+        if key not in Settings._fields or (key == "formulation" and not formulation):
+            raise ValueError(f"option '--set': unknown setting {key!r}; valid: {', '.join(Settings._fields)}")
+        if raw.lower() == "none":
+            none.append(key)
+            continue
+        try:
+            table[key] = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            table[key] = raw
+    try:
+        s = s._replace(**dict.fromkeys(none))
+    except ValueError as exc:
+        raise ValueError(f"option '--set': {exc}") from None
+    try:
+        return check_settings_table(table, s, key="--set") if table else s
+    except ValueError as exc:
+        msg = str(exc).replace("config key '--set.", "option '--set ").replace("config key '--set'", "option '--set'")
+        raise ValueError(msg) from None
 
 
 def explain_outcome(traj, params) -> str:
@@ -141,7 +182,7 @@ def explain_outcome(traj, params) -> str:
         )
     if label == "max_steps":
         return f"the solver used up its step cap at t = {t_end:.7g} s; raise --max-steps or see docs/numerics.md."
-    return f"the run stopped at t = {t_end:.7g} s and is not trusted past it (README: outcome labels)."
+    return f"the run stopped at t = {t_end:.7g} s and is not trusted past it (docs/guide.md: outcome labels)."
 
 
 def cmd_simulate(args) -> int:
@@ -261,7 +302,7 @@ def cmd_sweep(args) -> int:
         )
         return EXIT_PARTIAL
     if shard is None:
-        _print_summary(summary, f"{out}/samples.npz, summary.json, summary.csv, figures")
+        _print_summary(summary, f"{out}/samples.npz, samples.csv, summary.json, summary.csv, figures")
         return 0
     lo, hi = summary["shard"]["rows"]
     print(f"shard {shard[0]}/{shard[1]}: samples {lo} .. {hi - 1} of {cfg['n']}")
@@ -275,7 +316,7 @@ def cmd_merge(args) -> int:
     out = _out_dir(args)
     summary = merge_shards(args.dirs, out)
     print(f"merged {summary['merged']['n_shards']} shard(s) of one sweep")
-    _print_summary(summary, f"{out}/samples.npz, summary.json, summary.csv, figures")
+    _print_summary(summary, f"{out}/samples.npz, samples.csv, summary.json, summary.csv, figures")
     return 0
 
 
@@ -350,7 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Analyse the Lyapunov-based Control Scheme for quadrotors (Raj et al., IEEE Access 2020). "
             "Every trajectory is labelled with an honest outcome: converged, not_converged, left_domain, "
-            "lyapunov_increase, max_steps, nonfinite or solver_failed (see README)."
+            "lyapunov_increase, max_steps, nonfinite or solver_failed (see docs/guide.md, outcome labels)."
         ),
     )
     parser.add_argument("--version", action="version", version=f"lbcs_jax {_version()}")
@@ -412,8 +453,9 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep",
         help="Monte-Carlo sweep over initial states and gains from a TOML config (ROA estimate)",
         description=(
-            "Run a batched sweep described by CONFIG.toml (schema in the README; examples in studies/configs/). "
-            "Writes DIR/samples.npz (inputs and per-sample results), DIR/summary.json, DIR/summary.csv and "
+            "Run a batched sweep described by CONFIG.toml (schema in docs/guide.md; examples in studies/configs/). "
+            "Writes DIR/samples.npz (inputs and per-sample results), DIR/samples.csv (the same rows as a table), "
+            "DIR/summary.json, DIR/summary.csv and "
             "figures. Chunks are saved in DIR/chunks as they finish: rerunning the same command resumes."
         ),
     )
@@ -441,7 +483,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="merge the shard folders of one sweep ('lbcs sweep --shard K/N') into a single run's files",
         description=(
             "Check that the folders DIR... are the N finished shards of one sweep, each exactly once, and write "
-            "OUT/samples.npz, OUT/summary.json, OUT/summary.csv and figures as a single 'lbcs sweep' run would "
+            "OUT/samples.npz, OUT/samples.csv, OUT/summary.json, OUT/summary.csv and figures as a single "
+            "'lbcs sweep' run would "
             "(the same rows, bit for bit). See docs/cluster.md."
         ),
     )
@@ -453,7 +496,7 @@ def build_parser() -> argparse.ArgumentParser:
         "tune",
         help="tune gains (default δ) by gradient descent through the ODE solve, from a TOML config",
         description=(
-            "Tune the gain groups named in CONFIG.toml (schema in lbcs_jax/tune_config.py and the README; example "
+            "Tune the gain groups named in CONFIG.toml (schema in lbcs_jax/tune_config.py and docs/guide.md; example "
             "studies/configs/tune_delta.toml) with optax on a batch of training starts, keeping as best the step "
             "with the fewest untrusted (masked) held-out starts, then the lowest held-out loss. "
             "Writes DIR/result.json (initial/best/final gains and losses, per-step history), "

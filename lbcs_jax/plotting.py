@@ -193,6 +193,31 @@ def plot_controls(run, title: str = "") -> Figure:
     return fig
 
 
+def plot_sweep_rows(res) -> Figure:
+    """One figure of a :class:`~lbcs_jax.SweepResult`: the count of each label, the final distances
+    (log scale) and the first entries into r_τ.
+
+    Returns:
+        A matplotlib ``Figure``."""
+    from .simulate import OUTCOMES
+
+    o = np.asarray(res.outcome)
+    fig = Figure(figsize=(12, 3.8), layout="constrained")
+    a, b, c = fig.subplots(1, 3)
+    counts = np.bincount(o, minlength=len(OUTCOMES))
+    a.barh(list(OUTCOMES), counts, color=[f"C{i}" for i in range(len(OUTCOMES))])
+    a.set(xlabel="samples", title=f"labels of {o.size} samples")
+    d = np.asarray(res.final_distance)
+    d = d[np.isfinite(d)]
+    if d.size:
+        b.hist(np.log10(np.maximum(d, 1e-300)), bins=30)
+    b.set(xlabel="log10 final distance to the target (m)", ylabel="samples", title="where the runs ended")
+    rt = np.asarray(res.reach_time)
+    c.hist(rt[np.isfinite(rt)], bins=30)
+    c.set(xlabel="reach time (s)", title=f"first entry into r_τ ({int(np.isfinite(rt).sum())} of {rt.size})")
+    return fig
+
+
 def plot_sweep(res, values, coords, summary) -> dict:
     """Figures of a sweep: outcome map over the first two sampled coordinates, histograms of
     the velocity margins and reach times, and the ROA radius per ray if rays were run.

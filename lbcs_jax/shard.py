@@ -4,7 +4,7 @@ Shard K of N (1 ≤ K ≤ N) computes one contiguous block of **whole chunks** o
 (:func:`shard_rows`): chunk c holds samples [c·chunk_size, (c + 1)·chunk_size) in every shard as in a
 single run, and the last chunk is padded with the sweep's last sample in both, so each chunk is the
 same compiled call on the same inputs as in a single run and its rows are the same bit for bit by
-construction, not by the hope that a row never depends on the other samples of its chunk (the README
+construction, not by the hope that a row never depends on the other samples of its chunk (docs/guide.md
 warns that rows may move in rounding with ``chunk_size`` or ``lanes``; the tests found none here, with
 or without lanes). Every process builds the inputs of the whole sweep from the config
 (seeded, so the same everywhere) and sweeps its block with :func:`~lbcs_jax.sweep.sweep` into its

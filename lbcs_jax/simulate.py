@@ -12,7 +12,6 @@ from types import MappingProxyType
 from typing import NamedTuple
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,7 +31,7 @@ OUTCOMES = (
     "solver_failed",
     "unresolved",
 )
-"""Outcome labels, indexed by :attr:`Trajectory.outcome`; the README defines each."""
+"""Outcome labels, indexed by :attr:`Trajectory.outcome`; docs/guide.md defines each."""
 CONVERGED, NOT_CONVERGED, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, NONFINITE, SOLVER_FAILED, UNRESOLVED = range(8)
 
 SOLVERS = {
@@ -73,7 +72,10 @@ def _check_settings(s) -> None:
     if s.solver not in SOLVER_NAMES:
         raise ValueError(f"solver must be one of {list(SOLVER_NAMES)}, got {s.solver!r}")
     if s.solver in CROSSING_SOLVERS and s.formulation == "natural":
-        raise ValueError(f"solver {s.solver!r} needs error coordinates: formulation 'barrier' or 'physical'")
+        raise ValueError(
+            f"solver {s.solver!r} needs error coordinates: formulation 'barrier' or 'physical' "
+            "(with 'natural', name a diffrax solver, e.g. solver='kvaerno5')"
+        )
     if s.adjoint not in ADJOINTS:
         raise ValueError(f"adjoint must be one of {sorted(ADJOINTS)}, got {s.adjoint!r}")
     for k in ("n_save", "max_steps"):
@@ -92,9 +94,9 @@ def _check_settings(s) -> None:
         raise ValueError(f"angle_tol_frac must be a number in [0, 1), got {s.angle_tol_frac!r}")
     for k in ("pcoeff", "icoeff"):
         v = getattr(s, k)
-        if not _is_number(v) or not 0 <= v <= 2:
-            raise ValueError(f"{k} must be a number in [0, 2], got {v!r}")
-    if not s.icoeff > 0:
+        if v is not None and (not _is_number(v) or not 0 <= v <= 2):
+            raise ValueError(f"{k} must be None or a number in [0, 2], got {v!r}")
+    if s.icoeff is not None and not s.icoeff > 0:
         raise ValueError("icoeff must be > 0 (with icoeff = 0 the step size never adapts to the error)")
     for k in ("newton_rtol", "newton_atol"):
         v = getattr(s, k)
@@ -102,13 +104,22 @@ def _check_settings(s) -> None:
             raise ValueError(f"{k} must be None or a number > 0, got {v!r}")
 
 
+DEFAULT_SOLVER = MappingProxyType({"barrier": "sundman_dp5", "physical": "sundman_dp5", "natural": "kvaerno5"})
+"""The solver a :class:`Settings` gets when none is named, per formulation, by measurement
+(docs/performance.md, "Choosing the defaults"): in error coordinates the crossing solver, the only
+one that integrates faithfully through a target crossing with lateral offsets (every start of the
+paper's Table 1 gains makes one), and within 0.96× of the fastest (Kvaerno5) on the stiff benchmark
+workload, 0.39× of the fastest (Dopri8) on the benign one, where Kvaerno5 runs at 0.012×. In the
+paper's coordinates, where it is refused, Kvaerno5."""
+
+
 class _SettingsFields(NamedTuple):
     formulation: str = "barrier"
-    solver: str = "kvaerno5"
-    rtol: float = 1e-10
-    atol: float = 1e-12
-    pcoeff: float = 0.0
-    icoeff: float = 1.0
+    solver: str | None = None
+    rtol: float = 1e-8
+    atol: float = 1e-10
+    pcoeff: float | None = None
+    icoeff: float | None = None
     newton_rtol: float | None = None
     newton_atol: float | None = None
     max_steps: int = 200_000
@@ -135,21 +146,25 @@ class Settings(_SettingsFields):
             (error + tanh-velocity coordinates, the default: faithful where the velocities
             hug their bounds) or ``"natural"`` (the paper's coordinates, for reference).
         solver: key of :data:`SOLVERS` (diffrax) or ``"sundman_dp5"`` (:mod:`lbcs_jax.crossing`, the
-            one that integrates through the target crossing; see docs/numerics.md).
-        rtol, atol: step-size controller tolerances (diffrax ``PIDController``).
-        pcoeff, icoeff: the ``PIDController``'s proportional and integral coefficients.
-            The default (0, 1) is diffrax's plain integral controller; (0.3, 0.4) is a PI
-            controller.
+            one that integrates through the target crossing; see docs/numerics.md). ``None``
+            (default): :data:`DEFAULT_SOLVER` of the formulation, filled in when the settings are
+            built; changing only the formulation with ``_replace`` moves a defaulted solver along.
+        rtol, atol: step-size controller tolerances (default 1e-8, 1e-10: the benchmark's and
+            ``lbcs reproduce``'s, where the crossing solver's vertical channel agrees with the
+            extended-precision reference).
+        pcoeff, icoeff: the ``PIDController``'s proportional and integral coefficients (diffrax
+            solvers). ``None`` (default): the solver's measured default (:func:`step_control`):
+            (0.3, 0.4), a PI controller, for the implicit solvers; (0, 1), the plain integral
+            controller, for the explicit ones (a PI controller changes their steps by ≤ 3.4 %).
         newton_rtol, newton_atol: tolerances of the implicit solvers' Newton (chord)
-            iteration. With both ``None`` (default) diffrax's default is used: the step's
-            ``rtol``/``atol`` and the controller's RMS norm. Setting either uses
-            ``VeryChord(rtol, atol)`` with its own (max) norm, the unset one falling back to
-            the step's. Ignored by explicit solvers. On the stiff δ3 = 1000 workload
-            (rtol 1e-8) Kvaerno5 with the defaults rejects ~47 % of its steps: the chord
-            iteration, asked for the step's own tolerance, reports divergence from round-off.
-            PI (0.3, 0.4) with Newton 1e-5/1e-7 takes ~8× fewer steps than that (~3 %
-            rejected), ~20× fewer than Tsit5, at the same error against a tight reference
-            (benchmarks/throughput.py, README "Performance").
+            iteration, with its own (max) norm (``VeryChord``). ``None`` (default): the measured
+            1e-5 and 1e-7. On the stiff δ3 = 1000 workload (rtol 1e-8) Kvaerno5 with diffrax's
+            default (the step's own tolerances) rejects ~47 % of its steps: the chord iteration
+            reports divergence from round-off; PI (0.3, 0.4) with Newton 1e-5/1e-7 takes ~8×
+            fewer steps (~3 % rejected), ~20× fewer than Tsit5, at the same error against a
+            tight reference (benchmarks/throughput.py, docs/performance.md). Set
+            ``newton_rtol=rtol, newton_atol=atol`` for diffrax's tolerances. Ignored by
+            explicit solvers.
         max_steps: cap on solver steps; reaching it gives the ``max_steps`` label.
         n_save: number of equally spaced output times in [t0, t1].
         lyap_rtol, lyap_atol: a rise of L above its running minimum of more than
@@ -170,7 +185,10 @@ class Settings(_SettingsFields):
     __slots__ = ()
 
     def __new__(cls, *args, **kwargs):
-        self = super().__new__(cls, *args, **kwargs)
+        fields = _SettingsFields(*args, **kwargs)
+        if fields.solver is None and fields.formulation in DEFAULT_SOLVER:
+            fields = fields._replace(solver=DEFAULT_SOLVER[fields.formulation])
+        self = super().__new__(cls, *fields)
         _check_settings(self)
         return self
 
@@ -182,6 +200,8 @@ class Settings(_SettingsFields):
         bad = set(changes) - set(self._fields)
         if bad:
             raise ValueError(f"unknown setting(s) {sorted(bad)}; valid: {self._fields}")
+        if "formulation" in changes and "solver" not in changes and self.solver == DEFAULT_SOLVER.get(self.formulation):
+            changes["solver"] = None  # a defaulted solver follows the formulation
         return type(self)(**{**self._asdict(), **changes})
 
 
@@ -255,6 +275,18 @@ class Trajectory(NamedTuple):
         except Exception:  # traced or placeholder fields (jit, tree_map): no values to show
             return f"Trajectory({xs})"
 
+    def plot(self, params: Params, *, title: str = ""):
+        """Overview figure (:func:`lbcs_jax.plotting.plot_trajectory`): path, position error, attitude,
+        velocities and L(t) of an unbatched trajectory; ``params`` are the ones it was simulated with.
+
+        Returns:
+            A matplotlib ``Figure`` (``fig.savefig(path)``; in a notebook it shows itself)."""
+        from .plotting import plot_trajectory
+
+        if np.ndim(self.outcome) != 0:
+            raise ValueError("plot() draws one trajectory; index a batch first, e.g. jax.tree.map(lambda a: a[0], tr)")
+        return plot_trajectory(self, params, title)
+
 
 def _vector_field(t, y, args):
     params, form = args
@@ -271,48 +303,46 @@ DEFAULT_SETTINGS = Settings()
 
 STIFF_STEP_CONTROL = MappingProxyType({"pcoeff": 0.3, "icoeff": 0.4, "newton_rtol": 1e-5, "newton_atol": 1e-7})
 """Kvaerno5 step control measured on Table 1's δ3 = 1000 (stiff) workloads: a PI controller and
-Newton tolerances looser than the step's; use ``Settings(**STIFF_STEP_CONTROL)`` or
-``simulate(..., **STIFF_STEP_CONTROL)``. Against a tight reference, at the same error class: 140
-steps against 1140 with the defaults on one start at rtol 1e-8 (tests/test_simulate.py), 145 per
-trajectory on the stiff benchmark workload (benchmarks/throughput.py); in a one-off run on the
-``studies/configs/vertical_table1.toml`` starts (rtol 1e-10, 60 s, 64 starts) 1331 against 11746
-steps, the same labels, final distances within 3e-13 m of Dopri8 at rtol 1e-12. Not the default:
-the committed studies were run with the defaults (README "Performance")."""
+Newton tolerances looser than the step's — the implicit solvers' default (:func:`step_control`).
+Against a tight reference, at the same error class: 140 steps against 1140 with diffrax's defaults
+on one start at rtol 1e-8 (tests/test_simulate.py), 145 per trajectory on the stiff benchmark
+workload (benchmarks/throughput.py); in a one-off run on the ``studies/configs/vertical_table1.toml``
+starts (rtol 1e-10, 60 s, 64 starts) 1331 against 11746 steps, the same labels, final distances
+within 3e-13 m of Dopri8 at rtol 1e-12."""
+
+EXPLICIT_STEP_CONTROL = MappingProxyType({"pcoeff": 0.0, "icoeff": 1.0})
+"""The explicit diffrax solvers' default: diffrax's plain integral controller (a PI controller
+changed benign Dopri8's steps by at most 3.4 %, docs/performance.md)."""
 
 IMPLICIT_SOLVERS = ("kvaerno3", "kvaerno5")
 
 
-def make_solver(settings: Settings):
-    """The diffrax solver of ``settings`` (with its Newton tolerances for implicit ones).
+def step_control(settings: Settings) -> dict:
+    """``pcoeff``, ``icoeff``, ``newton_rtol``, ``newton_atol`` of ``settings`` with each ``None``
+    replaced by the solver's measured default (:data:`STIFF_STEP_CONTROL` for the implicit solvers,
+    :data:`EXPLICIT_STEP_CONTROL` and no Newton iteration for the explicit ones)."""
+    implicit = settings.solver in IMPLICIT_SOLVERS
+    default = {
+        **(STIFF_STEP_CONTROL if implicit else {**EXPLICIT_STEP_CONTROL, "newton_rtol": None, "newton_atol": None})
+    }
+    return {k: default[k] if getattr(settings, k) is None else getattr(settings, k) for k in default}
 
-    Root-finder tolerances left to diffrax's ``use_stepsize_tol`` are filled in from
-    :func:`make_controller` here, as ``diffeqsolve`` would do, so that the solver also works on
-    diffrax's step API (:mod:`lbcs_jax.lanes`).
-    """
+
+def make_solver(settings: Settings):
+    """The diffrax solver of ``settings``; an implicit one with its Newton (chord) tolerances from
+    :func:`step_control`, always explicit numbers (never diffrax's "take them from the controller"
+    marker), so that the solver also works on diffrax's step API (:mod:`lbcs_jax.lanes`)."""
     cls = SOLVERS[settings.solver]
     if settings.solver not in IMPLICIT_SOLVERS:
         return cls()
-    if settings.newton_rtol is not None or settings.newton_atol is not None:
-        rtol = settings.rtol if settings.newton_rtol is None else settings.newton_rtol
-        atol = settings.atol if settings.newton_atol is None else settings.newton_atol
-        solver = cls(root_finder=diffrax.VeryChord(rtol=rtol, atol=atol))
-    else:
-        solver = cls()
-    ctrl = make_controller(settings)
-    rf = solver.root_finder
-    # diffrax's marker for "take the root finder's tolerance from the step-size controller": not
-    # re-exported, but public diffrax.with_stepsize_controller_tols sets it (the object itself).
-    use_stepsize_tol = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)().rtol
-    unset = [a for a in ("rtol", "atol", "norm") if getattr(rf, a) is use_stepsize_tol]
-    if unset:
-        rf = eqx.tree_at(lambda r: [getattr(r, a) for a in unset], rf, [getattr(ctrl, a) for a in unset])
-        solver = eqx.tree_at(lambda sv: sv.root_finder, solver, rf)
-    return solver
+    sc = step_control(settings)
+    return cls(root_finder=diffrax.VeryChord(rtol=sc["newton_rtol"], atol=sc["newton_atol"]))
 
 
 def make_controller(settings: Settings) -> diffrax.PIDController:
     """The step-size controller of ``settings``."""
-    return diffrax.PIDController(rtol=settings.rtol, atol=settings.atol, pcoeff=settings.pcoeff, icoeff=settings.icoeff)
+    sc = step_control(settings)
+    return diffrax.PIDController(rtol=settings.rtol, atol=settings.atol, pcoeff=sc["pcoeff"], icoeff=sc["icoeff"])
 
 
 def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings = DEFAULT_SETTINGS) -> Trajectory:

@@ -113,6 +113,51 @@ class SweepResult(NamedTuple):
         counts = ", ".join(f"{OUTCOMES[i]}={int(np.sum(o == i))}" for i in range(len(OUTCOMES)) if np.any(o == i))
         return f"SweepResult({o.size} samples: {counts})"
 
+    def to_columns(self) -> dict:
+        """A flat per-sample table: name → 1-D numpy array (n,); vector fields become one column per
+        component (``max_vel_frac.u``, ``min_D.D3``, ...), and ``label`` holds the outcome strings."""
+        comps = {3: ("phi", "theta", "psi"), 6: STATE_NAMES[6:]}
+        cols = {"sample": np.arange(np.asarray(self.outcome).shape[0]), "label": np.asarray(self.label, dtype=str)}
+        for name, a in self._asdict().items():
+            a = np.asarray(a)
+            if a.ndim == 1:
+                cols[name] = a
+                continue
+            names = ("S1", "S2", "S3") if name == "min_S" else ("D1", "D2", "D3", "D4", "D5", "D6")
+            names = names if name in ("min_S", "min_D") else comps[a.shape[1]]
+            for j, c in enumerate(names):
+                cols[f"{name}.{c}"] = a[:, j]
+        return cols
+
+    def to_csv(self, path, *, x0s=None) -> Path:
+        """Write :meth:`to_columns` (and, with ``x0s`` (n, 12), the initial states ``x0.x`` ... ``x0.r``)
+        as CSV, atomically; returns the path. Floats keep 17 significant digits; NaN is written ``nan``."""
+        import csv
+        import io
+
+        from .store import atomic_write_text
+
+        cols = self.to_columns()
+        if x0s is not None:
+            x0s = np.asarray(x0s)
+            if x0s.shape != (cols["sample"].size, 12):
+                raise ValueError(f"x0s must have shape ({cols['sample'].size}, 12), got {x0s.shape}")
+            cols.update({f"x0.{c}": x0s[:, j] for j, c in enumerate(STATE_NAMES)})
+        buf = io.StringIO(newline="")
+        w = csv.writer(buf)
+        w.writerow(list(cols))
+        text = [[repr(float(v)) for v in a] if a.dtype.kind == "f" else a.tolist() for a in cols.values()]
+        w.writerows(zip(*text, strict=True))
+        atomic_write_text(path, buf.getvalue())
+        return Path(path)
+
+    def plot(self):
+        """Outcome counts, final distances and reach times of the samples in one matplotlib ``Figure``
+        (:func:`lbcs_jax.plotting.plot_sweep_rows`)."""
+        from .plotting import plot_sweep_rows
+
+        return plot_sweep_rows(self)
+
 
 def _certified_rows(traj, params, settings: Settings, L, v, dist):
     """The certificate columns of a row (:mod:`lbcs_jax.certify`) from the saved L and distances; pure."""
@@ -212,13 +257,14 @@ def sweep_rows(
         verify: optional second :class:`~lbcs_jax.Settings` (static); see ``simulate(verify=...)``.
         lanes: ``None``: one vmapped :func:`~lbcs_jax.simulate_batchable` (every sample steps
             until the slowest is done). An int: :func:`~lbcs_jax.lanes.lane_solve` with that many
-            lanes, each refilled with the next sample when its own is done (static).
+            lanes, each refilled with the next sample when its own is done (static). The crossing
+            solver (its own loop, no diffrax step to put in lanes) runs groups of ``lanes`` samples
+            vmapped, one group after the other: a group waits for its own slowest sample only.
         n_valid: with ``lanes``, only the first ``n_valid`` samples are integrated (may be traced);
             the rows after it are padding.
     """
-    if lanes is not None and any(s.solver in CROSSING_SOLVERS for s in (settings, verify) if s is not None):
-        lanes = None  # the crossing solver is its own loop: it has no diffrax step to put in lanes
-    if lanes is not None:
+    crossing = any(s.solver in CROSSING_SOLVERS for s in (settings, verify) if s is not None)
+    if lanes is not None and not crossing:
         tr = lane_solve(x0s, params_batch, t1, settings, lanes, n_valid)
         if verify is not None:
             other = lane_solve(x0s, params_batch, t1, verify, lanes, n_valid)
@@ -232,7 +278,29 @@ def sweep_rows(
             tr = verify_trajectories(tr, other, p, settings, verify)
         return _reduce(tr, p, settings)
 
-    return jax.vmap(one)(x0s, params_batch)
+    if lanes is None or x0s.shape[0] <= lanes:
+        return jax.vmap(one)(x0s, params_batch)
+    return _in_groups(jax.vmap(one), x0s, params_batch, lanes, n_valid)
+
+
+def _in_groups(batched, x0s, params_batch, size: int, n_valid=None):
+    """``batched(x0s, params_batch)`` run on consecutive groups of ``size`` samples, one group after the
+    other (``lax.map``); groups that start at or after ``n_valid`` (padding) are not integrated."""
+    n = x0s.shape[0]
+    g = -(-n // size)
+    idx = jnp.minimum(jnp.arange(g * size), n - 1)  # the last group is padded with the last sample
+    grouped = jax.tree_util.tree_map(lambda a: a[idx].reshape((g, size) + a.shape[1:]), (x0s, params_batch))
+    shape = jax.eval_shape(batched, *jax.tree_util.tree_map(lambda a: a[0], grouped))
+    skip = lambda *_: jax.tree_util.tree_map(lambda sd: jnp.zeros(sd.shape, sd.dtype), shape)  # noqa: E731
+
+    def group(args):
+        k, (xs, ps) = args
+        if n_valid is None:
+            return batched(xs, ps)
+        return jax.lax.cond(k * size < n_valid, batched, skip, xs, ps)
+
+    rows = jax.lax.map(group, (jnp.arange(g), grouped))
+    return jax.tree_util.tree_map(lambda a: a.reshape((g * size,) + a.shape[2:])[:n], rows)
 
 
 _sweep_rows_jit = jax.jit(sweep_rows, static_argnames=("settings", "verify", "lanes"))
@@ -290,7 +358,7 @@ def sweep(
         lanes: integrations at once inside a chunk (:func:`~lbcs_jax.lanes.lane_solve`): a lane
             whose sample is done takes the next sample of its chunk, so no lane idles until the
             chunk's last samples; it pays when ``chunk_size`` is several times ``lanes``
-            (README "Performance"). ``None``: the chunk is one vmapped
+            (docs/performance.md). ``None``: the chunk is one vmapped
             :func:`~lbcs_jax.simulate_batchable`, every sample stepping until the chunk's slowest
             is done; with several local devices (GPUs, or CPU devices forced by
             ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) each chunk is then sharded
@@ -466,7 +534,7 @@ def _compute_chunks(job: _Job, todo, chunk_dir, fp, sharding, workers, rows, bar
             finished(*compute(c))
         return
     # Chunks run concurrently: JAX releases the GIL while a compiled call runs, and one chunk keeps
-    # about one core busy (README "Performance"). Results do not depend on the number of workers.
+    # about one core busy (docs/performance.md). Results do not depend on the number of workers.
     from concurrent.futures import ThreadPoolExecutor, as_completed
 
     ex = ThreadPoolExecutor(workers)

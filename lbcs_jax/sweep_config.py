@@ -1,8 +1,8 @@
 """``lbcs sweep CONFIG.toml``: a strict TOML schema, the run, and its files.
 
 Every key is checked: an unknown key or a bad value is a one-line ``ValueError`` naming the key
-(and, through :func:`load_config`, the file). See ``studies/configs/*.toml`` for examples and the
-README for the schema.
+(and, through :func:`load_config`, the file). See ``studies/configs/*.toml`` for examples and
+docs/guide.md ("Sweeps and regions of attraction") for the schema.
 
 This module also holds the strict typed reader shared by ``lbcs sweep``, ``lbcs tune``
 (:mod:`lbcs_jax.tune_config`) and the CLI flags (:mod:`lbcs_jax.cli`):
@@ -571,7 +571,8 @@ def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, worke
 
 def write_outputs(cfg: dict, out: Path, inputs, res, summary: dict) -> dict:
     """Write a complete sweep's files into the folder ``out``: samples.npz (inputs, sampled values,
-    every per-sample parameter and row), the ``[rays]`` bisection (added to ``summary``), summary.json,
+    every per-sample parameter and row), samples.csv (the rows and initial states), the ``[rays]``
+    bisection (added to ``summary``), summary.json,
     summary.csv and figures; return ``summary``.
 
     Args:
@@ -592,6 +593,7 @@ def write_outputs(cfg: dict, out: Path, inputs, res, summary: dict) -> dict:
         **res._asdict(),
         **{"param." + jax.tree_util.keystr(k).replace("'", "").strip("."): np.asarray(v) for k, v in leaves},
     )
+    res.to_csv(out / "samples.csv", x0s=x0s)  # the same rows as a flat table, for a spreadsheet or pandas
     if "rays" in cfg:
         r = cfg["rays"]
         ang = np.linspace(0, 2 * np.pi, r["directions"], endpoint=False)

@@ -40,7 +40,9 @@ def study_configs(n: int, t1: float, max_steps: int, box: float, seed: int = 1):
                     "t1": t1,
                     "n": n,
                     "seed": seed,
-                    "chunk_size": min(n, 16),
+                    # The default crossing solver runs a chunk in lockstep (vmap): small chunks waste
+                    # fewer steps on samples that finish early (48 000 to 3e6 steps per sample here).
+                    "chunk_size": min(n, 2),
                     "state": {"v": vel, "w": vel, "u": vel},
                     "sampler": {"kind": "uniform", "coords": ["x", "y", "z"], "low": [-box] * 3, "high": [box] * 3},
                     "params": params,
@@ -108,7 +110,7 @@ def main(argv=None):
     ap.add_argument("--out", required=True)
     ap.add_argument("--n", type=int, default=32)
     ap.add_argument("--t1", type=float, default=60.0)
-    ap.add_argument("--max-steps", type=int, default=20_000)
+    ap.add_argument("--max-steps", type=int, default=5_000_000, help="per sample (default %(default)d)")
     ap.add_argument("--box", type=float, default=2.0, help="half-width of the offset box (m)")
     ap.add_argument("--doc", default=None, help="write the markdown tables to DOC's .table.md sibling")
     args = ap.parse_args(argv)

@@ -36,7 +36,7 @@ def _vertical_start(l):
 
 def _run(l, tol):
     params, x0 = _vertical_start(l)
-    s = lb.Settings(rtol=tol, atol=tol, max_steps=200_000, n_save=61, **lb.STIFF_STEP_CONTROL)
+    s = lb.Settings(solver="kvaerno5", rtol=tol, atol=tol, max_steps=200_000, n_save=61, **lb.STIFF_STEP_CONTROL)
     return lb.simulate(x0, params, 300.0, settings=s)
 
 

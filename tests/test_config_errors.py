@@ -15,6 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+import lbcs_jax as lb
 import lbcs_jax.sweep_config as sc_mod
 from lbcs_jax.cli import main
 from lbcs_jax.store import jsonable as to_strict_json
@@ -243,7 +244,35 @@ FLAG_CASES = {
     "certify --angle-max inf": (["certify", "--scenario", "1", "--angle-max", "inf", "0.5", "0.5"], "--angle-max"),
     "reproduce --t1 inf": (["reproduce", "--t1", "inf"], "--t1"),
     "reproduce --rtol inf": (["reproduce", "--rtol", "inf"], "--rtol"),
+    "--set rtoll=1": (["simulate", "--scenario", "1", "--set", "rtoll=1"], "--set"),
+    "--set rtol=abc": (["simulate", "--scenario", "1", "--set", "rtol=abc"], "--set rtol"),
+    "--set solver=euler": (["simulate", "--scenario", "1", "--set", "solver=euler"], "--set solver"),
+    "--set icoeff=0": (["simulate", "--scenario", "1", "--set", "icoeff=0"], "--set"),
+    "--set pcoeff": (["simulate", "--scenario", "1", "--set", "pcoeff"], "--set"),
+    "reproduce --set formulation=natural": (["reproduce", "--set", "formulation=natural"], "--set"),
 }
+
+
+def test_set_reaches_every_settings_field():
+    from lbcs_jax.cli import _apply_set, _settings_from, build_parser
+
+    args = build_parser().parse_args(
+        ["simulate", "--scenario", "1", "--out", "x", "--set", "formulation=physical", "--set", "pcoeff=0.3"]
+        + ["--set", "newton_rtol=1e-5", "--set", "newton_atol=none", "--set", "n_save=11", "--set", "lyap_atol=1e-8"]
+    )
+    s = _settings_from(args, lb.Settings())
+    assert (s.formulation, s.pcoeff, s.newton_rtol, s.newton_atol, s.n_save, s.lyap_atol) == (
+        "physical",
+        0.3,
+        1e-5,
+        None,
+        11,
+        1e-8,
+    )
+    for field in lb.Settings._fields:  # every field can be set to its own default
+        v = getattr(lb.Settings(), field)
+        raw = "none" if v is None else (v if isinstance(v, str) else repr(v))
+        assert _apply_set(lb.Settings(), [f"{field}={raw}"]) == lb.Settings()
 
 
 @pytest.mark.parametrize("case", list(FLAG_CASES))

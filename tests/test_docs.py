@@ -1,11 +1,20 @@
-"""Docs that match the code: the README's API block runs, and the README names every label."""
+"""Docs that match the code: the README's API block runs, the README and the user guide name every
+label, the performance page shows the last benchmark run, the front page stays short, and every
+relative link in the README, CHANGELOG.md and docs/ points to a file that exists."""
 
 import re
 from pathlib import Path
 
+import pytest
+
 import lbcs_jax as lb
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+GUIDE = ROOT / "docs" / "guide.md"
+PERFORMANCE = ROOT / "docs" / "performance.md"
+README_MAX_LINES = 180
+LINKED_DOCS = [README, ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").rglob("*.md"))]
 
 
 def test_readme_api_block_runs(capsys):
@@ -23,20 +32,62 @@ def test_readme_documents_every_outcome_and_the_test_command():
     text = README.read_text()
     for label in lb.OUTCOMES:
         assert f"| `{label}` |" in text
-    ci = (README.parent / ".ci" / "run").read_text()
+    ci = (ROOT / ".ci" / "run").read_text()
     cmd = "python -m pytest -q"
     assert cmd in text and cmd in ci
 
 
-def test_readme_performance_table_is_the_last_benchmark_run():
+def test_guide_defines_every_outcome():
+    text = GUIDE.read_text()
+    for label in lb.OUTCOMES:
+        assert f"| `{label}` |" in text, f"docs/guide.md's outcome table lacks {label!r}"
+
+
+def test_performance_table_is_the_last_benchmark_run():
     import json
     import sys
 
-    sys.path.insert(0, str(README.parent / "benchmarks"))
+    sys.path.insert(0, str(ROOT / "benchmarks"))
     import throughput
 
-    report = json.loads((README.parent / "benchmarks" / "last_run.json").read_text())
-    assert throughput.markdown_table(report) in README.read_text(), (
-        "README 'Performance' table differs from benchmarks/last_run.json: paste `python -c` output of "
+    report = json.loads((ROOT / "benchmarks" / "last_run.json").read_text())
+    assert throughput.markdown_table(report) in PERFORMANCE.read_text(), (
+        "docs/performance.md's table differs from benchmarks/last_run.json: paste `python -c` output of "
         "throughput.markdown_table (printed at the end of every benchmark run)"
     )
+
+
+def test_readme_is_a_short_front_page():
+    n = len(README.read_text().splitlines())
+    assert n <= README_MAX_LINES, f"README.md has {n} lines (at most {README_MAX_LINES}): move detail into docs/"
+
+
+# [text](target) and ![alt](target); the target ends at whitespace or ')' (an optional "title" is skipped).
+_LINK = re.compile(r"!?\[[^\]]*\]\(\s*<?([^)\s>]+)>?(?:\s+\"[^\"]*\")?\s*\)")
+_FENCE = re.compile(r"^(```|~~~).*?^\1", re.S | re.M)
+
+
+def relative_links(text: str) -> list[str]:
+    """The relative link targets of a markdown text, outside code blocks and inline code, without anchors."""
+    text = _FENCE.sub("", text)
+    text = re.sub(r"`[^`\n]*`", "", text)
+    out = []
+    for target in _LINK.findall(text):
+        if re.match(r"^[a-z][a-z0-9+.-]*:", target, re.I) or target.startswith("#"):
+            continue  # http(s):, mailto:, ... and links within the same page
+        out.append(target.split("#", 1)[0])
+    return out
+
+
+def test_relative_links_finds_what_it_should():
+    text = (
+        "[a](docs/a.md#x) ![b](figures/b.png) [c](https://x.org/y) [d](#top) `[e](no.md)`\n"
+        '[f](../g.md "title")\n```\n[h](in_code.md)\n```\n'
+    )
+    assert relative_links(text) == ["docs/a.md", "figures/b.png", "../g.md"]
+
+
+@pytest.mark.parametrize("doc", LINKED_DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_relative_links_resolve(doc):
+    missing = [t for t in relative_links(doc.read_text()) if not (doc.parent / t).exists()]
+    assert not missing, f"{doc.relative_to(ROOT)} links to missing files: {missing}"

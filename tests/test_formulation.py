@@ -92,7 +92,7 @@ def test_barrier_default_matches_the_mpmath_reference_through_arrival(vertical_r
     p, ref = vertical_reference
     x0 = np.zeros(12)
     x0[2] = float(p.target.tau[2]) - 5.0
-    tr = lb.simulate(x0, p, 8.0, n_save=81)  # default settings: barrier formulation, Kvaerno5
+    tr = lb.simulate(x0, p, 8.0, n_save=81)  # default settings: barrier, the crossing solver, rtol 1e-8
     assert tr.label == "not_converged"  # it is still swinging between the bounds at t = 8 s
     ts, ys = np.asarray(tr.ts), np.asarray(tr.ys)
     L = np.asarray(tr.L)
@@ -115,8 +115,15 @@ def test_natural_coordinates_fail_that_reference_honestly(vertical_reference):
     p, _ = vertical_reference
     x0 = np.zeros(12)
     x0[2] = float(p.target.tau[2]) - 5.0
-    tr = lb.simulate(x0, p, 8.0, n_save=81, formulation="natural", solver="tsit5", rtol=1e-10)
+    tr = lb.simulate(x0, p, 8.0, n_save=81, formulation="natural", solver="tsit5", rtol=1e-10, atol=1e-12)
     assert tr.label in ("left_domain", "max_steps", "lyapunov_increase")
+    # At atol 1e-10 the same run passes every check and says `converged` 1e-4 m from the target at
+    # 8 s, where the true state is 1 m past it at the speed bound: a wrong answer that only a second
+    # integration reveals. verify=True (Kvaerno5 at 10x tighter) parts from it after the crossing.
+    loose = dict(n_save=81, formulation="natural", solver="tsit5", rtol=1e-10, atol=1e-10)
+    assert lb.simulate(x0, p, 8.0, **loose).label == "converged"
+    checked = lb.simulate(x0, p, 8.0, **loose, verify=True)
+    assert checked.label == "unresolved" and 5.0 < float(checked.parted_at) < 5.5
 
 
 @pytest.mark.parametrize("name", ["natural", "barrier"])

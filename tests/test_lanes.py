@@ -35,7 +35,7 @@ def mixed_batch(p, x0_far):
     [
         # 7599 and 7363 steps for the two easy starts: a cap between them splits them.
         (
-            lb.Settings(solver="tsit5", n_save=41, max_steps=7480),
+            lb.Settings(solver="tsit5", rtol=1e-10, atol=1e-12, n_save=41, max_steps=7480),
             ["max_steps", "not_converged", "lyapunov_increase", "converged", "not_converged"],
         ),
         # The paper's coordinates at rtol 1e-3 step the far start out of D(L) within 2 ms.
@@ -79,7 +79,7 @@ def test_padding_rows_are_not_integrated_and_say_so(sc1):
 def test_idle_lanes_do_not_perturb_the_working_ones(sc1):
     # Kvaerno5 decides some branches over all lanes at once (the FSAL first stage): an idle lane
     # left at its first step used to move the others' final states by ~1e-14 m. Now bitwise.
-    s = lb.Settings(n_save=11, max_steps=20_000)
+    s = lb.Settings(solver="kvaerno5", rtol=1e-10, atol=1e-12, n_save=11, max_steps=20_000)
     x0s = jnp.asarray(place(np.zeros(12), ["z"], [[-0.5], [-0.5], [-0.4], [-0.4]], sc1.params))
     pb = set_param_column(broadcast_params(sc1.params, 4), "gains.delta[2]", [1000.0, 500.0, 1000.0, 500.0])
     full = _lanes(x0s, pb, 10.0, settings=s, lanes=4)

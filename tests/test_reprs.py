@@ -84,15 +84,16 @@ def test_no_private_diffrax_imports():
 
 
 @pytest.mark.parametrize("name", ["kvaerno3", "kvaerno5"])
-def test_make_solver_fills_root_finder_tolerances_from_the_controller(name):
-    # The marker make_solver looks for is diffrax's own (what the default root finder carries).
+def test_make_solver_never_leaves_diffrax_tolerance_marker(name):
+    # diffrax's default root finder carries a marker ("take the controller's tolerances") that only
+    # diffeqsolve resolves; the lanes call the step API, so make_solver must always give numbers.
     marker = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)().rtol
     assert lb.SOLVERS[name]().root_finder.rtol is marker
     s = lb.Settings(solver=name, rtol=1e-7, atol=1e-9)
     rf = make_solver(s).root_finder
-    assert (rf.rtol, rf.atol) == (1e-7, 1e-9) and rf.norm is diffrax.PIDController(rtol=1, atol=1).norm
-    rf = make_solver(s._replace(newton_rtol=1e-5, newton_atol=1e-6)).root_finder
-    assert (rf.rtol, rf.atol) == (1e-5, 1e-6)
+    assert (rf.rtol, rf.atol) == (1e-5, 1e-7) and marker not in (rf.rtol, rf.atol, rf.norm)
+    rf = make_solver(s._replace(newton_rtol=1e-6, newton_atol=1e-8)).root_finder
+    assert (rf.rtol, rf.atol) == (1e-6, 1e-8)
 
 
 def test_vendored_wrap_term_matches_diffrax():

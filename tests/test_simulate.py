@@ -147,13 +147,18 @@ def test_settings_check_themselves_when_built():
 def test_make_solver_passes_the_newton_tolerances():
     from lbcs_jax.simulate import make_controller, make_solver
 
-    kv = make_solver(lb.Settings(solver="kvaerno5", atol=1e-11, newton_rtol=1e-5))
-    assert (kv.root_finder.rtol, kv.root_finder.atol) == (1e-5, 1e-11)  # atol falls back to the step's
-    # diffrax's default, filled in as diffeqsolve would: the step's tolerances and the controller's norm
+    kv = make_solver(lb.Settings(solver="kvaerno5", atol=1e-11, newton_rtol=1e-4))
+    assert (kv.root_finder.rtol, kv.root_finder.atol) == (1e-4, 1e-7)  # the unset one: the measured default
     default = make_solver(lb.Settings(solver="kvaerno5", rtol=1e-9, atol=1e-11)).root_finder
-    ctrl = make_controller(lb.Settings(rtol=1e-9, atol=1e-11))
-    assert (default.rtol, default.atol, default.norm) == (1e-9, 1e-11, ctrl.norm)
-    assert make_solver(lb.Settings(solver="kvaerno5", newton_atol=1e-7)).root_finder.norm is not ctrl.norm
+    assert (default.rtol, default.atol) == (1e-5, 1e-7)  # STIFF_STEP_CONTROL, not the step's tolerances
+    assert (
+        make_controller(lb.Settings(solver="kvaerno5")).pcoeff,
+        make_controller(lb.Settings(solver="kvaerno5")).icoeff,
+    ) == (0.3, 0.4)
+    assert (
+        make_controller(lb.Settings(solver="tsit5")).pcoeff,
+        make_controller(lb.Settings(solver="tsit5")).icoeff,
+    ) == (0.0, 1.0)
     assert not hasattr(make_solver(lb.Settings(solver="tsit5", newton_rtol=1e-5)), "root_finder")
     c = make_controller(lb.Settings(pcoeff=0.3, icoeff=0.4, rtol=1e-7))
     assert (c.pcoeff, c.icoeff, c.rtol) == (0.3, 0.4, 1e-7)
@@ -166,8 +171,13 @@ def test_pi_control_and_loose_newton_cut_kvaerno5_steps_at_equal_accuracy():
     x0[:3] = np.asarray(sc.params.target.tau) + np.array([0.0, 0.0, 0.7])
     base = dict(rtol=1e-8, atol=1e-10, n_save=11, max_steps=50_000)
     ref = lb.simulate(x0, sc.params, 10.0, solver="dopri8", rtol=1e-12, atol=1e-14, n_save=11)
-    plain = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **base)
+    # diffrax's defaults: the integral controller, Newton at the step's own tolerances
+    plain = lb.simulate(
+        x0, sc.params, 10.0, solver="kvaerno5", pcoeff=0.0, icoeff=1.0, newton_rtol=1e-8, newton_atol=1e-10, **base
+    )
     tuned = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **lb.STIFF_STEP_CONTROL, **base)
+    default = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **base)  # STIFF_STEP_CONTROL is Kvaerno5's default
+    assert int(default.num_steps) == int(tuned.num_steps)
     assert ref.label == plain.label == tuned.label
     err = {k: float(np.max(np.abs(np.asarray(t.ys) - np.asarray(ref.ys)))) for k, t in (("p", plain), ("t", tuned))}
     assert err["t"] < 1e-7 and err["t"] < 10 * err["p"] + 1e-9  # the same accuracy class

@@ -1,11 +1,13 @@
 """Sweeps: batched rows equal single runs, per-sample params, devices, resume, statistics, configs."""
 
+import csv
 import json
 import os
 import subprocess
 import sys
 import textwrap
 
+import jax
 import numpy as np
 import pytest
 
@@ -226,6 +228,16 @@ def test_cli_sweep_writes_its_files(tmp_path):
     d = np.load(tmp_path / "o" / "samples.npz")
     assert d["x0s"].shape == (4, 12) and d["outcome"].shape == (4,)
     assert (tmp_path / "o" / "summary.csv").read_text().startswith("key,value")
+    # samples.csv is samples.npz as a table: the same rows, floats to the last digit
+    rows = list(csv.DictReader((tmp_path / "o" / "samples.csv").open()))
+    assert [r["label"] for r in rows] == list(d["label"])
+    for col, want in (
+        ("final_distance", d["final_distance"]),
+        ("max_vel_frac.u", d["max_vel_frac"][:, 2]),
+        ("min_D.D3", d["min_D"][:, 2]),
+        ("x0.z", d["x0s"][:, 2]),
+    ):
+        np.testing.assert_array_equal([float(r[col]) for r in rows], want)
     for name in ("outcome_map", "margins_reach", "roa_rays"):
         assert (tmp_path / "o" / f"{name}.png").exists()
     assert len(s["rays"]["low"]) == 2
@@ -238,3 +250,22 @@ def test_example_configs_parse():
 
     for f in sorted((Path(__file__).resolve().parents[1] / "studies" / "configs").glob("*.toml")):
         (load_tune_config if f.name.startswith("tune_") else load_config)(f)
+
+
+def test_crossing_solver_groups_give_the_rows_of_one_vmap(sc1):
+    # The crossing solver has no lanes: a chunk runs as groups of `lanes` samples, one group after the
+    # other; each row must be the row of one vmapped chunk, bit for bit, and padding is not integrated.
+    from lbcs_jax.sweep import broadcast_params, sweep_rows
+
+    rng = np.random.default_rng(0)
+    x0s = np.tile(np.asarray(sc1.x0), (5, 1))
+    x0s[:, 0], x0s[:, 2], x0s[:, 6:9] = rng.uniform(-1, 1, 5), 85 + rng.uniform(-2, 2, 5), 0.0
+    s = lb.Settings(n_save=11)
+    assert s.solver == "sundman_dp5"
+    pb = broadcast_params(sc1.params, 5)
+    rows = jax.jit(sweep_rows, static_argnames=("settings", "verify", "lanes"))
+    whole = rows(x0s, pb, 0.5, s, None, None)
+    grouped = rows(x0s, pb, 0.5, s, None, 2, 4)
+    for k in whole._fields:
+        np.testing.assert_array_equal(np.asarray(getattr(grouped, k))[:4], np.asarray(getattr(whole, k))[:4], k)
+    assert int(grouped.num_steps[4]) == 0 < int(whole.num_steps[4])  # the padding row was skipped

@@ -3,7 +3,7 @@ sweep reductions, realizability numbers and tuning-loss terms (issue 20).
 
 Every expectation here is computed independently of the code under test: from hand-built
 arrays (no integrations), by hand formulas in numpy, or from the documented contract
-(README "Outcome labels", docstrings). Each of the bugs planted for issue 20 fails at least
+(docs/guide.md "Outcome labels", docstrings). Each of the bugs planted for issue 20 fails at least
 one test of this file (docs/testing.md lists which).
 """
 
@@ -106,10 +106,16 @@ def test_simulate_verify_true_integrates_the_partner(monkeypatch, sc1):
         return make_traj(params, ts, np.tile(state(params), (len(ts), 1)))
 
     monkeypatch.setattr(sim_mod, "_simulate_jit", fake)
-    tr = lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True)
+    tr = lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True, solver="kvaerno5")
     assert len(calls) == 2 and calls[1] != calls[0]
     assert _implicit(calls[1].solver) != _implicit(calls[0].solver) and calls[1].rtol < calls[0].rtol
     assert tr.label == "converged" and float(tr.verify_max_diff) == 0.0
+    # The default crossing solver has no other family that gets through the crossing: its partner is
+    # itself at 10x tighter tolerances (a convergence check), still a second integration.
+    calls.clear()
+    lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True)
+    assert len(calls) == 2 and calls[0].solver == calls[1].solver == "sundman_dp5"
+    assert calls[1].rtol == pytest.approx(calls[0].rtol / 10) and calls[1].atol == pytest.approx(calls[0].atol / 10)
 
 
 def _pair(params, shift_from=None, shift=0.0, b_valid=None, b_outcome=CONVERGED, a_outcome=CONVERGED, e0=3.0):
