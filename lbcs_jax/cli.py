@@ -384,18 +384,8 @@ def _version() -> str:
         return getattr(lbcs_jax, "__version__", "unknown")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="lbcs",
-        epilog=_EPILOG,
-        description=(
-            "Analyse the Lyapunov-based Control Scheme for quadrotors (Raj et al., IEEE Access 2020). "
-            "Every trajectory is labelled with an honest outcome: converged, not_converged, left_domain, "
-            "lyapunov_increase, max_steps, nonfinite or solver_failed (see docs/guide.md, outcome labels)."
-        ),
-    )
-    parser.add_argument("--version", action="version", version=f"lbcs_jax {_version()}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+def _add_simulate(sub) -> None:
+    """The ``lbcs simulate`` subcommand."""
     p = sub.add_parser(
         "simulate",
         help="simulate one of the paper's scenarios and write trajectory.npz, summary.json, trajectory.png",
@@ -413,6 +403,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_settings_args(p, REPRODUCE_SETTINGS)
     p.set_defaults(func=cmd_simulate)
 
+
+def _add_certify(sub) -> None:
+    """The ``lbcs certify`` subcommand."""
     p = sub.add_parser(
         "certify",
         help="print what the Lyapunov function proves for a scenario (bands, trap, settle/reach time bounds, modes)",
@@ -430,6 +423,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR", help="also write DIR/certificate.json")
     p.set_defaults(func=cmd_certify)
 
+
+def _add_reproduce(sub) -> None:
+    """The ``lbcs reproduce`` subcommand."""
     p = sub.add_parser(
         "reproduce",
         help="run scenarios 1 and 2 and write the claims table, trajectories and figures",
@@ -449,6 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_settings_args(p, REPRODUCE_SETTINGS, formulation=False)
     p.set_defaults(func=cmd_reproduce)
 
+
+def _add_sweep(sub) -> None:
+    """The ``lbcs sweep`` subcommand."""
     p = sub.add_parser(
         "sweep",
         help="Monte-Carlo sweep over initial states and gains from a TOML config (ROA estimate)",
@@ -478,6 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_sweep)
 
+
+def _add_merge(sub) -> None:
+    """The ``lbcs merge`` subcommand."""
     p = sub.add_parser(
         "merge",
         help="merge the shard folders of one sweep ('lbcs sweep --shard K/N') into a single run's files",
@@ -492,6 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, metavar="OUT", help="output directory (created if missing)")
     p.set_defaults(func=cmd_merge)
 
+
+def _add_tune(sub) -> None:
+    """The ``lbcs tune`` subcommand."""
     p = sub.add_parser(
         "tune",
         help="tune gains (default δ) by gradient descent through the ODE solve, from a TOML config",
@@ -518,6 +523,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_tune)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="lbcs",
+        epilog=_EPILOG,
+        description=(
+            "Analyse the Lyapunov-based Control Scheme for quadrotors (Raj et al., IEEE Access 2020). "
+            "Every trajectory is labelled with an honest outcome: converged, not_converged, left_domain, "
+            "lyapunov_increase, max_steps, nonfinite or solver_failed (see docs/guide.md, outcome labels)."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"lbcs_jax {_version()}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (_add_simulate, _add_certify, _add_reproduce, _add_sweep, _add_merge, _add_tune):
+        add(sub)
     for p in sub.choices.values():
         p.epilog = _EPILOG
     return parser
