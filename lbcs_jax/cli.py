@@ -100,7 +100,12 @@ def _load(loader, path):
 
 def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, formulation: bool = True) -> None:
     g = p.add_argument_group("numerics (see docs/guide.md: outcome labels)")
-    g.add_argument("--solver", choices=SOLVER_NAMES, default=defaults.solver, help="solver (default %(default)s)")
+    g.add_argument(
+        "--solver",
+        choices=SOLVER_NAMES,
+        default=None,
+        help=f"solver (default {defaults.solver}; with --formulation natural, kvaerno5)",
+    )
     g.add_argument("--rtol", type=float, default=defaults.rtol, help="relative tolerance (default %(default)g)")
     g.add_argument("--atol", type=float, default=defaults.atol, help="absolute tolerance (default %(default)g)")
     g.add_argument("--max-steps", type=int, default=defaults.max_steps, help="solver step cap (default %(default)d)")
@@ -127,45 +132,46 @@ def _settings_from(args, defaults: Settings = _DEF) -> Settings:
     try:  # a Settings checks itself
         s = defaults._replace(
             formulation=getattr(args, "formulation", defaults.formulation),
-            solver=args.solver,
             rtol=args.rtol,
             atol=args.atol,
             max_steps=args.max_steps,
             n_save=args.n_save,
         )
+        if args.solver is not None:  # otherwise the formulation's default solver
+            s = s._replace(solver=args.solver)
     except ValueError as exc:
         raise ValueError(f"numerics options: {exc}") from None
-    return _apply_set(s, args.set, formulation=hasattr(args, "formulation"))
+    s = _apply_set(s, args.set, formulation=hasattr(args, "formulation"))
+    check_memory(s.n_save * 12 * 8 * 4, "the saved trajectory", ["--n-save", "--set n_save"], label="option")
+    return s
 
 
 def _apply_set(s: Settings, pairs: list, *, formulation: bool = True) -> Settings:
     """``--set KEY=VALUE`` pairs on top of ``s``; VALUE is read as a TOML value (a bare word as a string)."""
     import tomllib
 
-    table, none = {}, []
-    for pair in pairs:
+    for pair in pairs:  # in order: the last --set of a key wins
         key, eq, raw = pair.partition("=")
         key, raw = key.strip(), raw.strip()
         if not eq or not key or not raw:
             raise ValueError(f"option '--set': expected KEY=VALUE, got {pair!r}")
         if key not in Settings._fields or (key == "formulation" and not formulation):
             raise ValueError(f"option '--set': unknown setting {key!r}; valid: {', '.join(Settings._fields)}")
-        if raw.lower() == "none":
-            none.append(key)
-            continue
         try:
-            table[key] = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            table[key] = raw
-    try:
-        s = s._replace(**dict.fromkeys(none))
-    except ValueError as exc:
-        raise ValueError(f"option '--set': {exc}") from None
-    try:
-        return check_settings_table(table, s, key="--set") if table else s
-    except ValueError as exc:
-        msg = str(exc).replace("config key '--set.", "option '--set ").replace("config key '--set'", "option '--set'")
-        raise ValueError(msg) from None
+            if raw.lower() == "none":
+                s = s._replace(**{key: None})
+                continue
+            try:
+                value = tomllib.loads(f"v = {raw}")["v"]
+            except tomllib.TOMLDecodeError:
+                value = raw
+            s = check_settings_table({key: value}, s, key="--set")
+        except ValueError as exc:
+            msg = (
+                str(exc).replace("config key '--set.", "option '--set ").replace("config key '--set'", "option '--set'")
+            )
+            raise ValueError(msg if msg.startswith("option") else f"option '--set {key}': {msg}") from None
+    return s
 
 
 def explain_outcome(traj, params) -> str:

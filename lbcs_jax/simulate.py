@@ -46,7 +46,8 @@ SOLVERS = {
 CROSSING_SOLVERS = ("sundman_dp5",)
 """Solvers of :mod:`lbcs_jax.crossing` (not diffrax): Dormand–Prince 5(4) in a Sundman time with errors
 measured against the distance to the target — the one that integrates through the target crossing.
-Barrier-type formulations only; no persistent lanes (a sweep vmaps it); not reverse-differentiable."""
+Barrier-type formulations only; no persistent lanes (a sweep runs it vmapped, in groups of ``lanes``);
+not reverse-differentiable."""
 
 SOLVER_NAMES = tuple(sorted(SOLVERS)) + CROSSING_SOLVERS
 """Every name accepted by ``simulate(solver=...)``."""

@@ -565,10 +565,12 @@ def _chunk_path(chunk_dir: Path, c: int) -> Path:
     return chunk_dir / f"chunk_{c:05d}.npz"
 
 
-ROW_SCHEMA = 3
+ROW_SCHEMA = 4
 """Revision of how a :class:`SweepResult` row is computed; part of every sweep folder's fingerprint, so
 chunks written by code that computed rows differently are recomputed instead of mixed in (3: the
-certificate columns, with settle restarts only above the settled level and ``misses_target``)."""
+certificate columns, with settle restarts only above the settled level and ``misses_target``; 4: the
+``None`` step-control fields mean each solver's measured default, :func:`~lbcs_jax.simulate.step_control`,
+where ``newton_*`` = None meant the step's own tolerances before)."""
 
 
 def _inputs_meta(job: _Job) -> dict:

@@ -269,6 +269,9 @@ def test_set_reaches_every_settings_field():
         11,
         1e-8,
     )
+    assert _apply_set(lb.Settings(), ["pcoeff=0.3", "pcoeff=none"]).pcoeff is None  # the last one wins
+    natural = build_parser().parse_args(["simulate", "--scenario", "1", "--out", "x", "--formulation", "natural"])
+    assert _settings_from(natural, lb.Settings()).solver == "kvaerno5"  # the formulation's default solver
     for field in lb.Settings._fields:  # every field can be set to its own default
         v = getattr(lb.Settings(), field)
         raw = "none" if v is None else (v if isinstance(v, str) else repr(v))
