@@ -142,7 +142,8 @@ def _settings_from(args, defaults: Settings = _DEF) -> Settings:
     except ValueError as exc:
         raise ValueError(f"numerics options: {exc}") from None
     s = _apply_set(s, args.set, formulation=hasattr(args, "formulation"))
-    check_memory(s.n_save * 12 * 8 * 4, "the saved trajectory", ["--n-save", "--set n_save"], label="option")
+    if s.n_save != args.n_save:  # --n-save itself was checked with the other flags
+        check_memory(s.n_save * 12 * 8 * 4, "the saved trajectory", ["--set n_save"], label="option")
     return s
 
 
@@ -157,20 +158,17 @@ def _apply_set(s: Settings, pairs: list, *, formulation: bool = True) -> Setting
             raise ValueError(f"option '--set': expected KEY=VALUE, got {pair!r}")
         if key not in Settings._fields or (key == "formulation" and not formulation):
             raise ValueError(f"option '--set': unknown setting {key!r}; valid: {', '.join(Settings._fields)}")
-        try:
-            if raw.lower() == "none":
-                s = s._replace(**{key: None})
-                continue
+        if raw.lower() == "none":
             try:
-                value = tomllib.loads(f"v = {raw}")["v"]
-            except tomllib.TOMLDecodeError:
-                value = raw
-            s = check_settings_table({key: value}, s, key="--set")
-        except ValueError as exc:
-            msg = (
-                str(exc).replace("config key '--set.", "option '--set ").replace("config key '--set'", "option '--set'")
-            )
-            raise ValueError(msg if msg.startswith("option") else f"option '--set {key}': {msg}") from None
+                s = s._replace(**{key: None})
+            except ValueError as exc:
+                raise ValueError(f"option '--set {key}': {exc}") from None
+            continue
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        s = check_settings_table({key: value}, s, key="--set", label="option", sep=" ")
     return s
 
 

@@ -245,24 +245,29 @@ def read_toml(path) -> dict:
         raise ValueError(f"{path}: invalid TOML: {exc}") from None
 
 
-def check_settings_table(st, base: Settings, key: str = "settings", exclude=()) -> Settings:
+def check_settings_table(
+    st, base: Settings, key: str = "settings", exclude=(), *, label: str = "config key", sep: str = "."
+) -> Settings:
     """Type-check a ``[settings]`` table field by field (the type of each field's default in
-    :class:`~lbcs_jax.Settings`; ``newton_rtol``/``newton_atol`` are numbers), then its ranges."""
+    :class:`~lbcs_jax.Settings`; ``newton_rtol``/``newton_atol`` are numbers), then its ranges.
+
+    Errors name ``{label} '{key}{sep}{field}'`` (a config key ``settings.rtol``; the CLI's option
+    ``--set rtol``)."""
     st = check_table(st, key)
     _unknown(st, set(Settings._fields) - set(exclude), f"{key}.")
     vals = {}
     for k, v in st.items():
-        d, kk = getattr(Settings(), k), f"{key}.{k}"
+        d, kk = getattr(Settings(), k), f"{key}{sep}{k}"
         if isinstance(d, str):
-            vals[k] = check_str(v, kk, list(SOLVER_NAMES) if k == "solver" else None)
+            vals[k] = check_str(v, kk, list(SOLVER_NAMES) if k == "solver" else None, label=label)
         elif isinstance(d, int):
-            vals[k] = check_int(v, kk, le=MAX_STEPS_MAX if k == "max_steps" else None)
+            vals[k] = check_int(v, kk, le=MAX_STEPS_MAX if k == "max_steps" else None, label=label)
         else:
-            vals[k] = check_number(v, kk)
+            vals[k] = check_number(v, kk, label=label)
     try:  # a Settings checks itself
         return base._replace(**vals)
     except ValueError as exc:
-        raise ValueError(f"config key {key!r}: {exc}") from None
+        raise ValueError(f"{label} {key!r}: {exc}") from None
 
 
 def check_params_table(params, key: str = "params") -> dict:
