@@ -146,3 +146,14 @@ def test_cli_compile_cache_is_used_and_gives_the_same_numbers(tmp_path, monkeypa
     monkeypatch.setenv("LBCS_CACHE_DIR", "")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert cli.compile_cache_dir() == tmp_path / "xdg" / "lbcs_jax" / "jax"
+
+
+def test_plots_show_the_result(sc):
+    tr = lb.simulate(sc.x0, sc.params, 1.0, settings=FAST)
+    fig = tr.plot(sc.params, title="s1")
+    assert fig.get_suptitle() == f"s1  outcome: {tr.label}"
+    with pytest.raises(ValueError, match="one trajectory"):
+        jax.vmap(lambda x: lb.simulate_batchable(x, sc.params, 0.0, 1.0, FAST))(jnp.stack([sc.x0] * 2)).plot(sc.params)
+    res = lb.sweep(np.stack([np.asarray(sc.x0)] * 3), sc.params, 0.2, FAST, progress=False)
+    bars = res.plot().axes[0].patches  # one bar per label, its width the count
+    assert [int(b.get_width()) for b in bars] == [int(np.sum(res.outcome == i)) for i in range(len(lb.OUTCOMES))]
