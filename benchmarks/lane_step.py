@@ -25,6 +25,7 @@ import numpy as np  # noqa: E402
 from throughput import workload  # noqa: E402
 
 import lbcs_jax as lb  # noqa: E402
+from lbcs_jax.sweep import broadcast_params
 
 
 def main(argv=None):
@@ -36,17 +37,17 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     params, x0s, t1 = workload("benign", args.n)
-    pb = lb.broadcast_params(params, args.n)
-    solve = jax.jit(lb.lane_solve, static_argnames=("settings", "lanes", "unrolled"))
+    pb = broadcast_params(params, args.n)
+    solve = jax.jit(lb.lanes.lane_solve, static_argnames=("settings", "lanes", "unrolled"))
     report = {"n": args.n, "lanes": args.lanes, "repeats": args.repeats, "solvers": {}}
     for name in args.solvers:
         s = lb.Settings(solver=name, rtol=1e-8, atol=1e-10, n_save=11, max_steps=500_000)
-        runs = {u: jax.block_until_ready(solve(x0s, pb, t1, s, args.lanes, unrolled=u)) for u in (False, True)}
+        runs = {u: jax.block_until_ready(solve(x0s, pb, t1, s, lanes=args.lanes, unrolled=u)) for u in (False, True)}
         best = dict.fromkeys(runs, float("inf"))
         for _ in range(args.repeats):
             for u in runs:
                 t = time.perf_counter()
-                jax.block_until_ready(solve(x0s, pb, t1, s, args.lanes, unrolled=u))
+                jax.block_until_ready(solve(x0s, pb, t1, s, lanes=args.lanes, unrolled=u))
                 best[u] = min(best[u], time.perf_counter() - t)
         a, b = runs[False], runs[True]
         row = {

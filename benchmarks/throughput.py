@@ -53,6 +53,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import lbcs_jax as lb
+from lbcs_jax.simulate import STIFF_STEP_CONTROL
+from lbcs_jax.sweep import broadcast_params, default_workers, place
 
 
 def _numpy_numerator(p):
@@ -138,7 +140,7 @@ def workload(name, n, seed=0):
     d3 = 100.0 if name == "benign" else 1000.0
     sc = lb.scenario(1, delta=(0.01, 0.05, d3, 2.0, 1.0, 5.0))
     off = lb.sample_box(jax.random.PRNGKey(seed), n, [-1.0], [1.0])
-    x0s = lb.place(np.zeros(12), ["z"], off, sc.params)
+    x0s = place(np.zeros(12), ["z"], off, sc.params)
     return sc.params, x0s, 10.0
 
 
@@ -167,10 +169,10 @@ def run_scipy(params, x0s, t1, rtol, atol, method, coords="barrier"):
 def run_jax(params, x0s, t1, settings, chunk, lanes):
     """(rows, wall s, compile s): compile on a 1 ms horizon (t1 is traced: same executable), then run."""
     t = time.perf_counter()
-    lb.sweep(x0s[:chunk], params, 1e-3, settings, chunk_size=chunk, lanes=lanes, progress=False, workers=1)
+    lb.sweep(x0s[:chunk], params, 1e-3, settings=settings, chunk_size=chunk, lanes=lanes, progress=False, workers=1)
     compile_s = time.perf_counter() - t
     t = time.perf_counter()
-    res = lb.sweep(x0s, params, t1, settings, chunk_size=chunk, lanes=lanes, progress=False)
+    res = lb.sweep(x0s, params, t1, settings=settings, chunk_size=chunk, lanes=lanes, progress=False)
     return res, time.perf_counter() - t, compile_s
 
 
@@ -180,7 +182,7 @@ def final_states(params, x0s, t1, settings):
 
 
 def flops_per_rhs(params):
-    lowered = jax.jit(lb.closed_loop).lower(jnp.zeros(12).at[2].set(84.0), params)
+    lowered = jax.jit(lb.paper.closed_loop).lower(jnp.zeros(12).at[2].set(84.0), params)
     cost = lowered.compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     return float(cost.get("flops", float("nan")))
@@ -192,7 +194,7 @@ def rhs_seconds_per_lane(params, coords, lanes, reps=2000):
     evaluations per step give the floor of an integration that did nothing but evaluate the
     right-hand side."""
     form = lb.formulation.FORMULATIONS[coords]
-    pb = lb.broadcast_params(params, lanes)
+    pb = broadcast_params(params, lanes)
     x0 = jnp.zeros((lanes, 12)).at[:, 0:3].set(params.target.tau).at[:, 2].add(jnp.linspace(-0.9, 0.9, lanes))
     y = jax.vmap(form.to_internal)(x0, pb)
     f = jax.jit(lambda y: jax.lax.fori_loop(0, reps, lambda i, y: y + 1e-12 * jax.vmap(form.vector_field)(y, pb), y))
@@ -342,7 +344,7 @@ SOLVER_SETTINGS = {
     "dopri8": {},
     # Plain integral control and Newton tolerances as tight as the step's reject ~half of
     # Kvaerno5's steps here; a PI controller and looser Newton tolerances do not (docs/performance.md).
-    "kvaerno5": dict(lb.STIFF_STEP_CONTROL),
+    "kvaerno5": dict(STIFF_STEP_CONTROL),
     "sundman_dp5": {},
 }
 REFERENCE = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14}
@@ -407,7 +409,7 @@ def main(argv=None):
             "coords": args.coords,
             "n": args.n,
             "scipy_n": args.scipy_n,
-            "workers": lb.default_workers(),
+            "workers": default_workers(),
             "batch_sizes": args.batch_sizes,
             "lanes": args.lanes,
             "solver_settings": SOLVER_SETTINGS,
@@ -433,9 +435,8 @@ def main(argv=None):
             if ok and (best is None or wall < row["scipy"][best]["wall_s"]):
                 best, best_x = method, xf
         row["scipy_best"] = best
-        solvers = {"per-workload": DEFAULT_SOLVERS[wl], "all": ["tsit5", "dopri8", "kvaerno5", "sundman_dp5"]}.get(
-            args.solver, [args.solver]
-        )
+        every = ["tsit5", "dopri8", "kvaerno5"] + (["sundman_dp5"] if args.coords != "natural" else [])
+        solvers = {"per-workload": DEFAULT_SOLVERS[wl], "all": every}.get(args.solver, [args.solver])
         base = lb.Settings(formulation=args.coords, rtol=args.rtol, atol=args.atol, n_save=11, max_steps=500_000)
         ref_x = final_states(params, x0s[:ns], t1, base._replace(**REFERENCE))
         row["scipy_max_err_vs_reference"] = float(np.max(np.abs(best_x - ref_x))) if best else float("nan")

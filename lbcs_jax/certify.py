@@ -147,7 +147,7 @@ def settle_time_bound(L0, params: Params, **tolerances) -> jax.Array:
     return jnp.where(jnp.isfinite(ls), jnp.maximum(gap, 0.0) / dissipation_rate_bound(params) * _DOWN, 0.0)
 
 
-def reach_time_bound(x0, params: Params, radius=None) -> jax.Array:
+def reach_time_bound(x0, params: Params, *, radius=None) -> jax.Array:
     """Earliest time (s) the centre can be within ``radius`` (default r_τ) of the target, from the
     velocity bounds alone: each axis must close |e_i| − r at |vel_i| < vmax_i, and the distance
     |e| − r at a speed below |(vmax, wmax, umax)|."""
@@ -253,7 +253,7 @@ def certificate(x0, params: Params, t1=jnp.nan, **tolerances) -> Certificate:
         min_D=D,
         settled_level=settled_level(params, **tolerances),
         settle_time_bound=settle,
-        reach_time_bound=reach_time_bound(x0, params, radius),
+        reach_time_bound=reach_time_bound(x0, params, radius=radius),
         cannot_settle_by_t1=has_t1 & (settle > t1),
         target_barrier_floor_t1=jnp.where(
             has_t1, target_barrier_floor(L0, jnp.where(has_t1, t1, 0.0), params, radius=radius), jnp.nan

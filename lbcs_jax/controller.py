@@ -141,7 +141,7 @@ def _control_terms(x: jax.Array, params: Params):
     return jnp.concatenate([num_t, num_r]), jnp.concatenate([den_t, den_r])
 
 
-def controls_defined(x: jax.Array, params: Params, rel_tol: float = 1e-9) -> jax.Array:
+def controls_defined(x: jax.Array, params: Params, *, rel_tol: float = 1e-9) -> jax.Array:
     """Where the virtual inputs of eq. (30) are defined, boolean shape (6,).
 
     U1x and U1y divide by f4·(cφ sθ cψ + sφ sψ) and f5·(cφ sθ sψ − sφ cψ), which vanish
@@ -160,7 +160,7 @@ def controls_defined(x: jax.Array, params: Params, rel_tol: float = 1e-9) -> jax
     return dir_ok & jnp.isfinite(num / den)
 
 
-def controls(x: jax.Array, params: Params, rel_tol: float = 1e-9) -> jax.Array:
+def controls(x: jax.Array, params: Params, *, rel_tol: float = 1e-9) -> jax.Array:
     """Virtual control inputs (U1x, U1y, U1z, U2, U3, U4) of eq. (30), shape (6,).
 
     Convention: an input that :func:`controls_defined` reports as undefined is returned
@@ -173,6 +173,6 @@ def controls(x: jax.Array, params: Params, rel_tol: float = 1e-9) -> jax.Array:
         rel_tol: see :func:`controls_defined`.
     """
     num, den = _control_terms(x, params)
-    ok = controls_defined(x, params, rel_tol)
+    ok = controls_defined(x, params, rel_tol=rel_tol)
     safe_den = jnp.where(ok, den, 1.0)
     return jnp.where(ok, num / safe_den, jnp.nan)

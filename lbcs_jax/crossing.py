@@ -56,7 +56,7 @@ def _auxiliary(y, params):
     return 0.5 * jnp.sum(y[0:3] ** 2) + params.gains.eps**2  # G of eq. (21) from the error coordinates
 
 
-def sundman_rate(y: jax.Array, params: Params, g_ref=DEFAULT_G_REF) -> jax.Array:
+def sundman_rate(y: jax.Array, params: Params, *, g_ref=DEFAULT_G_REF) -> jax.Array:
     """dt/ds = sqrt(G/(G + g_ref)) at the barrier state ``y`` (12,); G = ½|e|² + ε² (eq. 21)."""
     G = _auxiliary(y, params)
     return jnp.sqrt(G / (G + g_ref))
@@ -138,7 +138,7 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
     t_final = ts[-1]
 
     def field(y):
-        k = sundman_rate(y, params, g_ref)
+        k = sundman_rate(y, params, g_ref=g_ref)
         return k * form.vector_field(y, params), k
 
     def save_until(t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i, ys_saved, ts_saved):

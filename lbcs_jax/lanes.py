@@ -143,32 +143,17 @@ def _where(mask, a, b):
     return jax.tree_util.tree_map(lambda u, v: jnp.where(mask.reshape((-1,) + (1,) * (u.ndim - 1)), u, v), a, b)
 
 
-def lane_solve(
-    x0s, params_batch: Params, t1, settings: Settings, lanes: int = 16, n_valid=None, unrolled: bool = True
-) -> Trajectory:
-    """Integrate every sample from t = 0 to ``t1``, ``lanes`` at a time, and label each (pure, jit-able).
-
-    Args:
-        x0s: initial states (n, 12), natural coordinates, inside D(L).
-        params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
-        t1: horizon, s (scalar > 0; may be traced).
-        settings: :class:`~lbcs_jax.Settings` (static).
-        lanes: integrations at once (static); at most n are used.
-        n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
-            after it are padding: never integrated, labelled ``nonfinite`` (``t_end`` NaN).
-        unrolled: explicit FSAL solvers (all explicit ones in ``SOLVERS``) step with
-            :func:`unrolled_erk_step` (static; default); False: with diffrax's ``solver.step``.
-            Implicit solvers always use ``solver.step``.
+def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
+    """The per-lane operations of :func:`lane_solve` on one sample's lane (vmap them).
 
     Returns:
-        :class:`~lbcs_jax.Trajectory` with a leading axis n, as ``jax.vmap(simulate_batchable)``
-        would give (``parted_at``, ``verify_max_diff`` NaN).
+        ``(start, step, interpolate, ts)``: ``start(i)`` → a fresh :class:`_Lane` on sample i;
+        ``step(lane)`` → ``(lane, keep, dense)``, one attempted step with diffrax's book-keeping;
+        ``interpolate(ta, tb, dense, t)`` → the state at t inside an accepted step; ``ts`` the save
+        grid (n_save,).
     """
-    s = settings
     form = FORMULATIONS[s.formulation]
     n = x0s.shape[0]
-    lanes = max(1, min(int(lanes), n))
-    n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)  # more than n would never end
     # diffeqsolve wraps its terms for the direction of time; wrapped, the controller's initial
     # step is diffrax's fixed 0.01 s instead of its heuristic, so wrap the same way to match it.
     term = _WrapTerm(diffrax.ODETerm(_vector_field), jnp.asarray(1))
@@ -179,7 +164,6 @@ def lane_solve(
     if unrolled and isinstance(solver, diffrax.AbstractERK) and solver.tableau.fsal and solver.tableau.ssal:
         erk = unrolled_erk_step(solver.tableau, _vector_field)  # others: solver.step
     t0 = jnp.zeros((), jnp.float64)
-    t1 = jnp.asarray(t1, jnp.float64)
     ts = jnp.linspace(t0, t1, s.n_save)
     clip_floor = t1
     for _ in range(100):  # diffrax: a next step ending within 100 ulp of t1 is clipped to t1
@@ -234,17 +218,101 @@ def lane_solve(
     def interpolate(ta, tb, dense, t):
         return solver.interpolation_cls(t0=ta, t1=tb, **dense).evaluate(t)
 
+    return start, step, interpolate, ts
+
+
+def _mirror_idle(lane: _Lane, n_valid) -> _Lane:
+    """An idle lane (sample ≥ n_valid) becomes a copy of the first active lane, its sample kept.
+
+    An idle lane still computes (vmap), so it copies an active lane and then steps exactly as that
+    twin does: some solver branches are decided over all lanes at once (the FSAL first-stage
+    evaluation), and a stale idle lane would keep forcing them (measured: final states moved by
+    1e-14 m with Kvaerno5). Its results are never written.
+    """
+    active = lane.sample < n_valid
+    twin = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[jnp.argmax(active)], a.shape), lane)
+    return _where(active, lane, twin)._replace(sample=lane.sample)
+
+
+def _save_grid(before: _Lane, lane: _Lane, keep, dense, out: dict, ts, interp_v, idle: int):
+    """Write the save-grid times inside each accepted step [before.t, before.tnext] (diffrax's
+    ``SaveAt(ts)`` loop) into ``out["ts"]``, ``out["ys"]``; returns ``(lane, out)`` with the lanes'
+    ``grid_index`` advanced. Rows of lanes with nothing to save go to the scratch row ``idle``."""
+    n_save = ts.shape[0]
+
+    def save_needed(gi):
+        return keep & (gi < n_save) & (ts[jnp.minimum(gi, n_save - 1)] <= before.tnext)
+
+    def save_body(sc):
+        gi, ts_o, ys_o = sc
+        need = save_needed(gi)
+        g = jnp.minimum(gi, n_save - 1)
+        yg = interp_v(before.t, before.tnext, dense, ts[g])
+        row = jnp.where(need, lane.sample, idle)
+        return gi + need, ts_o.at[row, g].set(ts[g]), ys_o.at[row, g].set(yg)
+
+    gi, ts_o, ys_o = jax.lax.while_loop(
+        lambda sc: jnp.any(save_needed(sc[0])), save_body, (lane.grid_index, out["ts"], out["ys"])
+    )
+    return lane._replace(grid_index=gi), dict(out, ts=ts_o, ys=ys_o)
+
+
+def _record_finished(lane: _Lane, active, out: dict, t1, max_steps: int, idle: int):
+    """Write the end state, result and step counts of every lane whose sample just finished;
+    returns ``(out, done)`` with ``done`` (lanes,) the lanes to refill."""
+    running = (lane.t < t1) & (lane.result == _SUCCESSFUL)
+    done = active & (~running | (lane.num_steps >= max_steps))
+    result = jnp.where(running, _MAX_STEPS_REACHED, lane.result)  # only read where done
+    row = jnp.where(done, lane.sample, idle)
+    out = dict(
+        out,
+        t_end=out["t_end"].at[row].set(lane.t),
+        y_end=out["y_end"].at[row].set(lane.y),
+        result=out["result"].at[row].set(result),
+        stats=out["stats"].at[row].set(jnp.stack([lane.num_steps, lane.num_accepted, lane.num_rejected], -1)),
+    )
+    return out, done
+
+
+def _refill(lane: _Lane, ptr, done, start_v, n_valid, idle: int):
+    """Start the next unstarted samples (from ``ptr``) on the ``done`` lanes; lanes left without
+    a sample go idle. Returns ``(lane, ptr)``."""
+    nxt = ptr + jnp.cumsum(done) - 1
+    takes = done & (nxt < n_valid)
+    lane = _where(takes, start_v(jnp.where(takes, nxt, 0)), lane)
+    lane = lane._replace(sample=jnp.where(takes, nxt, jnp.where(done, idle, lane.sample)))
+    return _mirror_idle(lane, n_valid), ptr + jnp.sum(done)
+
+
+def lane_solve(
+    x0s, params_batch: Params, t1, settings: Settings, *, lanes: int = 16, n_valid=None, unrolled: bool = True
+) -> Trajectory:
+    """Integrate every sample from t = 0 to ``t1``, ``lanes`` at a time, and label each (pure, jit-able).
+
+    Args:
+        x0s: initial states (n, 12), natural coordinates, inside D(L).
+        params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
+        t1: horizon, s (scalar > 0; may be traced).
+        settings: :class:`~lbcs_jax.Settings` (static).
+        lanes: integrations at once (static); at most n are used.
+        n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
+            after it are padding: never integrated, labelled ``nonfinite`` (``t_end`` NaN).
+        unrolled: explicit FSAL solvers (all explicit ones in ``SOLVERS``) step with
+            :func:`unrolled_erk_step` (static; default); False: with diffrax's ``solver.step``.
+            Implicit solvers always use ``solver.step``.
+
+    Returns:
+        :class:`~lbcs_jax.Trajectory` with a leading axis n, as ``jax.vmap(simulate_batchable)``
+        would give (``parted_at``, ``verify_max_diff`` NaN).
+    """
+    s = settings
+    n = x0s.shape[0]
+    lanes = max(1, min(int(lanes), n))
+    n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)  # more than n would never end
+    t1 = jnp.asarray(t1, jnp.float64)
+    start, step, interpolate, ts = _lane_stepper(x0s, params_batch, t1, s, unrolled)
     start_v, step_v, interp_v = jax.vmap(start), jax.vmap(step), jax.vmap(interpolate)
     idle = n  # buffer row that idle and padding lanes write to
-
-    def _mirror_idle(lane):
-        # An idle lane still computes (vmap), so it copies an active lane and then steps exactly as
-        # that twin does: some solver branches are decided over all lanes at once (the FSAL
-        # first-stage evaluation), and a stale idle lane would keep forcing them (measured: final
-        # states moved by 1e-14 m with Kvaerno5). Its results are never written.
-        active = lane.sample < n_valid
-        twin = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[jnp.argmax(active)], a.shape), lane)
-        return _where(active, lane, twin)._replace(sample=lane.sample)
 
     def body(c):
         lane, ptr, out = c
@@ -253,48 +321,12 @@ def lane_solve(
         # twin does (_mirror_idle).
         moving = (lane.t < t1) & (lane.result == _SUCCESSFUL)
         new, keep, dense = step_v(lane)
-        lane_before, lane = lane, _where(moving, new, lane)
-        keep = keep & active & moving
-
-        # Save-grid times inside the accepted step [t, tnext] (diffrax's SaveAt(ts) loop).
-        def save_needed(gi):
-            return keep & (gi < s.n_save) & (ts[jnp.minimum(gi, s.n_save - 1)] <= lane_before.tnext)
-
-        def save_body(sc):
-            gi, ts_o, ys_o = sc
-            need = save_needed(gi)
-            g = jnp.minimum(gi, s.n_save - 1)
-            yg = interp_v(lane_before.t, lane_before.tnext, dense, ts[g])
-            row = jnp.where(need, lane.sample, idle)
-            return gi + need, ts_o.at[row, g].set(ts[g]), ys_o.at[row, g].set(yg)
-
-        gi, ts_o, ys_o = jax.lax.while_loop(
-            lambda sc: jnp.any(save_needed(sc[0])), save_body, (lane.grid_index, out["ts"], out["ys"])
+        before, lane = lane, _where(moving, new, lane)
+        lane, out = _save_grid(before, lane, keep & active & moving, dense, out, ts, interp_v, idle)
+        out, done = _record_finished(lane, active, out, t1, s.max_steps, idle)
+        lane, ptr = jax.lax.cond(
+            jnp.any(done), lambda a: _refill(*a, done, start_v, n_valid, idle), lambda a: a, (lane, ptr)
         )
-        lane = lane._replace(grid_index=gi)
-        out = dict(out, ts=ts_o, ys=ys_o)
-
-        running = (lane.t < t1) & (lane.result == _SUCCESSFUL)
-        done = active & (~running | (lane.num_steps >= s.max_steps))
-        result = jnp.where(running, _MAX_STEPS_REACHED, lane.result)  # only read where done
-        row = jnp.where(done, lane.sample, idle)
-        out = dict(
-            out,
-            t_end=out["t_end"].at[row].set(lane.t),
-            y_end=out["y_end"].at[row].set(lane.y),
-            result=out["result"].at[row].set(result),
-            stats=out["stats"].at[row].set(jnp.stack([lane.num_steps, lane.num_accepted, lane.num_rejected], -1)),
-        )
-
-        def refill(args):
-            lane, ptr = args
-            nxt = ptr + jnp.cumsum(done) - 1
-            takes = done & (nxt < n_valid)
-            lane = _where(takes, start_v(jnp.where(takes, nxt, 0)), lane)
-            lane = lane._replace(sample=jnp.where(takes, nxt, jnp.where(done, idle, lane.sample)))
-            return _mirror_idle(lane), ptr + jnp.sum(done)
-
-        lane, ptr = jax.lax.cond(jnp.any(done), refill, lambda a: a, (lane, ptr))
         return lane, ptr, out
 
     out = {
@@ -307,7 +339,7 @@ def lane_solve(
     }
     first = start_v(jnp.arange(lanes))
     # Padding samples (>= n_valid) never start: their rows keep t_end = NaN and an empty grid.
-    first = _mirror_idle(first._replace(sample=jnp.where(first.sample < n_valid, first.sample, idle)))
+    first = _mirror_idle(first._replace(sample=jnp.where(first.sample < n_valid, first.sample, idle)), n_valid)
     _, _, out = jax.lax.while_loop(lambda c: jnp.any(c[0].sample < n_valid), body, (first, jnp.asarray(lanes), out))
     out = {k: v[:n] for k, v in out.items()}
     st = out["stats"]

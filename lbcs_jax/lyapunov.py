@@ -12,7 +12,7 @@ from .params import Params
 
 
 def target_error(x: jax.Array, params: Params) -> jax.Array:
-    """Position error (x − τ1, y − τ2, z − τ3), shape (3,), m."""
+    """Position error (x − τ1, y − τ2, z − τ3) of eq. (7), shape (3,), m."""
     return x[0:3] - params.target.tau
 
 
@@ -124,7 +124,7 @@ def lyapunov(x: jax.Array, params: Params) -> jax.Array:
 
 
 def domain_margins(x: jax.Array, params: Params) -> jax.Array:
-    """(S1, S2, S3, D1, …, D6), shape (9,): x ∈ D(L) iff all are > 0."""
+    """(S1, S2, S3, D1, …, D6) of eqs. (11)–(19), shape (9,): x ∈ D(L) (section IV-A) iff all are > 0."""
     return jnp.concatenate([angle_barriers(x, params), velocity_barriers(x, params)])
 
 

@@ -98,7 +98,7 @@ def plant(x: jax.Array, U: jax.Array, params: Params) -> jax.Array:
     return jnp.concatenate([vel, rates, trans, rot])
 
 
-def inputs_for_accelerations(x: jax.Array, acc: jax.Array, params: Params, rel_tol: float = 1e-9):
+def inputs_for_accelerations(x: jax.Array, acc: jax.Array, params: Params, *, rel_tol: float = 1e-9):
     """Invert eq. (6): the virtual inputs that produce accelerations ``acc`` at state ``x``.
 
     With ``acc`` = the closed-loop accelerations this is eq. (30) rearranged

@@ -235,7 +235,7 @@ def validate_params(params: Params) -> Params:
     return params
 
 
-def validate_state(x0, params: Params, name: str = "x0") -> jax.Array:
+def validate_state(x0, params: Params, *, name: str = "x0") -> jax.Array:
     """Check that ``x0`` (..., 12) is finite and strictly inside D(L); return it as float64.
 
     D(L) is the open set where every S_s > 0 and D_d > 0 (section IV-A), i.e.

@@ -7,7 +7,7 @@ from .params import Params
 from .simulate import Trajectory
 
 
-def plot_trajectory(traj: Trajectory, params: Params, title: str = "") -> Figure:
+def plot_trajectory(traj: Trajectory, params: Params, *, title: str = "") -> Figure:
     """Overview figure: 3-D path, position error, attitude, velocities and L(t).
 
     Args:
@@ -98,7 +98,7 @@ def _quad_arms(x, l, scale):
     return [(c - scale * l * R[:, k], c + scale * l * R[:, k]) for k in (0, 1)]
 
 
-def plot_path(run, snapshots, title: str = "", arm_scale: float = 10.0) -> Figure:
+def plot_path(run, snapshots, *, title: str = "", arm_scale: float = 10.0) -> Figure:
     """3-D path with the quadrotor drawn at the paper's snapshot times (cf. Figs. 5, 12).
 
     The arms (half length l) are drawn ``arm_scale`` times longer so they are visible at the
@@ -130,7 +130,7 @@ def plot_path(run, snapshots, title: str = "", arm_scale: float = 10.0) -> Figur
     return fig
 
 
-def plot_states(run, title: str = "") -> Figure:
+def plot_states(run, *, title: str = "") -> Figure:
     """Displacements, distance, attitudes, velocities and their margins, rates (cf. Figs. 6–9, 13–16)."""
     sc = run.scenario
     ts, xs = run.ts, run.xs
@@ -162,7 +162,7 @@ def plot_states(run, title: str = "") -> Figure:
     return fig
 
 
-def plot_controls(run, title: str = "") -> Figure:
+def plot_controls(run, *, title: str = "") -> Figure:
     """Virtual inputs of eq. (30) along the run (cf. Figs. 10–11, 17–18), log scale.
 
     Undefined values (zero direction factor, e.g. at the level start) are marked on the

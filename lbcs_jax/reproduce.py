@@ -71,7 +71,7 @@ def _one_minus_abs_tanh(eta):
     return 2 * m / (1 + m)
 
 
-def run_scenario(n: int, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_max=None) -> Run:
+def run_scenario(n: int, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_max=None) -> Run:
     """Simulate scenario ``n`` and derive what the claims need."""
     kw = {} if angle_max is None else {"angle_max": tuple(angle_max)}
     sc = scenario(n, t1=t1, **kw)
@@ -521,7 +521,7 @@ def _claims_markdown(claims: dict, sensitivity: dict) -> str:
     return "\n".join(lines)
 
 
-def reproduce(out_dir, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_sets=ANGLE_SETS, log=print):
+def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_sets=ANGLE_SETS, log=print):
     """Run scenarios 1 and 2, write npz/figures/claims to ``out_dir``; return the claims dict.
 
     Args:
@@ -541,7 +541,7 @@ def reproduce(out_dir, t1: float = 300.0, settings: Settings = REPRODUCE_SETTING
         sensitivity[name] = {}
         for n in (1, 2):
             log(f"scenario {n}, angle limits {name} {tuple(round(a, 3) for a in amax)} ...", flush=True)
-            run = run_scenario(n, t1, settings, angle_max=amax)
+            run = run_scenario(n, t1=t1, settings=settings, angle_max=amax)
             rows = evaluate_claims(n, run)
             sensitivity[name][n] = rows
             tr = run.traj
@@ -569,9 +569,9 @@ def reproduce(out_dir, t1: float = 300.0, settings: Settings = REPRODUCE_SETTING
                     ys_internal=np.asarray(tr.ys),
                 )
                 title = f"Scenario {n} ({tr.label} at t = {float(tr.t_end):.6g} s)"
-                plot_path(run, PAPER_SNAPSHOTS[n], title).savefig(out / f"scenario{n}_path.png", dpi=110)
-                plot_states(run, title).savefig(out / f"scenario{n}_states.png", dpi=110)
-                plot_controls(run, title).savefig(out / f"scenario{n}_inputs.png", dpi=110)
+                plot_path(run, PAPER_SNAPSHOTS[n], title=title).savefig(out / f"scenario{n}_path.png", dpi=110)
+                plot_states(run, title=title).savefig(out / f"scenario{n}_states.png", dpi=110)
+                plot_controls(run, title=title).savefig(out / f"scenario{n}_inputs.png", dpi=110)
     if len(angle_sets) == 1:
         sensitivity = {}
     payload = {

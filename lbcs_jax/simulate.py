@@ -68,16 +68,16 @@ def _is_number(v) -> bool:
 
 def _check_settings(s) -> None:
     """The checks a :class:`Settings` runs on itself when it is built."""
-    if s.formulation not in FORMULATIONS:
+    if not isinstance(s.formulation, str) or s.formulation not in FORMULATIONS:
         raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {s.formulation!r}")
-    if s.solver not in SOLVER_NAMES:
+    if not isinstance(s.solver, str) or s.solver not in SOLVER_NAMES:
         raise ValueError(f"solver must be one of {list(SOLVER_NAMES)}, got {s.solver!r}")
     if s.solver in CROSSING_SOLVERS and s.formulation == "natural":
         raise ValueError(
             f"solver {s.solver!r} needs error coordinates: formulation 'barrier' or 'physical' "
             "(with 'natural', name a diffrax solver, e.g. solver='kvaerno5')"
         )
-    if s.adjoint not in ADJOINTS:
+    if not isinstance(s.adjoint, str) or s.adjoint not in ADJOINTS:
         raise ValueError(f"adjoint must be one of {sorted(ADJOINTS)}, got {s.adjoint!r}")
     for k in ("n_save", "max_steps"):
         v = getattr(s, k)
@@ -187,7 +187,7 @@ class Settings(_SettingsFields):
 
     def __new__(cls, *args, **kwargs):
         fields = _SettingsFields(*args, **kwargs)
-        if fields.solver is None and fields.formulation in DEFAULT_SOLVER:
+        if fields.solver is None and isinstance(fields.formulation, str) and fields.formulation in DEFAULT_SOLVER:
             fields = fields._replace(solver=DEFAULT_SOLVER[fields.formulation])
         self = super().__new__(cls, *fields)
         _check_settings(self)
@@ -204,6 +204,9 @@ class Settings(_SettingsFields):
         if "formulation" in changes and "solver" not in changes and self.solver == DEFAULT_SOLVER.get(self.formulation):
             changes["solver"] = None  # a defaulted solver follows the formulation
         return type(self)(**{**self._asdict(), **changes})
+
+    def __replace__(self, **changes):  # copy.replace (Python ≥ 3.13) checks like _replace
+        return self._replace(**changes)
 
 
 class Trajectory(NamedTuple):
@@ -286,7 +289,7 @@ class Trajectory(NamedTuple):
 
         if np.ndim(self.outcome) != 0:
             raise ValueError("plot() draws one trajectory; index a batch first, e.g. jax.tree.map(lambda a: a[0], tr)")
-        return plot_trajectory(self, params, title)
+        return plot_trajectory(self, params, title=title)
 
 
 def _vector_field(t, y, args):
@@ -508,8 +511,13 @@ def label_solution(
 
 
 def verification_partner(settings: Settings) -> Settings:
-    """Default second integration for ``verify=True``: the other solver family
-    (implicit Kvaerno5 ↔ explicit Tsit5) at 10× tighter tolerances, same formulation and grid."""
+    """Default second integration for ``verify=True``, same formulation and grid.
+
+    A diffrax solver gets the other family (implicit Kvaerno5 ↔ explicit Tsit5) at 10× tighter
+    rtol and atol; Newton tolerances that were named are tightened 10× too, unnamed ones keep the
+    measured default (:func:`step_control`). The crossing solver gets **itself** at 10× tighter
+    tolerances: the other families stall at the crossing, so this is a convergence check, not an
+    independent method (docs/numerics.md, section 4)."""
     if settings.solver in CROSSING_SOLVERS:  # the others stall at the crossing: a convergence check
         return settings._replace(rtol=settings.rtol / 10, atol=settings.atol / 10)
     other = "tsit5" if settings.solver in IMPLICIT_SOLVERS else "kvaerno5"

@@ -107,7 +107,7 @@ def provenance() -> dict:
     return out
 
 
-def write_json(path, obj, indent: int | None = 2) -> Path:
+def write_json(path, obj, *, indent: int | None = 2) -> Path:
     """Write ``obj`` as strict JSON (:func:`jsonable`, ``allow_nan=False``), atomically; return the path."""
     atomic_write_text(path, json.dumps(jsonable(obj), indent=indent, allow_nan=False) + "\n")
     return Path(path)

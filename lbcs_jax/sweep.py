@@ -243,6 +243,7 @@ def sweep_rows(
     params_batch: Params,
     t1,
     settings: Settings,
+    *,
     verify: Settings | None = None,
     lanes: int | None = None,
     n_valid=None,
@@ -265,9 +266,9 @@ def sweep_rows(
     """
     crossing = any(s.solver in CROSSING_SOLVERS for s in (settings, verify) if s is not None)
     if lanes is not None and not crossing:
-        tr = lane_solve(x0s, params_batch, t1, settings, lanes, n_valid)
+        tr = lane_solve(x0s, params_batch, t1, settings, lanes=lanes, n_valid=n_valid)
         if verify is not None:
-            other = lane_solve(x0s, params_batch, t1, verify, lanes, n_valid)
+            other = lane_solve(x0s, params_batch, t1, verify, lanes=lanes, n_valid=n_valid)
             tr = jax.vmap(verify_trajectories, (0, 0, 0, None, None))(tr, other, params_batch, settings, verify)
         return jax.vmap(_reduce, (0, 0, None))(tr, params_batch, settings)
 
@@ -331,8 +332,8 @@ def sweep(
     x0s,
     params: Params,
     t1: float,
-    settings: Settings | None = None,
     *,
+    settings: Settings | None = None,
     verify: bool | Settings = False,
     chunk_size: int = 256,
     lanes: int | None = 16,
@@ -644,7 +645,7 @@ def _load_chunk(chunk_dir: Path, c: int, job: _Job, fp: str) -> SweepResult | No
 # ---- statistics ---------------------------------------------------------------------------
 
 
-def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+def wilson_interval(k: int, n: int, *, z: float = 1.959963984540054) -> tuple[float, float]:
     """Wilson score interval for a binomial proportion k/n (default 95 %).
 
     Returns (0, 1) for n = 0. At k = 0 the lower end is exactly 0 and at k = n the upper end exactly 1
@@ -664,7 +665,7 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
 RESOLVED = (CONVERGED, NOT_CONVERGED)
 
 
-def roa_summary(res: SweepResult, t1: float | None = None) -> dict:
+def roa_summary(res: SweepResult, *, t1: float | None = None) -> dict:
     """Attracted fraction with a Wilson 95 % interval over the *resolved* samples.
 
     A sample is attracted when its outcome is ``converged`` (all integrity checks passed);
@@ -787,7 +788,7 @@ def _coord_index(coords) -> list[int]:
     return idx
 
 
-def place(base_state, coords, values, params: Params | None = None, relative_to_target: bool = True):
+def place(base_state, coords, values, params: Params | None = None, *, relative_to_target: bool = True):
     """States (n, 12): ``base_state`` with ``coords`` set to ``values`` (n, k).
 
     Position coordinates (x, y, z) are offsets from the target when ``relative_to_target``.
@@ -806,7 +807,7 @@ def _check_count(n) -> None:
         raise ValueError(f"n must be a positive integer (number of samples), got {n!r}")
 
 
-def sample_box(key, n: int, low, high, kind: str = "uniform") -> np.ndarray:
+def sample_box(key, n: int, low, high, *, kind: str = "uniform") -> np.ndarray:
     """n points (n, k) in the box [low, high]: ``uniform``, ``lhs`` (Latin hypercube) or ``gaussian``
     (mean (low + high)/2, standard deviation (high − low)/4, i.e. the box is ±2σ). Seeded by ``key``."""
     _check_count(n)
@@ -878,6 +879,7 @@ def roa_radius(
     directions,
     r_max: float,
     t1: float,
+    *,
     settings: Settings | None = None,
     n_bisect: int = 8,
     progress: bool = False,
@@ -903,7 +905,7 @@ def roa_radius(
 
     def attracted(r):
         x0 = place(base_state, coords, d * r[:, None], params)
-        res = sweep(x0, params, t1, settings, chunk_size=m, progress=False)
+        res = sweep(x0, params, t1, settings=settings, chunk_size=m, progress=False)
         o = np.asarray(res.outcome)
         return o == CONVERGED, ~np.isin(o, RESOLVED)
 

@@ -489,8 +489,8 @@ def sample_states(sampler: dict, state: dict, n: int, key, params):
     if sampler["kind"] == "grid":
         vals = grid_2d(sampler["low"], sampler["high"], sampler["num"])
     else:
-        vals = sample_box(key, n, sampler["low"], sampler["high"], sampler["kind"])
-    return base, vals, place(base, sampler["coords"], vals, params, sampler["relative_to_target"])
+        vals = sample_box(key, n, sampler["low"], sampler["high"], kind=sampler["kind"])
+    return base, vals, place(base, sampler["coords"], vals, params, relative_to_target=sampler["relative_to_target"])
 
 
 def build_inputs(cfg: dict):
@@ -544,7 +544,7 @@ def run_inputs(cfg: dict, x0s, pb, out: Path, *, progress: bool = True, max_chun
         x0s,
         pb,
         cfg["t1"],
-        cfg["settings"],
+        settings=cfg["settings"],
         verify=cfg["verify"],
         chunk_size=cfg["chunk_size"],
         lanes=cfg["lanes"],
@@ -559,7 +559,7 @@ def run_inputs(cfg: dict, x0s, pb, out: Path, *, progress: bool = True, max_chun
     return res, sweep_summary(cfg, res, complete=complete, timing=timing, wall_time_s=wall)
 
 
-def run_config(cfg: dict, out_dir, progress: bool = True, max_chunks=None, workers: int | None = None) -> dict:
+def run_config(cfg: dict, out_dir, *, progress: bool = True, max_chunks=None, workers: int | None = None) -> dict:
     """Run a validated config; write samples.npz, summary.json, summary.csv and figures.
 
     Every file is written atomically; summary.json is strict JSON (non-finite numbers as ``null``).
@@ -603,7 +603,9 @@ def write_outputs(cfg: dict, out: Path, inputs, res, summary: dict) -> dict:
         r = cfg["rays"]
         ang = np.linspace(0, 2 * np.pi, r["directions"], endpoint=False)
         dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        rr = roa_radius(base, sc.params, r["coords"], dirs, r["r_max"], cfg["t1"], cfg["settings"], r["n_bisect"])
+        rr = roa_radius(
+            base, sc.params, r["coords"], dirs, r["r_max"], cfg["t1"], settings=cfg["settings"], n_bisect=r["n_bisect"]
+        )
         summary["rays"] = {k: np.asarray(v).tolist() for k, v in rr.items()}
     write_json(out / "summary.json", summary)
     buf = io.StringIO(newline="")

@@ -109,13 +109,13 @@ def _check_groups(groups) -> tuple:
     return groups
 
 
-def pack_gains(params: Params, groups=("delta",)) -> jax.Array:
+def pack_gains(params: Params, *, groups=("delta",)) -> jax.Array:
     """log of the chosen gain groups, concatenated: the vector θ that :func:`tune` moves."""
     groups = _check_groups(groups)
     return jnp.concatenate([jnp.log(getattr(params.gains, g)) for g in groups])
 
 
-def unpack_gains(theta: jax.Array, params: Params, groups=("delta",)) -> Params:
+def unpack_gains(theta: jax.Array, params: Params, *, groups=("delta",)) -> Params:
     """Inverse of :func:`pack_gains`: ``params`` with the groups set to exp(θ) (jit-able)."""
     groups = _check_groups(groups)
     new, i = {}, 0
@@ -139,7 +139,7 @@ def trusted(outcome) -> jax.Array:
 
 
 def trajectory_loss_terms(
-    traj, params: Params, t1, settings: Settings, sharpness: float = 10.0, ref_xs=None, window=None, floor2=0.0
+    traj, params: Params, t1, settings: Settings, *, sharpness: float = 10.0, ref_xs=None, window=None, floor2=0.0
 ) -> jax.Array:
     """The loss terms (:data:`TERMS`) of one trajectory from ``t0 = 0`` to ``t1``.
 
@@ -233,6 +233,7 @@ def batch_loss(
     x0s: jax.Array,
     params: Params,
     t1,
+    *,
     settings: Settings = TUNE_SETTINGS,
     weights: LossWeights = DEFAULT_WEIGHTS,
     groups=("delta",),
@@ -253,7 +254,7 @@ def batch_loss(
     Returns:
         :class:`BatchLoss`; ``loss`` is 0 when no sample is trusted.
     """
-    p = unpack_gains(theta, params, groups)
+    p = unpack_gains(theta, params, groups=groups)
     wv = _weights_vector(weights)
     ts = jnp.linspace(0.0, t1, settings.n_save)
 
@@ -267,7 +268,9 @@ def batch_loss(
         windowed = weights.to_entry > 0.5
         window = jnp.where(windowed, jnp.arange(ts.shape[0]) <= k_entry, True)
         floor2 = jnp.where(windowed, p.target.radius**2, 0.0)
-        terms = trajectory_loss_terms(tr, p, t1, settings, weights.sharpness, ref, window, floor2)
+        terms = trajectory_loss_terms(
+            tr, p, t1, settings, sharpness=weights.sharpness, ref_xs=ref, window=window, floor2=floor2
+        )
         # A stall after the entry leaves the part up to the entry trusted.
         ok = trusted(tr.outcome) | (windowed & entered & (tr.outcome == MAX_STEPS))
         entry = jnp.where(ok & entered, ts[k_entry], jnp.nan)
@@ -303,6 +306,7 @@ def loss_and_grad(
     x0s,
     params,
     t1,
+    *,
     settings=TUNE_SETTINGS,
     weights=DEFAULT_WEIGHTS,
     groups=("delta",),
@@ -324,7 +328,7 @@ def loss_and_grad(
     s = settings._replace(adjoint="forward" if gradient == "forward" else "recursive")
 
     def f(th):
-        r = batch_loss(th, x0s, params, t1, s, weights, groups, ref_xs=ref_xs)
+        r = batch_loss(th, x0s, params, t1, settings=s, weights=weights, groups=groups, ref_xs=ref_xs)
         return r.loss, r
 
     if gradient == "forward":
@@ -361,7 +365,7 @@ def _prepare(params, x0s, t1, settings, groups):
     return x0s, _check_groups(groups)
 
 
-def evaluate(params: Params, x0s, t1, settings=TUNE_SETTINGS, weights=DEFAULT_WEIGHTS, reach_tol=0.05) -> dict:
+def evaluate(params: Params, x0s, t1, *, settings=TUNE_SETTINGS, weights=DEFAULT_WEIGHTS, reach_tol=0.05) -> dict:
     """Loss and held-out metrics of the gains in ``params`` over ``x0s`` (no gradient).
 
     Returns:
@@ -374,7 +378,7 @@ def evaluate(params: Params, x0s, t1, settings=TUNE_SETTINGS, weights=DEFAULT_WE
         per-sample arrays under ``samples``.
     """
     x0s, groups = _prepare(params, x0s, t1, settings, ("delta",))
-    theta = pack_gains(params, groups)
+    theta = pack_gains(params, groups=groups)
     r = _eval_batch(theta, x0s, params, float(t1), settings, weights, groups, reach_tol)
     return _summary(r)
 
@@ -424,6 +428,7 @@ def check_gradient(
     params: Params,
     x0s,
     t1,
+    *,
     settings=TUNE_SETTINGS,
     weights=DEFAULT_WEIGHTS,
     groups=("delta",),
@@ -448,7 +453,7 @@ def check_gradient(
     if not step > 0:
         raise ValueError(f"step must be > 0, got {step}")
     x0s, groups = _prepare(params, x0s, t1, settings, groups)
-    theta = pack_gains(params, groups)
+    theta = pack_gains(params, groups=groups)
     r, g = _loss_and_grad_jit(
         theta, x0s, params, float(t1), settings=settings, weights=weights, groups=groups, gradient=gradient
     )
@@ -493,7 +498,7 @@ def check_gradient(
 
 
 def make_optimizer(
-    name: str = "adam", learning_rate: float = 0.1, schedule: str = "constant", steps: int = 30, clip=None
+    name: str = "adam", *, learning_rate: float = 0.1, schedule: str = "constant", steps: int = 30, clip=None
 ):
     """An optax optimiser for θ = log(gains).
 
@@ -738,7 +743,7 @@ def _start_or_resume(job: _TuneJob, optimizer):
         state and an empty history, or what ``job.ckpt/checkpoint.npz`` holds when it exists
         (:func:`_load_checkpoint`; a checkpoint of another problem raises ``ValueError``).
     """
-    theta = pack_gains(job.params, job.groups)
+    theta = pack_gains(job.params, groups=job.groups)
     opt_state = optimizer.init(theta)
     if job.ckpt is not None and (job.ckpt / "checkpoint.npz").exists():
         return _load_checkpoint(job.ckpt, job.fingerprint, opt_state)
@@ -866,8 +871,8 @@ def _tune_result(job: _TuneJob, history: list, stopped: str | None, t_start: flo
     best = _best_row(history, job.min_delta)
     return TuneResult(
         initial_params=job.params,
-        best_params=unpack_gains(jnp.asarray(best["theta"]), job.params, job.groups),
-        final_params=unpack_gains(jnp.asarray(history[-1]["theta"]), job.params, job.groups),
+        best_params=unpack_gains(jnp.asarray(best["theta"]), job.params, groups=job.groups),
+        final_params=unpack_gains(jnp.asarray(history[-1]["theta"]), job.params, groups=job.groups),
         best_step=best["step"],
         history=history,
         stopped=stopped or "steps",
@@ -877,7 +882,7 @@ def _tune_result(job: _TuneJob, history: list, stopped: str | None, t_start: flo
 
 
 def _gains_dict(theta, params, groups) -> dict:
-    p = unpack_gains(theta, params, groups)
+    p = unpack_gains(theta, params, groups=groups)
     return {g: np.asarray(getattr(p.gains, g)).tolist() for g in groups}
 
 

@@ -168,7 +168,7 @@ def _row_summary(row) -> dict:
     return {"gains": row["gains"], "train_loss": row["train"]["loss"], "heldout_loss": row["val"]["loss"], **row["val"]}
 
 
-def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
+def run_tune_config(cfg: dict, out_dir, *, progress: bool = True) -> dict:
     """Run a validated config; write DIR/result.json, DIR/checkpoint/ and figures."""
     out = prepare_out_dir(out_dir)
     params, train, val = build_tune_inputs(cfg)
@@ -182,7 +182,9 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
         groups=tuple(cfg["groups"]),
         settings=cfg["settings"],
         weights=cfg["loss"],
-        optimizer=make_optimizer(o["name"], o["learning_rate"], o["schedule"], o["steps"], o["clip"]),
+        optimizer=make_optimizer(
+            o["name"], learning_rate=o["learning_rate"], schedule=o["schedule"], steps=o["steps"], clip=o["clip"]
+        ),
         steps=o["steps"],
         patience=o["patience"],
         min_delta=o["min_delta"],
@@ -221,7 +223,7 @@ def run_tune_config(cfg: dict, out_dir, progress: bool = True) -> dict:
     return result
 
 
-def run_gradient_check(cfg: dict, out_dir, step: float = 1e-3) -> dict:
+def run_gradient_check(cfg: dict, out_dir, *, step: float = 1e-3) -> dict:
     """``lbcs tune --check-grad``: autodiff vs finite differences at the config's initial gains
     over the training starts; writes DIR/grad_check.json."""
     out = prepare_out_dir(out_dir)

@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 import lbcs_jax as lb
 from lbcs_jax.realizability import realizability, summarize_realizability
 from lbcs_jax.reproduce import REPRODUCE_SETTINGS, run_scenario
+from lbcs_jax.sweep import place, roa_summary
 
 
 def main(argv=None):
@@ -38,7 +39,7 @@ def main(argv=None):
     axs = fig.subplots(2, 2)
     for row, n in enumerate((1, 2)):
         settings = REPRODUCE_SETTINGS._replace(max_steps=args.max_steps)
-        run = run_scenario(n, args.t1, settings)
+        run = run_scenario(n, t1=args.t1, settings=settings)
         acc = run.acc
         summary = summarize_realizability(run.xs, acc, run.U, run.scenario.params)
         r = jax.vmap(realizability, (0, 0, 0, None))(
@@ -79,12 +80,12 @@ def main(argv=None):
 
     sc = lb.scenario(1)
     vals = lb.sample_box(jax.random.PRNGKey(2), args.n, [-2.0] * 3, [2.0] * 3)
-    x0s = lb.place(np.zeros(12), ["x", "y", "z"], vals, sc.params)
+    x0s = place(np.zeros(12), ["x", "y", "z"], vals, sc.params)
     res = {}
     for name in ("barrier", "physical"):
         s = lb.Settings(formulation=name, solver="tsit5", max_steps=min(args.max_steps, 30_000), n_save=121)
-        rows = lb.sweep(x0s, sc.params, min(args.t1, 60.0), s, chunk_size=min(args.n, 16), progress=False)
-        res[name] = {**lb.roa_summary(rows), "median_final_distance_m": float(np.median(rows.final_distance))}
+        rows = lb.sweep(x0s, sc.params, min(args.t1, 60.0), settings=s, chunk_size=min(args.n, 16), progress=False)
+        res[name] = {**roa_summary(rows), "median_final_distance_m": float(np.median(rows.final_distance))}
     report["sweep_table1_offsets_2m"] = res
     report["wall_s"] = time.perf_counter() - t0
     (out / "realizability.json").write_text(json.dumps(report, indent=2, default=float))

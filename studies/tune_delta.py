@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import lbcs_jax as lb
+from lbcs_jax.tune import check_gradient, evaluate, unpack_gains
 from lbcs_jax.tune_config import build_tune_inputs, load_tune_config, run_tune_config
 
 CONFIG = Path(__file__).parent / "configs" / "tune_delta.toml"
@@ -34,8 +35,8 @@ def scan(cfg, values, n_check):
     for i, v in enumerate(values):
         d = TABLE1_DELTA.copy()
         d[:2] = v
-        p = lb.unpack_gains(np.log(d), params)
-        ev = lb.evaluate(p, train, cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
+        p = unpack_gains(np.log(d), params)
+        ev = evaluate(p, train, cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
         row = {
             "delta12": float(v),
             "loss": ev["loss"],
@@ -44,7 +45,7 @@ def scan(cfg, values, n_check):
             "counts": ev["counts"],
         }
         if i in check_at:
-            c = lb.check_gradient(p, train[:n_check], cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
+            c = check_gradient(p, train[:n_check], cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
             row.update(
                 rel_err=c["rel_err"],
                 fd_consistency=c["fd_consistency"],
@@ -59,7 +60,7 @@ def scan(cfg, values, n_check):
 def start_check(cfg, n_check):
     """Gradient check at the config's own starting gains."""
     params, train, _ = build_tune_inputs(cfg)
-    c = lb.check_gradient(params, train[:n_check], cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
+    c = check_gradient(params, train[:n_check], cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
     row = {k: c[k] for k in ("names", "grad", "fd_richardson", "rel_err", "fd_consistency", "n_trusted", "n")}
     print(json.dumps(row), flush=True)
     return row

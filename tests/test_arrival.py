@@ -14,6 +14,7 @@ import pytest
 import vertical_reference as vr
 
 import lbcs_jax as lb
+from lbcs_jax.simulate import STIFF_STEP_CONTROL
 
 TURN_AROUND = (165.0, 170.0)  # the reference turns at ≈ 165.5 s (u: +umax → −umax)
 
@@ -36,7 +37,7 @@ def _vertical_start(l):
 
 def _run(l, tol):
     params, x0 = _vertical_start(l)
-    s = lb.Settings(solver="kvaerno5", rtol=tol, atol=tol, max_steps=200_000, n_save=61, **lb.STIFF_STEP_CONTROL)
+    s = lb.Settings(solver="kvaerno5", rtol=tol, atol=tol, max_steps=200_000, n_save=61, **STIFF_STEP_CONTROL)
     return lb.simulate(x0, params, 300.0, settings=s)
 
 

@@ -27,7 +27,7 @@ def test_numpy_baseline_is_the_closed_loop():
         p = lb.scenario(n).params
         f = throughput.numpy_closed_loop(p)
         for x in random_states(p, 10, seed=70 + n, tilt=0.5):
-            np.testing.assert_allclose(f(0.0, x), np.asarray(lb.closed_loop(x, p)), rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(f(0.0, x), np.asarray(lb.paper.closed_loop(x, p)), rtol=1e-9, atol=1e-12)
         fb = throughput.numpy_barrier_closed_loop(p)
         vf = FORMULATIONS["barrier"].vector_field
         for x in random_states(p, 10, seed=80 + n, tilt=0.5):

@@ -10,11 +10,23 @@ import optax
 import pytest
 
 import lbcs_jax as lb
-from lbcs_jax.certify import settled_level
+from lbcs_jax.certify import (
+    barrier_floor,
+    dissipation_rate_bound,
+    equilibrium,
+    linearize,
+    lyapunov_floor,
+    margin_floors,
+    modes,
+    settle_time_bound,
+    settled_level,
+    trap_radius,
+)
 from lbcs_jax.cli import main
-from lbcs_jax.sweep import SweepResult, question_answers, question_summary
+from lbcs_jax.simulate import STIFF_STEP_CONTROL
+from lbcs_jax.sweep import SweepResult, question_answers, question_summary, roa_summary, wilson_interval
 
-STIFF = lb.Settings(rtol=1e-8, atol=1e-8, n_save=41, max_steps=20_000, **lb.STIFF_STEP_CONTROL)
+STIFF = lb.Settings(rtol=1e-8, atol=1e-8, n_save=41, max_steps=20_000, **STIFF_STEP_CONTROL)
 
 
 def _soft_params(rng):
@@ -35,13 +47,13 @@ _run = jax.jit(jax.vmap(lambda x0, p: lb.simulate_batchable(x0, p, 0.0, 2.0, STI
 
 def _band_violation(traj, params, rate_scale=1.0):
     """Largest relative excess of L(t) below L0 − rate_scale·R·t over the trusted saved points."""
-    R = float(lb.dissipation_rate_bound(params)) * rate_scale
+    R = float(dissipation_rate_bound(params)) * rate_scale
     worst = -np.inf
     for i, label in enumerate(traj.label):
         assert label in ("converged", "not_converged", "max_steps"), label
         v = np.asarray(traj.valid[i])
         L, t = np.asarray(traj.L[i])[v], np.asarray(traj.ts[i])[v]
-        low = np.maximum(L[0] - R * t, float(lb.lyapunov_floor(params)))
+        low = np.maximum(L[0] - R * t, float(lyapunov_floor(params)))
         worst = max(worst, np.max((low - L) / L[0]))
     return worst
 
@@ -69,7 +81,7 @@ def test_the_trap_holds_along_trajectories(band_runs):
         L = np.where(v, np.asarray(tr.L), np.inf)
         running = np.minimum.accumulate(L, axis=1)
         dist = np.linalg.norm(np.asarray(tr.xs)[..., :3] - np.asarray(p.target.tau), axis=-1)
-        radius = np.asarray(jax.vmap(lb.trap_radius, (0, None))(jnp.asarray(running.ravel()), p)).reshape(L.shape)
+        radius = np.asarray(jax.vmap(trap_radius, (0, None))(jnp.asarray(running.ravel()), p)).reshape(L.shape)
         assert np.all((dist <= radius * (1 + 1e-9)) | ~v)
 
 
@@ -111,16 +123,16 @@ def test_trap_radius_bounds_the_distance_at_random_and_adversarial_states(sc1, s
     rng = np.random.default_rng(1)
     for p in (sc1.params, sc2.params, _soft_params(rng)):
         xs = _random_domain_states(p, 2000, rng)
-        L = np.asarray(jax.vmap(lb.lyapunov, (0, None))(jnp.asarray(xs), p))
+        L = np.asarray(jax.vmap(lb.paper.lyapunov, (0, None))(jnp.asarray(xs), p))
         dist = np.linalg.norm(xs[:, :3] - np.asarray(p.target.tau), axis=1)
-        ratio = dist / np.asarray(jax.vmap(lb.trap_radius, (0, None))(jnp.asarray(L), p))
+        ratio = dist / np.asarray(jax.vmap(trap_radius, (0, None))(jnp.asarray(L), p))
         assert np.max(ratio) <= 1.0
         # adversarial: the largest distance per trap radius over D(L)
-        score = lambda x, p=p: jnp.linalg.norm(x[:3] - p.target.tau) / lb.trap_radius(lb.lyapunov(x, p), p)
+        score = lambda x, p=p: jnp.linalg.norm(x[:3] - p.target.tau) / trap_radius(lb.paper.lyapunov(x, p), p)
         worst = _worst(score, p, xs[np.argsort(ratio)[-3:]])
         assert worst <= 1.0
         # Tight: at rest and level, V2 = 2 V1, so the ratio reaches sqrt((1 + B)/(3 + B)).
-        b = float(lb.barrier_floor(p))
+        b = float(barrier_floor(p))
         assert worst >= np.sqrt((1 + b) / (3 + b)) * (1 - 1e-6)
 
 
@@ -141,7 +153,7 @@ def test_settled_level_bounds_L_on_the_settled_set_and_is_tight(sc1, sc2):
     for p in (sc1.params, sc2.params, _soft_params(rng)):
         level = float(settled_level(p, **tol))
         xs = _settled_states(p, 4000, rng, tol)
-        L = np.asarray(jax.vmap(lb.lyapunov, (0, None))(jnp.asarray(xs), p))
+        L = np.asarray(jax.vmap(lb.paper.lyapunov, (0, None))(jnp.asarray(xs), p))
         assert np.max(L) <= level
         # adversarial ascent inside the settled set (coordinates clipped to its box and ball)
         amax, r = p.limits.angle_max, p.target.radius
@@ -150,7 +162,7 @@ def test_settled_level_bounds_L_on_the_settled_set_and_is_tight(sc1, sc2):
             e = z[:3] * r / jnp.maximum(1.0, jnp.linalg.norm(z[:3]) / r) / r
             ang = 0.5 * amax * jnp.tanh(z[3:6])
             vel = 0.05 * jnp.tanh(z[6:12])
-            return lb.lyapunov(jnp.concatenate([p.target.tau + e, ang, vel]), p)
+            return lb.paper.lyapunov(jnp.concatenate([p.target.tau + e, ang, vel]), p)
 
         best = max(float(inside(jnp.asarray(z))) for z in rng.normal(0, 3, (20, 12)))
         z = jnp.asarray(rng.normal(0, 3, 12))
@@ -173,7 +185,7 @@ def test_settle_time_bound_is_below_the_observed_settle_time(sc1):
     x0s = np.zeros((4, 12))
     x0s[:, :3] = tau + np.c_[np.zeros((4, 2)), rng.uniform(-4.0, -2.0, 4)]
     x0s[:, 8] = rng.uniform(-0.9, 0.9, 4)
-    s = lb.Settings(rtol=1e-9, atol=1e-9, n_save=301, max_steps=50_000, **lb.STIFF_STEP_CONTROL)
+    s = lb.Settings(rtol=1e-9, atol=1e-9, n_save=301, max_steps=50_000, **STIFF_STEP_CONTROL)
     run = jax.jit(jax.vmap(lambda x0: lb.simulate_batchable(x0, p, 0.0, 30.0, s)))
     tr = run(jnp.asarray(x0s))
     tol = dict(speed_tol=0.05, rate_tol=0.05, angle_tol_frac=0.5)
@@ -192,11 +204,11 @@ def test_settle_time_bound_is_below_the_observed_settle_time(sc1):
             continue
         settled_any += 1
         t_settle = ts[np.argmax(inside)]
-        bound = float(lb.settle_time_bound(L[0], p, **tol))
+        bound = float(settle_time_bound(L[0], p, **tol))
         assert 0 < bound <= t_settle
         # restarted at every saved time before settling, the band still does not pass it
         k = ts < t_settle
-        restart = ts[k] + np.asarray(jax.vmap(lambda c: lb.settle_time_bound(c, p, **tol))(jnp.asarray(L[k])))
+        restart = ts[k] + np.asarray(jax.vmap(lambda c: settle_time_bound(c, p, **tol))(jnp.asarray(L[k])))
         assert np.max(restart) <= t_settle * (1 + 1e-9)
     assert settled_any >= 3
 
@@ -210,7 +222,7 @@ def test_reach_time_bound_against_the_kinematics(sc2):
 def test_certificate_of_scenario_1_settles_the_rest_claim(sc1):
     c = lb.certify(sc1.x0, sc1.params, t1=300.0)
     # independent arithmetic: L0 from lyapunov(), R from Table 1 (δ·vmax², vmax = 1)
-    L0 = float(lb.lyapunov(sc1.x0, sc1.params))
+    L0 = float(lb.paper.lyapunov(sc1.x0, sc1.params))
     R = 0.01 + 0.05 + 1000 + 2 + 1 + 5
     assert float(c.L0) == L0 and float(c.rate_bound) == pytest.approx(R, rel=1e-11)
     assert float(c.L_lower_t1) == pytest.approx(L0 - 300 * R, rel=1e-10)
@@ -236,10 +248,10 @@ def test_margin_floors_hold_on_random_states(sc1):
     rng = np.random.default_rng(4)
     p = sc1.params
     xs = _random_domain_states(p, 3000, rng)
-    L = jax.vmap(lb.lyapunov, (0, None))(jnp.asarray(xs), p)
-    S = np.asarray(jax.vmap(lb.angle_barriers, (0, None))(jnp.asarray(xs), p))
-    D = np.asarray(jax.vmap(lb.velocity_barriers, (0, None))(jnp.asarray(xs), p))
-    Sf, Df = jax.vmap(lambda c: lb.margin_floors(c, p))(L)
+    L = jax.vmap(lb.paper.lyapunov, (0, None))(jnp.asarray(xs), p)
+    S = np.asarray(jax.vmap(lb.paper.angle_barriers, (0, None))(jnp.asarray(xs), p))
+    D = np.asarray(jax.vmap(lb.paper.velocity_barriers, (0, None))(jnp.asarray(xs), p))
+    Sf, Df = jax.vmap(lambda c: margin_floors(c, p))(L)
     assert np.all(S >= np.asarray(Sf)) and np.all(D >= np.asarray(Df))
 
 
@@ -272,16 +284,19 @@ def _hand_jacobian(p):
 
 def test_linearize_matches_the_hand_derived_jacobian_and_finite_differences(sc1, sc2):
     for p in (sc1.params, sc2.params):
-        xe = lb.equilibrium(p)
-        J = np.asarray(lb.linearize(xe, p))
+        xe = equilibrium(p)
+        J = np.asarray(linearize(xe, p))
         np.testing.assert_allclose(J, _hand_jacobian(p), rtol=1e-12, atol=1e-12)
     # away from the equilibrium: central differences of closed_loop
     x = np.asarray(sc1.x0) + np.r_[0.3, -0.2, 84.0, 0.05, -0.04, 0.1, 0.1, -0.2, 0.3, 0.1, 0.05, -0.1]
-    J = np.asarray(lb.linearize(x, sc1.params))
+    J = np.asarray(linearize(x, sc1.params))
     h = 1e-6
     fd = np.stack(
         [
-            (np.asarray(lb.closed_loop(x + h * e, sc1.params)) - np.asarray(lb.closed_loop(x - h * e, sc1.params)))
+            (
+                np.asarray(lb.paper.closed_loop(x + h * e, sc1.params))
+                - np.asarray(lb.paper.closed_loop(x - h * e, sc1.params))
+            )
             / (2 * h)
             for e in np.eye(12)
         ],
@@ -293,8 +308,8 @@ def test_linearize_matches_the_hand_derived_jacobian_and_finite_differences(sc1,
 def test_modes_of_the_lateral_channel_match_its_characteristic_polynomial():
     # With a tiny arm length the x channel decouples: λ² + (δ1/f4) λ + (3 + B_min)/f4 = 0.
     p = lb.make_params(l=1e-9, eps=1e-3)
-    md = lb.modes(p)
-    b = float(lb.barrier_floor(p)) / (1 - 1e-12)
+    md = modes(p)
+    b = float(barrier_floor(p)) / (1 - 1e-12)
     f4 = 1 + 0.5 * 1e-6 / 0.5**2
     lam = np.roots([1, 0.01 / f4, (3 + b) / f4])
     got = np.asarray(md.eigenvalues)[np.asarray(md.channel) == "x"]
@@ -308,11 +323,11 @@ def test_modes_of_the_lateral_channel_match_its_characteristic_polynomial():
 def test_every_channel_gets_its_two_modes_even_when_channels_share_eigenvalues(sc1):
     equal = lb.scenario(1, delta=(1000.0, 1000.0, 1000.0, 2.0, 1.0, 5.0)).params  # x, y, z identical blocks
     for p in (sc1.params, equal):
-        md = lb.modes(p)
+        md = modes(p)
         assert sorted(md.channel) == sorted(("x", "y", "z", "roll", "pitch", "yaw") * 2)
-    md = lb.modes(sc1.params)
+    md = modes(sc1.params)
     z = np.asarray(md.eigenvalues)[np.asarray(md.channel) == "z"]
-    decoupled = np.roots([1, 1000.0, 3 + float(lb.barrier_floor(sc1.params))])  # λ² + δ3 λ + (3 + B_min)
+    decoupled = np.roots([1, 1000.0, 3 + float(barrier_floor(sc1.params))])  # λ² + δ3 λ + (3 + B_min)
     np.testing.assert_allclose(np.sort(z.real), np.sort(decoupled), rtol=1e-3)
 
 
@@ -350,7 +365,7 @@ def test_questions_on_a_hand_labelled_batch():
     assert q["settled"] == {**q["settled"], "n_yes": 1, "n_no": 6, "n_unresolved": 1}
     assert q["cannot_settle"]["n_yes"] == 3 and q["cannot_settle"]["n_from_x0"] == 2
     assert q["reaches"]["n_unresolved"] == 3
-    lo, hi = lb.wilson_interval(3, 5)
+    lo, hi = wilson_interval(3, 5)
     assert (q["reaches"]["ci_low"], q["reaches"]["ci_high"]) == (lo, hi)
     with pytest.raises(ValueError, match="not the sweep's horizon"):
         question_summary(res, 11.0)  # finished samples end at 10 s
@@ -366,7 +381,7 @@ def test_sweep_rows_carry_the_certificates(sc1):
     tau = np.asarray(p.target.tau)
     x0s = np.zeros((4, 12))
     x0s[:, :3] = tau + np.array([[0, 0, -0.3], [0, 0, -0.9], [0, 0, -3.0], [0, 0, -5.0]])
-    res = lb.sweep(x0s, p, 2.0, STIFF, chunk_size=4, progress=False)
+    res = lb.sweep(x0s, p, 2.0, settings=STIFF, chunk_size=4, progress=False)
     cert = lb.certify(x0s, p, t1=2.0)
     np.testing.assert_allclose(res.settle_bound_x0, cert.settle_time_bound, rtol=1e-12)
     np.testing.assert_allclose(res.reach_bound, cert.reach_time_bound, rtol=1e-12)
@@ -377,7 +392,7 @@ def test_sweep_rows_carry_the_certificates(sc1):
     trapped0 = cert.L0 <= cert.trap_level
     np.testing.assert_array_equal(res.trapped_time == 0, trapped0)
     assert trapped0[0] and not trapped0[3]
-    s = lb.roa_summary(res, t1=2.0)
+    s = roa_summary(res, t1=2.0)
     assert s["questions"]["cannot_settle"]["n_from_x0"] == int(np.sum(cert.cannot_settle_by_t1))
 
 

@@ -10,6 +10,7 @@ from mp_reference import integrate_vertical
 import lbcs_jax as lb
 from lbcs_jax import crossing
 from lbcs_jax.formulation import FORMULATIONS
+from lbcs_jax.sweep import place
 
 FORM = FORMULATIONS["barrier"]
 
@@ -17,7 +18,7 @@ FORM = FORMULATIONS["barrier"]
 def _benign_starts(n=3):
     """benchmarks/throughput.py's benign workload: δ3 = 100, at rest on the vertical through the target."""
     sc = lb.scenario(1, delta=(0.01, 0.05, 100.0, 2.0, 1.0, 5.0))
-    x0s = lb.place(np.zeros(12), ["z"], np.linspace(-0.9, 0.7, n)[:, None], sc.params)
+    x0s = place(np.zeros(12), ["z"], np.linspace(-0.9, 0.7, n)[:, None], sc.params)
     return sc.params, np.asarray(x0s)
 
 

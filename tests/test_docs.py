@@ -91,3 +91,17 @@ def test_relative_links_finds_what_it_should():
 def test_relative_links_resolve(doc):
     missing = [t for t in relative_links(doc.read_text()) if not (doc.parent / t).exists()]
     assert not missing, f"{doc.relative_to(ROOT)} links to missing files: {missing}"
+
+
+def test_the_top_level_holds_the_entry_points_and_paper_the_equations():
+    # issue 17: a short top level; every function of lb.paper cites the paper (an equation or section).
+    assert len(lb.__all__) <= 20
+    assert all(hasattr(lb, name) for name in lb.__all__)
+    for name in lb.paper.__all__:
+        obj = getattr(lb.paper, name)
+        if callable(obj) and not isinstance(obj, type):
+            doc = obj.__doc__ or ""
+            if name == "lyapunov_grad":  # jax.grad's wrapper: the module docstring names eq. (20)
+                continue
+            assert re.search(r"\beqs?\. \(|section IV", doc), f"lb.paper.{name} does not cite the paper"
+    assert "lyapunov_grad" in lb.paper.__doc__ and "eq. (20)" in lb.paper.__doc__

@@ -15,8 +15,8 @@ import lbcs_jax as lb
 def test_hand_written_partials_equal_autodiff(which):
     p = lb.scenario(which).params
     for x in random_states(p, 50, seed=which):
-        ad = np.asarray(lb.lyapunov_grad(x, p))
-        pr = lb.lyapunov_partials(x, p)
+        ad = np.asarray(lb.paper.lyapunov_grad(x, p))
+        pr = lb.paper.lyapunov_partials(x, p)
         hand = np.concatenate([pr.f[:3], pr.g[:3], pr.f[3:] * x[6:9], pr.g[3:] * x[9:12]])
         # Per component, relative to the component (floored at 1e-10 of the gradient's scale).
         scale = np.maximum(np.abs(ad), 1e-10 * np.max(np.abs(ad)))
@@ -28,8 +28,8 @@ def test_partials_detect_a_wrong_gain():
     p = lb.scenario(1).params
     x = random_states(p, 1, seed=3)[0]
     q = p._replace(gains=p.gains._replace(xi=p.gains.xi.at[0].mul(1.001)))
-    ad = np.asarray(lb.lyapunov_grad(x, p))
-    g1 = float(lb.lyapunov_partials(x, q).g[0])
+    ad = np.asarray(lb.paper.lyapunov_grad(x, p))
+    g1 = float(lb.paper.lyapunov_partials(x, q).g[0])
     assert abs(g1 - ad[3]) / abs(ad[3]) > 1e-6
 
 
@@ -37,8 +37,8 @@ def test_partials_detect_a_wrong_gain():
 def test_lyapunov_derivative_identity_eq29(which):
     p = lb.scenario(which).params
     for x in random_states(p, 50, seed=10 + which):
-        ldot = float(jnp.dot(lb.lyapunov_grad(x, p), lb.closed_loop(x, p)))
-        expect = float(lb.lyapunov_rate(x, p))
+        ldot = float(jnp.dot(lb.paper.lyapunov_grad(x, p), lb.paper.closed_loop(x, p)))
+        expect = float(lb.paper.lyapunov_rate(x, p))
         assert expect < 0
         assert abs(ldot - expect) <= 1e-9 * abs(expect)
 
@@ -50,10 +50,10 @@ def test_printed_eq31_sign_would_violate_eq29():
     x = np.zeros(12)
     x[:3] = np.asarray(p.target.tau)
     x[6:12] = [0.3, -0.2, 0.4, 0.1, -0.1, 0.2]
-    xd = np.asarray(lb.closed_loop(x, p))
+    xd = np.asarray(lb.paper.closed_loop(x, p))
     printed = xd.copy()
     printed[6:] = -printed[6:]
-    grad = np.asarray(lb.lyapunov_grad(x, p))
+    grad = np.asarray(lb.paper.lyapunov_grad(x, p))
     expect = float(np.sum(np.asarray(p.gains.delta) * x[6:] ** 2))
     assert grad @ printed == pytest.approx(expect, rel=1e-9)
     assert grad @ xd == pytest.approx(-expect, rel=1e-9)
@@ -65,32 +65,32 @@ def test_plant_of_controls_equals_closed_loop_at_tilted_states(which):
     xs = random_states(p, 40, seed=20 + which, tilt=0.6)
     xs[:, 3:6] = np.sign(xs[:, 3:6]) * np.maximum(np.abs(xs[:, 3:6]), 0.05)  # well away from zero tilt
     for x in xs:
-        U = lb.controls(x, p)
-        assert bool(jnp.all(lb.controls_defined(x, p)))
-        lhs = np.asarray(lb.plant(x, U, p))
-        rhs = np.asarray(lb.closed_loop(x, p))
+        U = lb.paper.controls(x, p)
+        assert bool(jnp.all(lb.paper.controls_defined(x, p)))
+        lhs = np.asarray(lb.paper.plant(x, U, p))
+        rhs = np.asarray(lb.paper.closed_loop(x, p))
         np.testing.assert_allclose(lhs, rhs, rtol=1e-8, atol=1e-8 * np.max(np.abs(rhs)))
 
 
 def test_controls_flag_the_zero_tilt_singularity(sc1):
     x0 = sc1.x0  # the paper's own initial state: level attitude
-    ok = np.asarray(lb.controls_defined(x0, sc1.params))
-    U = np.asarray(lb.controls(x0, sc1.params))
+    ok = np.asarray(lb.paper.controls_defined(x0, sc1.params))
+    U = np.asarray(lb.paper.controls(x0, sc1.params))
     assert ok.tolist() == [False, False, True, True, True, True]
     assert np.isnan(U[:2]).all() and np.isfinite(U[2:]).all()
     # Composing naively gives NaN/inf while the closed loop is finite there.
-    assert np.isfinite(np.asarray(lb.closed_loop(x0, sc1.params))).all()
-    num_only = np.asarray(lb.plant(x0, jnp.where(jnp.isnan(U), 0.0, U), sc1.params))
+    assert np.isfinite(np.asarray(lb.paper.closed_loop(x0, sc1.params))).all()
+    num_only = np.asarray(lb.paper.plant(x0, jnp.where(jnp.isnan(U), 0.0, U), sc1.params))
     assert np.isfinite(num_only).all()
 
 
 def test_rotation_matrix_is_a_rotation_and_thrust_column():
     rng = np.random.default_rng(0)
     for ang in rng.uniform(-1.2, 1.2, (20, 3)):
-        R = np.asarray(lb.rotation_matrix(ang))
+        R = np.asarray(lb.paper.rotation_matrix(ang))
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-14)
         assert abs(np.linalg.det(R) - 1) < 1e-14
-        np.testing.assert_allclose(R[:, 2], np.asarray(lb.thrust_directions(ang)), atol=1e-15)
+        np.testing.assert_allclose(R[:, 2], np.asarray(lb.paper.thrust_directions(ang)), atol=1e-15)
         # eq. (1) is the Z-Y-X (yaw-pitch-roll) product.
         f, t, s = ang
         Rz = np.array([[np.cos(s), -np.sin(s), 0], [np.sin(s), np.cos(s), 0], [0, 0, 1]])
@@ -101,7 +101,7 @@ def test_rotation_matrix_is_a_rotation_and_thrust_column():
 
 def test_transformation_matrix_as_printed():
     f, t, s = 0.3, -0.2, 0.7
-    Rt = np.asarray(lb.transformation_matrix(jnp.array([f, t, s])))
+    Rt = np.asarray(lb.paper.transformation_matrix(jnp.array([f, t, s])))
     expect = np.array(
         [[1, 0, -np.sin(t)], [0, np.cos(f), np.cos(t) * np.sin(s)], [0, -np.sin(f), np.cos(f) * np.cos(t)]]
     )
@@ -125,22 +125,22 @@ def test_posture_arms_equal_printed_eq8(sc2):
                 Z + l * sf * ct - t3,
             ]
         )
-        np.testing.assert_allclose(np.asarray(lb.posture_arms(x, p)), printed, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(np.asarray(lb.paper.posture_arms(x, p)), printed, rtol=1e-12, atol=1e-13)
 
 
 def test_potentials_at_the_equilibrium(sc1):
     p = sc1.params
     xe = np.zeros(12)
     xe[:3] = np.asarray(p.target.tau)
-    assert float(lb.attractive_potential(xe, p)) == 0.0
-    assert float(lb.auxiliary(xe, p)) == pytest.approx(float(p.gains.eps) ** 2)
-    np.testing.assert_array_equal(np.asarray(lb.closed_loop(xe, p)), np.zeros(12))
+    assert float(lb.paper.attractive_potential(xe, p)) == 0.0
+    assert float(lb.paper.auxiliary(xe, p)) == pytest.approx(float(p.gains.eps) ** 2)
+    np.testing.assert_array_equal(np.asarray(lb.paper.closed_loop(xe, p)), np.zeros(12))
     # L at the equilibrium is G·(barrier sum) = ε²·Σ(...): tiny but positive.
-    assert 0 < float(lb.lyapunov(xe, p)) < 1e-20
-    assert bool(lb.in_domain(xe, p))
+    assert 0 < float(lb.paper.lyapunov(xe, p)) < 1e-20
+    assert bool(lb.paper.in_domain(xe, p))
     x_out = xe.copy()
     x_out[8] = float(p.limits.vel_max[2])  # u on its bound: D3 = 0
-    assert not bool(lb.in_domain(x_out, p))
+    assert not bool(lb.paper.in_domain(x_out, p))
 
 
 def test_plant_matches_eq6_by_hand(sc1):
@@ -148,7 +148,7 @@ def test_plant_matches_eq6_by_hand(sc1):
     ph = p.physical
     x = random_states(p, 1, seed=9)[0]
     U = np.array([3.0, -2.0, 25.0, 0.1, -0.2, 0.05])
-    xd = np.asarray(lb.plant(x, U, p))
+    xd = np.asarray(lb.paper.plant(x, U, p))
     f, t, s = x[3:6]
     m, k = float(ph.m), np.asarray(ph.kappa)
     vdot = U[0] / m * (np.cos(f) * np.sin(t) * np.cos(s) + np.sin(f) * np.sin(s)) - k[0] * x[6] / m
@@ -161,17 +161,17 @@ def test_plant_matches_eq6_by_hand(sc1):
 
 def test_jit_eager_vmap_loop_and_per_sample_params_agree(sc1, sc2):
     xs = random_states(sc1.params, 8, seed=11)
-    eager = np.stack([np.asarray(lb.closed_loop(x, sc1.params)) for x in xs])
-    jitted = np.stack([np.asarray(jax.jit(lb.closed_loop)(x, sc1.params)) for x in xs])
-    vm = np.asarray(jax.vmap(lb.closed_loop, (0, None))(xs, sc1.params))
+    eager = np.stack([np.asarray(lb.paper.closed_loop(x, sc1.params)) for x in xs])
+    jitted = np.stack([np.asarray(jax.jit(lb.paper.closed_loop)(x, sc1.params)) for x in xs])
+    vm = np.asarray(jax.vmap(lb.paper.closed_loop, (0, None))(xs, sc1.params))
     np.testing.assert_allclose(jitted, eager, rtol=1e-14, atol=0)
     np.testing.assert_allclose(vm, eager, rtol=1e-14, atol=0)
     # A batch carrying per-sample params: alternate Table 1 and Table 2.
     both = jax.tree_util.tree_map(lambda a, b: jnp.stack([a, b] * 4), sc1.params, sc2.params)
-    lb.validate_params(both)
-    mixed = np.asarray(jax.vmap(lb.closed_loop)(xs, both))
-    sep = np.stack([np.asarray(lb.closed_loop(x, (sc1 if i % 2 == 0 else sc2).params)) for i, x in enumerate(xs)])
+    lb.params.validate_params(both)
+    mixed = np.asarray(jax.vmap(lb.paper.closed_loop)(xs, both))
+    sep = np.stack([np.asarray(lb.paper.closed_loop(x, (sc1 if i % 2 == 0 else sc2).params)) for i, x in enumerate(xs)])
     np.testing.assert_allclose(mixed, sep, rtol=1e-14, atol=0)
-    Lm = np.asarray(jax.vmap(lb.lyapunov)(xs, both))
-    Ls = np.array([float(lb.lyapunov(x, (sc1 if i % 2 == 0 else sc2).params)) for i, x in enumerate(xs)])
+    Lm = np.asarray(jax.vmap(lb.paper.lyapunov)(xs, both))
+    Ls = np.array([float(lb.paper.lyapunov(x, (sc1 if i % 2 == 0 else sc2).params)) for i, x in enumerate(xs)])
     np.testing.assert_allclose(Lm, Ls, rtol=1e-14)

@@ -29,7 +29,7 @@ def _starts(params, seed):
 @pytest.fixture(scope="module")
 def ref(sc1):
     """Uninterrupted rows for two different input sets (seed 0 and seed 1)."""
-    return {seed: lb.sweep(_starts(sc1.params, seed), sc1.params, T1, S, **KW) for seed in (0, 1)}
+    return {seed: lb.sweep(_starts(sc1.params, seed), sc1.params, T1, settings=S, **KW) for seed in (0, 1)}
 
 
 def _same(a: SweepResult, b: SweepResult):
@@ -40,7 +40,7 @@ def _same(a: SweepResult, b: SweepResult):
 def _run(sc1, d, seed=0):
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        res = lb.sweep(_starts(sc1.params, seed), sc1.params, T1, S, out_dir=d, **KW)
+        res = lb.sweep(_starts(sc1.params, seed), sc1.params, T1, settings=S, out_dir=d, **KW)
     return res, [str(x.message) for x in w if issubclass(x.category, StoredFileWarning)]
 
 
@@ -103,7 +103,7 @@ def test_a_damaged_inputs_file_is_rewritten_and_a_foreign_one_refused(sc1, ref, 
     assert len(warned) == 1 and "inputs.npz cannot be read" in warned[0]
     assert load_npz(inputs, fields=("fingerprint",))  # readable again
     with pytest.raises(ValueError, match="holds chunks of a different sweep"):
-        lb.sweep(_starts(sc1.params, 1), sc1.params, T1, S, out_dir=d, **KW)
+        lb.sweep(_starts(sc1.params, 1), sc1.params, T1, settings=S, out_dir=d, **KW)
 
 
 def test_two_runs_cannot_share_a_folder_and_a_dead_runs_claim_does_not_block(sc1, ref, tmp_path):
@@ -111,7 +111,7 @@ def test_two_runs_cannot_share_a_folder_and_a_dead_runs_claim_does_not_block(sc1
     (d / "chunks").mkdir(parents=True)
     with FolderLock(d / "chunks"):
         with pytest.raises(StoredFileError, match=f"in use by another run \\(pid {os.getpid()}"):
-            lb.sweep(_starts(sc1.params, 0), sc1.params, T1, S, out_dir=d, **KW)
+            lb.sweep(_starts(sc1.params, 0), sc1.params, T1, settings=S, out_dir=d, **KW)
     with FolderLock(d / "chunks"):  # released on exit
         pass
     # A run killed while it held the claim leaves the file behind; the kernel has dropped its lock.

@@ -22,14 +22,14 @@ def test_barrier_vector_field_is_the_chain_rule_of_eq31(which):
     for x in random_states(p, 40, seed=30 + which, vel_frac=0.99):
         y = to_barrier(x, p)
         np.testing.assert_allclose(np.asarray(from_barrier(y, p)), x, rtol=1e-13, atol=1e-13)
-        xd = np.asarray(lb.closed_loop(x, p))
+        xd = np.asarray(lb.paper.closed_loop(x, p))
         yd = np.asarray(F.vector_field(y, p))
         np.testing.assert_allclose(yd[:6], xd[:6], rtol=1e-13)
         # η = artanh(v/vmax) ⇒ η̇ = v̇ / (vmax (1 − (v/vmax)²)).
         eta_dot = xd[6:] / (vmax * (1 - (x[6:] / vmax) ** 2))
         np.testing.assert_allclose(yd[6:], eta_dot, rtol=1e-9)
-        assert float(F.lyapunov(y, p)) == pytest.approx(float(lb.lyapunov(x, p)), rel=1e-13)
-        np.testing.assert_allclose(np.asarray(F.margins(y, p)), np.asarray(lb.domain_margins(x, p)), rtol=1e-9)
+        assert float(F.lyapunov(y, p)) == pytest.approx(float(lb.paper.lyapunov(x, p)), rel=1e-13)
+        np.testing.assert_allclose(np.asarray(F.margins(y, p)), np.asarray(lb.paper.domain_margins(x, p)), rtol=1e-9)
 
 
 def test_barrier_margins_keep_their_digits_where_natural_ones_cannot():
@@ -48,7 +48,7 @@ def test_lyapunov_identity_holds_in_barrier_coordinates(sc1):
     for x in random_states(p, 20, seed=41):
         y = to_barrier(x, p)
         ldot = float(jnp.dot(jax.grad(F.lyapunov)(y, p), F.vector_field(y, p)))
-        expect = float(lb.lyapunov_rate(x, p))
+        expect = float(lb.paper.lyapunov_rate(x, p))
         assert ldot == pytest.approx(expect, rel=1e-8)
 
 
@@ -138,7 +138,7 @@ def test_inputs_from_accelerations_equal_printed_eq30(name):
         y = form.to_internal(x, p)
         U, ok = inputs_for_accelerations(x, form.accelerations(y, p), p)
         assert bool(jnp.all(ok))
-        np.testing.assert_allclose(np.asarray(U), np.asarray(lb.controls(x, p)), rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(U), np.asarray(lb.paper.controls(x, p)), rtol=1e-9)
     x0 = lb.scenario(1).x0
     _, ok = inputs_for_accelerations(x0, form.accelerations(form.to_internal(x0, p), p), p)
     assert ok.tolist() == [False, False, True, True, True, True]

@@ -9,7 +9,7 @@ import pytest
 
 import lbcs_jax as lb
 from lbcs_jax.lanes import lane_solve, unrolled_erk_step
-from lbcs_jax.simulate import SOLVERS, _vector_field
+from lbcs_jax.simulate import SOLVERS, STIFF_STEP_CONTROL, _vector_field
 from lbcs_jax.sweep import _take, broadcast_params, place, set_param_column, sweep
 
 _vmapped = jax.jit(jax.vmap(lb.simulate_batchable, (0, 0, None, None, None)), static_argnums=4)
@@ -92,15 +92,15 @@ def test_idle_lanes_do_not_perturb_the_working_ones(sc1):
 def test_sweep_rows_with_and_without_lanes_agree(sc1):
     s = lb.Settings(solver="tsit5", n_save=41, max_steps=20_000)
     x0s = place(np.zeros(12), ["z"], np.linspace(-0.9, 0.9, 7)[:, None], sc1.params)
-    a = sweep(x0s, sc1.params, 20.0, s, chunk_size=4, lanes=2, progress=False)  # last chunk padded
-    b = sweep(x0s, sc1.params, 20.0, s, chunk_size=4, lanes=None, progress=False)
+    a = sweep(x0s, sc1.params, 20.0, settings=s, chunk_size=4, lanes=2, progress=False)  # last chunk padded
+    b = sweep(x0s, sc1.params, 20.0, settings=s, chunk_size=4, lanes=None, progress=False)
     np.testing.assert_array_equal(a.outcome, b.outcome)
     np.testing.assert_allclose(a.final_distance, b.final_distance, rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(a.min_D, b.min_D, rtol=1e-6)
     np.testing.assert_allclose(a.L0, b.L0, rtol=1e-12)
     np.testing.assert_array_equal(np.isnan(a.reach_time), np.isnan(b.reach_time))
     with pytest.raises(ValueError, match="lanes"):
-        sweep(x0s, sc1.params, 20.0, s, lanes=0, progress=False)
+        sweep(x0s, sc1.params, 20.0, settings=s, lanes=0, progress=False)
 
 
 def test_one_lane_gives_diffeqsolve_step_counts_and_end_exactly(sc1):
@@ -143,7 +143,7 @@ def test_a_start_outside_the_domain_takes_no_step(sc1):
         np.testing.assert_array_equal(np.asarray(getattr(tr, f))[0], np.asarray(getattr(ref, f))[0], err_msg=f)
     assert int(tr.num_steps[0]) == 0 and tr.label[1] == ref.label[1]
     with pytest.raises(ValueError, match="t1 must be > 0"):
-        sweep(x0[1:], sc1.params, 0.0, s, progress=False)
+        sweep(x0[1:], sc1.params, 0.0, settings=s, progress=False)
 
 
 def test_verified_sweep_with_lanes_matches_simulate(sc1):
@@ -153,8 +153,8 @@ def test_verified_sweep_with_lanes_matches_simulate(sc1):
     x0s = place(np.zeros(12), ["z"], [[-0.6], [-0.2], [0.4]], sc1.params)
     for verify_atol, parted in ((1e-6, False), (1e-13, True)):
         s = lb.Settings(solver="tsit5", n_save=21, rtol=1e-8, atol=1e-10, verify_atol=verify_atol, verify_rtol=0.0)
-        a = sweep(x0s, sc1.params, 8.0, s, verify=partner, chunk_size=3, lanes=2, progress=False)
-        b = sweep(x0s, sc1.params, 8.0, s, verify=partner, chunk_size=3, lanes=None, progress=False)
+        a = sweep(x0s, sc1.params, 8.0, settings=s, verify=partner, chunk_size=3, lanes=2, progress=False)
+        b = sweep(x0s, sc1.params, 8.0, settings=s, verify=partner, chunk_size=3, lanes=None, progress=False)
         np.testing.assert_array_equal(a.outcome, b.outcome)
         assert np.all(np.isfinite(a.parted_at) == parted) and np.all(np.isfinite(b.parted_at) == parted)
         if parted:
@@ -215,7 +215,7 @@ def test_unrolled_step_evaluates_at_diffrax_stage_times(solver):
 
 def test_one_lane_implicit_gives_diffeqsolve_step_counts_and_end_exactly(sc1):
     # Kvaerno5 always steps with diffrax's solver.step: with one lane, bitwise as diffeqsolve.
-    s = lb.Settings(solver="kvaerno5", rtol=1e-8, atol=1e-10, n_save=11, **lb.STIFF_STEP_CONTROL)
+    s = lb.Settings(solver="kvaerno5", rtol=1e-8, atol=1e-10, n_save=11, **STIFF_STEP_CONTROL)
     x0s, pb = mixed_batch(sc1.params, sc1.x0)
     for i in (1, 2):  # the far start (Table 1's 1 ms mode) and the anti-damped one
         ref = _vmapped(x0s[i : i + 1], _take(pb, np.array([i])), 0.0, 10.0, s)

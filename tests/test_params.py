@@ -56,20 +56,20 @@ def test_validation_names_the_field(kw, pattern):
 
 def test_batched_params_validate_per_leaf(sc1):
     batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), sc1.params)
-    lb.validate_params(batch)
+    lb.params.validate_params(batch)
     bad = batch._replace(gains=batch.gains._replace(delta=batch.gains.delta.at[1, 3].set(-1.0)))
     with pytest.raises(ValueError, match=r"gains\.delta\[1, 3\] \(δ4\)"):
-        lb.validate_params(bad)
+        lb.params.validate_params(bad)
     mixed = batch._replace(gains=batch.gains._replace(eps=jnp.ones(3)))
     with pytest.raises(ValueError, match="batch shape"):
-        lb.validate_params(mixed)
+        lb.params.validate_params(mixed)
 
 
 def test_unknown_scenario_and_wrong_type():
     with pytest.raises(ValueError, match="scenario must be 1 or 2"):
         lb.scenario(3)
     with pytest.raises(TypeError, match="Params"):
-        lb.validate_params({"m": 1})
+        lb.params.validate_params({"m": 1})
 
 
 @pytest.mark.parametrize(
@@ -87,14 +87,14 @@ def test_initial_state_outside_domain_is_refused(sc1, index, value, pattern):
     x0 = np.asarray(sc1.x0).copy()
     x0[index] = value
     with pytest.raises(ValueError, match=pattern):
-        lb.validate_state(x0, sc1.params)
+        lb.params.validate_state(x0, sc1.params)
     with pytest.raises(ValueError, match=pattern):
         lb.simulate(x0, sc1.params, 1.0)
 
 
 def test_wrong_state_shape(sc1):
     with pytest.raises(ValueError, match=r"shape \(\.\.\., 12\)"):
-        lb.validate_state(np.zeros(11), sc1.params)
+        lb.params.validate_state(np.zeros(11), sc1.params)
 
 
 def test_float32_is_refused(sc1):

@@ -31,8 +31,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import lbcs_jax as lb
-from lbcs_jax.sweep import SweepResult, question_answers, question_summary
-from lbcs_jax.tune import _eval_batch
+from lbcs_jax.certify import (
+    dissipation_rate_bound,
+    lyapunov_band,
+    lyapunov_floor,
+    margin_floors,
+    settle_time_bound,
+    settled_level,
+    trap_radius,
+)
+from lbcs_jax.sweep import SweepResult, question_answers, question_summary, wilson_interval
+from lbcs_jax.tune import DEFAULT_WEIGHTS, TUNE_SETTINGS, _eval_batch, pack_gains, unpack_gains
 
 
 def counterexamples(check, strategy, n):
@@ -139,7 +148,7 @@ def field_label(key, idx=None):
 @given(kw=valid_kwargs())
 def test_valid_params_are_accepted_and_round_trip(kw):
     p = lb.make_params(**kw)
-    assert lb.validate_params(p) is p
+    assert lb.params.validate_params(p) is p
     for key, (group, name, shape) in FIELDS.items():
         leaf = getattr(getattr(p, group), name)
         assert leaf.dtype == jnp.float64 and leaf.shape == shape, key
@@ -229,7 +238,7 @@ def one_invalid_leaf(draw, key):
 def test_validate_params_names_an_invalid_leaf(key, data):
     p, kind = data.draw(one_invalid_leaf(key))
     with pytest.raises(ValueError) as err:
-        lb.validate_params(p)
+        lb.params.validate_params(p)
     assert field_label(key) in str(err.value), (kind, str(err.value))
     if kind == "float32":
         assert "float64" in str(err.value)
@@ -267,7 +276,7 @@ def params_and_state(draw, allow_batch=False):
 @given(case=params_and_state(allow_batch=True))
 def test_valid_states_are_accepted_and_returned_unchanged(case):
     p, x = case
-    out = lb.validate_state(x, p)
+    out = lb.params.validate_state(x, p)
     assert out.dtype == jnp.float64
     np.testing.assert_array_equal(np.asarray(out), x)
 
@@ -280,14 +289,14 @@ def test_one_invalid_state_entry_is_named(i, kind, case, data):
     x = x.copy()
     if kind == "nonfinite":
         x[i] = data.draw(st.sampled_from([np.nan, np.inf, -np.inf]))
-        want = f"x0[{i}] ({lb.STATE_NAMES[i]}) must be finite"
+        want = f"x0[{i}] ({lb.paper.STATE_NAMES[i]}) must be finite"
     else:
         bound = float(np.concatenate([np.asarray(p.limits.angle_max), np.asarray(p.limits.vel_max)])[i - 3])
         sign = data.draw(st.sampled_from([-1.0, 1.0]))
         x[i] = sign * data.draw(st.one_of(st.just(bound), st.floats(bound, 4 * bound)))
-        want = f"|{lb.STATE_NAMES[i]}| = "
+        want = f"|{lb.paper.STATE_NAMES[i]}| = "
     with pytest.raises(ValueError) as err:
-        lb.validate_state(x, p)
+        lb.params.validate_state(x, p)
     assert want in str(err.value), str(err.value)
     if kind == "bound":
         assert "outside D(L)" in str(err.value)
@@ -298,9 +307,9 @@ def test_one_invalid_state_entry_is_named(i, kind, case, data):
 def test_wrong_state_shape_and_float32_are_refused(case, n):
     p, x = case
     with pytest.raises(ValueError, match=r"x0 must have shape \(\.\.\., 12\)"):
-        lb.validate_state(np.zeros(n), p)
+        lb.params.validate_state(np.zeros(n), p)
     with pytest.raises(TypeError, match="x0 has dtype float32"):
-        lb.validate_state(x.astype(np.float32), p)
+        lb.params.validate_state(x.astype(np.float32), p)
 
 
 # ---- 2. certificates ------------------------------------------------------------------------
@@ -342,24 +351,24 @@ def domain_states(p, seed):
     return np.c_[np.asarray(p.target.tau) + e, ang, vel]
 
 
-_vL = jax.vmap(lb.lyapunov, (0, None))
+_vL = jax.vmap(lb.paper.lyapunov, (0, None))
 
 
 @jax.jit
 def _certificates_at(xs, p, ts):
     L = _vL(xs, p)
-    trap = jax.vmap(lb.trap_radius, (0, None))(L, p)
-    S, D = jax.vmap(lb.margin_floors, (0, None))(L, p)
-    margins = jax.vmap(lb.domain_margins, (0, None))(xs, p)
-    low, up = lb.lyapunov_band(L, ts, p)
-    return L, trap, S, D, margins, lb.lyapunov_floor(p), low, up
+    trap = jax.vmap(trap_radius, (0, None))(L, p)
+    S, D = jax.vmap(margin_floors, (0, None))(L, p)
+    margins = jax.vmap(lb.paper.domain_margins, (0, None))(xs, p)
+    low, up = lyapunov_band(L, ts, p)
+    return L, trap, S, D, margins, lyapunov_floor(p), low, up
 
 
 @props(60)
 @given(p=random_gains(), seed=st.integers(0, 2**32 - 1))
 def test_trap_margins_floor_and_band_hold_at_random_states(p, seed):
     xs = domain_states(p, seed)
-    assert bool(np.all(np.asarray(jax.vmap(lb.in_domain, (0, None))(xs, p))))
+    assert bool(np.all(np.asarray(jax.vmap(lb.paper.in_domain, (0, None))(xs, p))))
     rng = np.random.default_rng(seed + 1)
     ts = np.r_[0.0, 10.0 ** rng.uniform(-3, 8, N_STATES - 1)]
     L, trap, S, D, margins, floor, low, up = (np.asarray(a) for a in _certificates_at(xs, p, ts))
@@ -394,8 +403,8 @@ def settled_states(p, seed, r, s, w, a):
 @jax.jit
 def _settled(xs, p, r, s, w, a, Ls):
     tol = dict(radius=r, speed_tol=s, rate_tol=w, angle_tol_frac=a)
-    bound = jax.vmap(lambda L: lb.settle_time_bound(L, p, **tol))(Ls)
-    return _vL(xs, p), lb.settled_level(p, **tol), bound, lb.dissipation_rate_bound(p)
+    bound = jax.vmap(lambda L: settle_time_bound(L, p, **tol))(Ls)
+    return _vL(xs, p), settled_level(p, **tol), bound, dissipation_rate_bound(p)
 
 
 @st.composite
@@ -437,7 +446,7 @@ def test_certify_agrees_with_the_bounds_at_its_start(p, seed, t1):
     L = np.asarray(_vL(xs, p))
     np.testing.assert_allclose(c.L0, L, rtol=1e-14)  # another compiled program: rounding may differ
     assert np.all(np.linalg.norm(xs[:, :3] - np.asarray(p.target.tau), axis=1) <= c.trap_radius)
-    m = np.asarray(jax.vmap(lb.domain_margins, (0, None))(xs, p))
+    m = np.asarray(jax.vmap(lb.paper.domain_margins, (0, None))(xs, p))
     assert np.all(m[:, :3] >= c.min_S) and np.all(m[:, 3:] >= c.min_D)
     assert np.all(c.L_lower_t1 <= c.L0) and np.all(c.settle_time_bound >= 0)
     np.testing.assert_array_equal(c.cannot_settle_by_t1, c.settle_time_bound > t1)
@@ -464,7 +473,7 @@ def sweep_starts(params):
 def sweep_case():
     p = lb.scenario(1).params
     x0s = sweep_starts(p)
-    ref = lb.sweep(x0s, p, SWEEP_T1, SWEEP_SETTINGS, workers=1, **SWEEP_KW)
+    ref = lb.sweep(x0s, p, SWEEP_T1, settings=SWEEP_SETTINGS, workers=1, **SWEEP_KW)
     assert len(ref.outcome) == 4
     return p, x0s, ref
 
@@ -480,12 +489,14 @@ def test_resumed_sweep_equals_the_uninterrupted_one(sweep_case, max_chunks, work
     p, x0s, ref = sweep_case
     with tempfile.TemporaryDirectory() as d:
         kw = dict(out_dir=d, max_chunks=max_chunks, workers=workers_a, **SWEEP_KW)
-        part = lb.sweep(x0s, p, SWEEP_T1, SWEEP_SETTINGS, **kw)
+        part = lb.sweep(x0s, p, SWEEP_T1, settings=SWEEP_SETTINGS, **kw)
         assert len(part.outcome) == 2 * max_chunks
         assert len(list((Path(d) / "chunks").glob("chunk_*.npz"))) == max_chunks
         assert_rows_equal(part, ref, slice(0, 2 * max_chunks))
         timing = {}
-        resumed = lb.sweep(x0s, p, SWEEP_T1, SWEEP_SETTINGS, out_dir=d, workers=workers_b, timing=timing, **SWEEP_KW)
+        resumed = lb.sweep(
+            x0s, p, SWEEP_T1, settings=SWEEP_SETTINGS, out_dir=d, workers=workers_b, timing=timing, **SWEEP_KW
+        )
     assert timing["n_loaded"] == 2 * max_chunks and timing["n_computed"] == 4 - 2 * max_chunks
     assert_rows_equal(resumed, ref)
 
@@ -494,7 +505,7 @@ def test_resumed_sweep_equals_the_uninterrupted_one(sweep_case, max_chunks, work
 @given(workers=st.sampled_from([2, 1]))
 def test_sweep_rows_do_not_depend_on_workers(sweep_case, workers):
     p, x0s, ref = sweep_case
-    assert_rows_equal(lb.sweep(x0s, p, SWEEP_T1, SWEEP_SETTINGS, workers=workers, **SWEEP_KW), ref)
+    assert_rows_equal(lb.sweep(x0s, p, SWEEP_T1, settings=SWEEP_SETTINGS, workers=workers, **SWEEP_KW), ref)
 
 
 C, N = lb.OUTCOMES.index("converged"), lb.OUTCOMES.index("not_converged")
@@ -607,12 +618,12 @@ def test_question_summary_never_counts_a_sample_both_ways_on_any_rows(case):
 @given(data=st.data(), n=st.one_of(st.integers(2, 50), st.integers(2, 10**12)))
 def test_wilson_interval_brackets_the_observed_fraction(data, n):
     k = data.draw(st.one_of(st.sampled_from([1, n - 1]), st.integers(1, n - 1)))  # 0 < k < n; the ends below
-    lo, hi = lb.wilson_interval(k, n)
+    lo, hi = wilson_interval(k, n)
     assert 0.0 <= lo <= k / n <= hi <= 1.0, (k, n, lo, hi)
     assert lo < hi
-    lo2, hi2 = lb.wilson_interval(n - k, n)  # symmetric under k -> n − k
+    lo2, hi2 = wilson_interval(n - k, n)  # symmetric under k -> n − k
     assert lo == pytest.approx(1 - hi2, abs=1e-12) and hi == pytest.approx(1 - lo2, abs=1e-12)
-    assert lb.wilson_interval(0, 0) == (0.0, 1.0)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
 
 
 def test_wilson_interval_contains_an_observed_0_or_1():
@@ -621,7 +632,7 @@ def test_wilson_interval_contains_an_observed_0_or_1():
     bad = []
     for n in range(1, 201):
         for k in (0, n):
-            lo, hi = lb.wilson_interval(k, n)
+            lo, hi = wilson_interval(k, n)
             if not (0.0 <= lo <= k / n <= hi <= 1.0):
                 bad.append((k, n, lo, hi))
     assert not bad, bad[:4]
@@ -631,18 +642,18 @@ def test_wilson_interval_covers_the_true_p():
     rng = np.random.default_rng(20)
     n = 100_000
     for p in (0.01, 0.3, 0.5, 0.9):
-        lo, hi = lb.wilson_interval(round(p * n), n)
+        lo, hi = wilson_interval(round(p * n), n)
         assert lo <= p <= hi
         assert hi - lo == pytest.approx(2 * 1.959964 * np.sqrt(p * (1 - p) / n), rel=1e-2)
         ks = rng.binomial(n, p, 400)
-        covered = np.mean([lo <= p <= hi for lo, hi in (lb.wilson_interval(int(k), n) for k in ks)])
+        covered = np.mean([lo <= p <= hi for lo, hi in (wilson_interval(int(k), n) for k in ks)])
         assert 0.92 <= covered <= 0.98, (p, covered)  # 95 % nominal; 400 trials: ±2.7 standard errors
 
 
 # ---- deterministic: reverse-mode gradients, BatchLoss.reach_time / entry_time -------------------
 
 BENIGN_DELTA = (1000.0, 1000.0, 1000.0, 2.0, 1.0, 5.0)  # as tests/test_tune.py: every start converges
-TUNE_SET = lb.TUNE_SETTINGS._replace(n_save=51)
+TUNE_SET = TUNE_SETTINGS._replace(n_save=51)
 
 
 def test_reverse_mode_gradient_is_non_finite_and_tune_stops():
@@ -657,8 +668,8 @@ def test_reverse_mode_gradient_is_non_finite_and_tune_stops():
     row = res.history[0]
     assert row["train"]["n_trusted"] == 1 and row["train"]["n_masked"] == 0  # trusted, yet no gradient
     assert row["grad"] == [None] * 6 and row["grad_norm"] is None
-    assert row["theta"] == [float(v) for v in np.asarray(lb.pack_gains(p))]  # no update applied
-    np.testing.assert_array_equal(res.final_params.gains.delta, lb.unpack_gains(lb.pack_gains(p), p).gains.delta)
+    assert row["theta"] == [float(v) for v in np.asarray(pack_gains(p))]  # no update applied
+    np.testing.assert_array_equal(res.final_params.gains.delta, unpack_gains(pack_gains(p), p).gains.delta)
     # the loss value itself is the forward-mode evaluation's (adjoints do not change forward values)
     assert row["train"]["loss"] == pytest.approx(row["val"]["loss"], rel=1e-12)
     assert np.isfinite(row["train"]["loss"]) and row["train"]["loss"] > 0
@@ -711,7 +722,7 @@ def test_batch_loss_reach_and_entry_times_against_simulate(delta, offset, want):
         "inside reach_tol, out at T": np.isnan(reach) and np.isfinite(first_in),
     }
     assert case[want], (want, entry, reach, first_in)
-    r = _eval_batch(lb.pack_gains(p), jnp.asarray(x0[None]), p, T, TUNE_SET, lb.DEFAULT_WEIGHTS, ("delta",))
+    r = _eval_batch(pack_gains(p), jnp.asarray(x0[None]), p, T, TUNE_SET, DEFAULT_WEIGHTS, ("delta",))
     assert lb.OUTCOMES[int(r.outcome[0])] == tr.label and bool(r.trusted[0])
     np.testing.assert_array_equal(np.asarray(r.entry_time), [entry])
     np.testing.assert_array_equal(np.asarray(r.reach_time), [reach])

@@ -24,10 +24,10 @@ def test_models_agree_where_the_three_thrusts_are_equal_and_differ_by_the_formul
     m = float(p.physical.m)
     for x in random_states(p, 10, seed=60, tilt=0.6):
         U1, tq = 23.0, jnp.array([0.1, -0.05, 0.02])
-        same = lb.plant(x, jnp.concatenate([jnp.full(3, U1), tq]), p)
+        same = lb.paper.plant(x, jnp.concatenate([jnp.full(3, U1), tq]), p)
         np.testing.assert_allclose(np.asarray(same), np.asarray(physical_plant(x, U1, tq, p)), rtol=1e-14, atol=1e-14)
         U = jnp.array([30.0, 12.0, 25.0])
-        diff = np.asarray(lb.plant(x, jnp.concatenate([U, tq]), p) - physical_plant(x, U1, tq, p))
+        diff = np.asarray(lb.paper.plant(x, jnp.concatenate([U, tq]), p) - physical_plant(x, U1, tq, p))
         expect = np.concatenate([np.zeros(6), np.asarray((U - U1) * thrust_directions(x[3:6])) / m, np.zeros(3)])
         np.testing.assert_allclose(diff, expect, rtol=1e-12, atol=1e-13)
 
@@ -58,7 +58,7 @@ def test_physical_barrier_field_is_the_chain_rule_of_the_natural_one(sc2):
 def test_physical_thrust_is_the_clipped_projection(sc1):
     p = sc1.params
     x = random_states(p, 1, seed=62, tilt=0.3)[0]
-    acc_cmd = lb.commanded_accelerations(x, p)
+    acc_cmd = lb.paper.commanded_accelerations(x, p)
     f = np.asarray(commanded_force(x, acc_cmd, p))
     b3 = np.asarray(thrust_directions(x[3:6]))
     u1 = np.clip(f @ b3, 0, float(p.physical.thrust_max))
@@ -70,7 +70,7 @@ def test_physical_thrust_is_the_clipped_projection(sc1):
 def test_realizability_metrics_at_the_level_start(sc1):
     p = sc1.params
     x = np.asarray(sc1.x0)
-    acc = lb.commanded_accelerations(x, p)
+    acc = lb.paper.commanded_accelerations(x, p)
     U, _ = inputs_for_accelerations(x, acc, p)
     r = realizability(x, acc, U, p)
     assert np.isnan(float(r.U1_paper))  # U1x, U1y undefined at zero tilt
@@ -86,7 +86,7 @@ def test_physical_model_runs_inside_sweep(sc1):
 
     x0s = place(np.zeros(12), ["z"], np.array([[-0.5], [0.5]]), sc1.params)
     s = lb.Settings(formulation="physical", solver="tsit5", n_save=41, max_steps=30_000)
-    res = sweep(x0s, sc1.params, 10.0, s, chunk_size=2, progress=False)
+    res = sweep(x0s, sc1.params, 10.0, settings=s, chunk_size=2, progress=False)
     for i in range(2):
         one = lb.simulate(x0s[i], sc1.params, 10.0, settings=s)
         assert res.label[i] == one.label

@@ -14,7 +14,7 @@ import pytest
 import lbcs_jax as lb
 from lbcs_jax import cli
 from lbcs_jax.lanes import _WrapTerm
-from lbcs_jax.simulate import make_solver
+from lbcs_jax.simulate import SOLVERS, make_solver
 from lbcs_jax.tune import TuneResult
 
 FAST = lb.Settings(solver="tsit5", n_save=11)
@@ -88,7 +88,7 @@ def test_make_solver_never_leaves_diffrax_tolerance_marker(name):
     # diffrax's default root finder carries a marker ("take the controller's tolerances") that only
     # diffeqsolve resolves; the lanes call the step API, so make_solver must always give numbers.
     marker = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)().rtol
-    assert lb.SOLVERS[name]().root_finder.rtol is marker
+    assert SOLVERS[name]().root_finder.rtol is marker
     s = lb.Settings(solver=name, rtol=1e-7, atol=1e-9)
     rf = make_solver(s).root_finder
     assert (rf.rtol, rf.atol) == (1e-5, 1e-7) and marker not in (rf.rtol, rf.atol, rf.norm)
@@ -154,6 +154,6 @@ def test_plots_show_the_result(sc):
     assert fig.get_suptitle() == f"s1  outcome: {tr.label}"
     with pytest.raises(ValueError, match="one trajectory"):
         jax.vmap(lambda x: lb.simulate_batchable(x, sc.params, 0.0, 1.0, FAST))(jnp.stack([sc.x0] * 2)).plot(sc.params)
-    res = lb.sweep(np.stack([np.asarray(sc.x0)] * 3), sc.params, 0.2, FAST, progress=False)
+    res = lb.sweep(np.stack([np.asarray(sc.x0)] * 3), sc.params, 0.2, settings=FAST, progress=False)
     bars = res.plot().axes[0].patches  # one bar per label, its width the count
     assert [int(b.get_width()) for b in bars] == [int(np.sum(res.outcome == i)) for i in range(len(lb.OUTCOMES))]

@@ -8,6 +8,7 @@ import pytest
 
 import lbcs_jax as lb
 from lbcs_jax.cli import main
+from lbcs_jax.simulate import STIFF_STEP_CONTROL
 
 TSIT = dict(solver="tsit5")  # explicit: fast to compile; the default solver is tested once below
 
@@ -44,7 +45,7 @@ def test_loose_tolerance_is_labelled_untrustworthy_not_converged(sc1):
     tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, formulation="natural")
     assert tr.label == "left_domain"
     assert float(tr.event_time) < 5.0
-    assert float(tr.min_margin) < 0 or not bool(lb.in_domain(tr.x_end, sc1.params))
+    assert float(tr.min_margin) < 0 or not bool(lb.paper.in_domain(tr.x_end, sc1.params))
     # Barrier coordinates cannot leave D(L), but at rtol 1e-3 L rises (by ~7e2 before the stall
     # at the arrival), and a second integration parts from it within seconds.
     partner = lb.Settings(solver="dopri5", rtol=1e-8, atol=1e-10, max_steps=20_000)  # cheap, independent
@@ -76,7 +77,7 @@ def test_lyapunov_increase_is_detected():
     sc = lb.scenario(1)
     p = sc.params._replace(gains=sc.params.gains._replace(delta=sc.params.gains.delta.at[0].set(-0.1)))
     with pytest.raises(ValueError, match="δ1"):
-        lb.validate_params(p)
+        lb.params.validate_params(p)
     x0 = easy_start(p)
     x0[6] = 0.2
     tr = jax.jit(lb.simulate_batchable, static_argnames="settings")(
@@ -120,7 +121,7 @@ def test_bad_settings_are_refused(sc1):
         with pytest.raises(ValueError, match=msg):
             lb.simulate(sc1.x0, sc1.params, 1.0, **bad)
     with pytest.raises(ValueError, match="solver must be one of"):
-        lb.sweep(np.asarray(sc1.x0)[None], sc1.params, 1.0, lb.Settings(solver="euler"), progress=False)
+        lb.sweep(np.asarray(sc1.x0)[None], sc1.params, 1.0, settings=lb.Settings(solver="euler"), progress=False)
 
 
 def test_settings_check_themselves_when_built():
@@ -132,8 +133,12 @@ def test_settings_check_themselves_when_built():
         lambda: good._replace(rtol=-1.0),
         lambda: good._replace(max_steps=1.5),
         lambda: lb.Settings._make(["natural", "sundman_dp5", *good[2:]]),
+        lambda: good.__replace__(rtol=-1.0),  # copy.replace on Python >= 3.13
+        lambda: lb.Settings(formulation=["barrier"]),  # unhashable: a ValueError, not a TypeError
+        lambda: lb.Settings(solver=["tsit5"]),
+        lambda: lb.Settings(adjoint=["forward"]),
     ):
-        with pytest.raises(ValueError, match="solver must be one of|rtol|max_steps|error coordinates"):
+        with pytest.raises(ValueError, match="must be one of|rtol|max_steps|error coordinates"):
             build()
     with pytest.raises(ValueError, match="unknown setting"):
         good._replace(rtoll=1e-3)
@@ -175,7 +180,7 @@ def test_pi_control_and_loose_newton_cut_kvaerno5_steps_at_equal_accuracy():
     plain = lb.simulate(
         x0, sc.params, 10.0, solver="kvaerno5", pcoeff=0.0, icoeff=1.0, newton_rtol=1e-8, newton_atol=1e-10, **base
     )
-    tuned = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **lb.STIFF_STEP_CONTROL, **base)
+    tuned = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **STIFF_STEP_CONTROL, **base)
     default = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **base)  # STIFF_STEP_CONTROL is Kvaerno5's default
     assert int(default.num_steps) == int(tuned.num_steps)
     assert ref.label == plain.label == tuned.label

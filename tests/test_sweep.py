@@ -34,7 +34,7 @@ def vertical_starts(params, offsets):
 
 def test_sweep_rows_equal_simulate_one_by_one(sc1):
     x0s = vertical_starts(sc1.params, [-0.6, -0.3, 0.4, 0.0])
-    res = sweep(x0s, sc1.params, T1, S, chunk_size=4, progress=False)
+    res = sweep(x0s, sc1.params, T1, settings=S, chunk_size=4, progress=False)
     for i, x0 in enumerate(x0s):
         tr = lb.simulate(x0, sc1.params, T1, settings=S)
         assert res.label[i] == tr.label
@@ -55,10 +55,10 @@ def test_per_sample_params_equal_separate_batches(sc1):
     x0s = vertical_starts(sc1.params, [-0.5, -0.5, -0.4, -0.4])
     pb = broadcast_params(sc1.params, 4)
     pb = set_param_column(pb, "gains.delta[2]", [1000.0, 500.0, 1000.0, 500.0])
-    mixed = sweep(x0s, pb, T1, S, chunk_size=4, progress=False)
+    mixed = sweep(x0s, pb, T1, settings=S, chunk_size=4, progress=False)
     for d3, rows in ((1000.0, [0, 2]), (500.0, [1, 3])):
         p = lb.scenario(1, delta=(0.01, 0.05, d3, 2.0, 1.0, 5.0)).params
-        sep = sweep(x0s[rows], p, T1, S, chunk_size=4, progress=False)
+        sep = sweep(x0s[rows], p, T1, settings=S, chunk_size=4, progress=False)
         np.testing.assert_array_equal(mixed.outcome[rows], sep.outcome)
         np.testing.assert_allclose(mixed.final_distance[rows], sep.final_distance, rtol=1e-12, atol=1e-15)
     assert mixed.num_steps[0] != mixed.num_steps[1]  # the gains really differ per sample
@@ -66,38 +66,38 @@ def test_per_sample_params_equal_separate_batches(sc1):
 
 def test_interrupt_and_resume_is_bit_identical(sc1, tmp_path):
     x0s = vertical_starts(sc1.params, np.linspace(-0.8, 0.8, 6))
-    full = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "a")
-    part = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "b", max_chunks=1)
+    full = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, out_dir=tmp_path / "a")
+    part = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, out_dir=tmp_path / "b", max_chunks=1)
     assert len(part.outcome) == 2
     assert len(list((tmp_path / "b" / "chunks").glob("chunk_*.npz"))) == 1
-    resumed = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "b")
+    resumed = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, out_dir=tmp_path / "b")
     for f in full._fields:
         np.testing.assert_array_equal(getattr(full, f), getattr(resumed, f), err_msg=f)
     with pytest.raises(ValueError, match="different sweep"):
-        sweep(x0s[:4], sc1.params, T1, S, chunk_size=2, progress=False, out_dir=tmp_path / "b")
+        sweep(x0s[:4], sc1.params, T1, settings=S, chunk_size=2, progress=False, out_dir=tmp_path / "b")
 
 
 def test_workers_do_not_change_the_rows(sc1):
     x0s = vertical_starts(sc1.params, np.linspace(-0.8, 0.8, 5))
-    one = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=1)
-    three = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=3)
+    one = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, workers=1)
+    three = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, workers=3)
     for f in one._fields:
         np.testing.assert_array_equal(getattr(one, f), getattr(three, f), err_msg=f)
     with pytest.raises(ValueError, match="workers"):
-        sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=0)
+        sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, workers=0)
 
 
 def test_threaded_interrupt_and_resume_cover_a_contiguous_prefix(sc1, tmp_path):
     x0s = vertical_starts(sc1.params, np.linspace(-0.8, 0.8, 8))
-    full = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, workers=1)
+    full = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, workers=1)
     d = tmp_path / "t"
-    part = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=d, max_chunks=2, workers=2)
+    part = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, out_dir=d, max_chunks=2, workers=2)
     assert len(part.outcome) == 4  # chunks 0 and 1, the second one computed in the pool
     (d / "chunks" / "chunk_00000.npz").unlink()  # as if an interrupted threaded run finished chunk 1 only
-    again = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=d, max_chunks=1, workers=2)
+    again = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, out_dir=d, max_chunks=1, workers=2)
     assert len(again.outcome) == 4  # recomputed chunk 0, loaded chunk 1, stopped before chunk 2
     np.testing.assert_array_equal(again.outcome, full.outcome[:4])
-    rest = sweep(x0s, sc1.params, T1, S, chunk_size=2, progress=False, out_dir=d, workers=2)
+    rest = sweep(x0s, sc1.params, T1, settings=S, chunk_size=2, progress=False, out_dir=d, workers=2)
     for f in full._fields:
         np.testing.assert_array_equal(getattr(full, f), getattr(rest, f), err_msg=f)
 
@@ -108,8 +108,8 @@ def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
     s = lb.Settings(solver="tsit5", n_save=61, max_steps=20_000)
     x0s = vertical_starts(sc1.params, [-0.6, -0.2, 0.3, 0.7])
     one = {
-        "lanes": sweep(x0s, sc1.params, T1, s, chunk_size=2, progress=False),
-        "sharded": sweep(x0s, sc1.params, T1, s, chunk_size=4, lanes=None, progress=False),
+        "lanes": sweep(x0s, sc1.params, T1, settings=s, chunk_size=2, progress=False),
+        "sharded": sweep(x0s, sc1.params, T1, settings=s, chunk_size=4, lanes=None, progress=False),
     }
     np.save(tmp_path / "x0s.npy", x0s)
     code = textwrap.dedent(f"""
@@ -126,11 +126,11 @@ def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
                 compiled_for.append(sorted(d.id for d in a[0].devices()))
                 return jitted.lower(*a, **k)
         sw._sweep_rows_jit = Spy()
-        r = sw.sweep(x0s, p, {T1}, s, chunk_size=2, progress=False)
+        r = sw.sweep(x0s, p, {T1}, settings=s, chunk_size=2, progress=False)
         assert sorted(compiled_for) == [[0], [1]], compiled_for  # two chunks: one compilation per device
         np.savez({str(tmp_path / "lanes.npz")!r}, **r._asdict())
         compiled_for.clear()
-        r = sw.sweep(x0s, p, {T1}, s, chunk_size=4, lanes=None, progress=False)
+        r = sw.sweep(x0s, p, {T1}, settings=s, chunk_size=4, lanes=None, progress=False)
         assert compiled_for == [[0, 1]], compiled_for  # one chunk over both devices
         np.savez({str(tmp_path / "sharded.npz")!r}, **r._asdict())
     """)
@@ -153,7 +153,7 @@ def test_wilson_interval_known_values():
 
 def test_starts_at_the_target_are_all_attracted(sc1):
     x0s = np.tile(np.concatenate([np.asarray(sc1.params.target.tau), np.zeros(9)]), (8, 1))
-    res = sweep(x0s, sc1.params, 5.0, S, chunk_size=8, progress=False)
+    res = sweep(x0s, sc1.params, 5.0, settings=S, chunk_size=8, progress=False)
     s = roa_summary(res)
     assert s["roa_fraction"] == 1.0 and s["n_unresolved"] == 0
     assert (s["ci_low"], s["ci_high"]) == pytest.approx(wilson_interval(8, 8))
@@ -174,10 +174,10 @@ def test_samplers_are_seeded_and_stay_in_the_box():
 
     k = jax.random.PRNGKey(3)
     for kind in ("uniform", "lhs"):
-        a = sample_box(k, 50, [-1, 0], [1, 2], kind)
-        np.testing.assert_array_equal(a, sample_box(k, 50, [-1, 0], [1, 2], kind))
+        a = sample_box(k, 50, [-1, 0], [1, 2], kind=kind)
+        np.testing.assert_array_equal(a, sample_box(k, 50, [-1, 0], [1, 2], kind=kind))
         assert a.shape == (50, 2) and (a[:, 0] >= -1).all() and (a[:, 1] <= 2).all()
-    lhs = sample_box(k, 10, [0], [1], "lhs")[:, 0]
+    lhs = sample_box(k, 10, [0], [1], kind="lhs")[:, 0]
     assert sorted(np.floor(lhs * 10).astype(int)) == list(range(10))  # one per stratum
     with pytest.raises(ValueError, match="empty sampler box"):
         sample_box(k, 5, [0, 0], [1, 0])
@@ -264,8 +264,8 @@ def test_crossing_solver_groups_give_the_rows_of_one_vmap(sc1):
     assert s.solver == "sundman_dp5"
     pb = broadcast_params(sc1.params, 5)
     rows = jax.jit(sweep_rows, static_argnames=("settings", "verify", "lanes"))
-    whole = rows(x0s, pb, 0.5, s, None, None)
-    grouped = rows(x0s, pb, 0.5, s, None, 2, 4)
+    whole = rows(x0s, pb, 0.5, s, verify=None, lanes=None)
+    grouped = rows(x0s, pb, 0.5, s, verify=None, lanes=2, n_valid=4)
     for k in whole._fields:
         np.testing.assert_array_equal(np.asarray(getattr(grouped, k))[:4], np.asarray(getattr(whole, k))[:4], k)
     assert int(grouped.num_steps[4]) == 0 < int(whole.num_steps[4])  # the padding row was skipped

@@ -11,13 +11,26 @@ import numpy as np
 import pytest
 
 import lbcs_jax as lb
-from lbcs_jax.tune import _batch_loss_jit, _loss_and_grad_jit
+from lbcs_jax.tune import (
+    DEFAULT_WEIGHTS,
+    TUNE_SETTINGS,
+    LossWeights,
+    _batch_loss_jit,
+    _loss_and_grad_jit,
+    check_gradient,
+    evaluate,
+    make_optimizer,
+    pack_gains,
+    parameter_names,
+    trajectory_loss_terms,
+    unpack_gains,
+)
 
 # Smooth set-up (docs/studies/tuning.md): Table 1 with δ1 = δ2 = 1000, where every start
 # below converges without chatter.
 BENIGN_DELTA = (1000.0, 1000.0, 1000.0, 2.0, 1.0, 5.0)
 T = 5.0
-SETTINGS = lb.TUNE_SETTINGS._replace(n_save=51)
+SETTINGS = TUNE_SETTINGS._replace(n_save=51)
 
 
 def starts(n, seed, params):
@@ -34,21 +47,21 @@ def benign():
 
 
 def test_pack_unpack_round_trip(benign):
-    th = lb.pack_gains(benign, ("xi", "delta"))
+    th = pack_gains(benign, groups=("xi", "delta"))
     assert th.shape == (9,)
-    p = lb.unpack_gains(th + 0.0, benign, ("xi", "delta"))
+    p = unpack_gains(th + 0.0, benign, groups=("xi", "delta"))
     np.testing.assert_allclose(p.gains.delta, benign.gains.delta, rtol=1e-15)
     np.testing.assert_allclose(p.gains.xi, benign.gains.xi, rtol=1e-15)
-    assert lb.parameter_names(("xi",)) == ["xi[0]", "xi[1]", "xi[2]"]
+    assert parameter_names(("xi",)) == ["xi[0]", "xi[1]", "xi[2]"]
     with pytest.raises(ValueError, match="groups"):
-        lb.pack_gains(benign, ("kappa",))
+        pack_gains(benign, groups=("kappa",))
 
 
 def test_gradient_matches_finite_differences(benign):
     # Tight tolerances so that the loss is resolved far below the FD step's effect.
     s = SETTINGS._replace(rtol=1e-11, atol=1e-13, max_steps=50_000)
-    w = lb.LossWeights(effort=1e-6)
-    c = lb.check_gradient(benign, starts(2, 0, benign), T, settings=s, weights=w, step=1e-3)
+    w = LossWeights(effort=1e-6)
+    c = check_gradient(benign, starts(2, 0, benign), T, settings=s, weights=w, step=1e-3)
     assert c["n_trusted"] == 2 and not c["trusted_changed"]
     assert c["fd_consistency"] < 1e-3, c  # the loss is smooth at this scale
     assert c["rel_err"] <= 1e-4, c
@@ -59,12 +72,12 @@ def test_terms_against_independent_quadrature(benign):
     # The position and tilt terms are trapezoid sums; recompute them from a plain simulate.
     x0 = starts(1, 3, benign)[0]
     tr = lb.simulate(x0, benign, T, settings=SETTINGS)
-    terms = np.asarray(lb.trajectory_loss_terms(tr, benign, T, SETTINGS))
+    terms = np.asarray(trajectory_loss_terms(tr, benign, T, SETTINGS))
     e = np.asarray(tr.xs[:, :3]) - np.asarray(benign.target.tau)
     ts = np.asarray(tr.ts)
     np.testing.assert_allclose(terms[0], np.trapezoid(np.sum(e * e, 1), ts) / T, rtol=1e-9)
     np.testing.assert_allclose(terms[1], np.trapezoid(tr.xs[:, 3] ** 2 + tr.xs[:, 4] ** 2, ts) / T, rtol=1e-12)
-    m = np.asarray(jax.vmap(lb.domain_margins, (0, None))(tr.xs, benign))
+    m = np.asarray(jax.vmap(lb.paper.domain_margins, (0, None))(tr.xs, benign))
     full = np.r_[0.5 * np.asarray(benign.limits.angle_max) ** 2, 0.5 * np.asarray(benign.limits.vel_max) ** 2]
     b = -np.log(m / full)
     assert b.mean() - 1e-9 <= terms[2] <= b.max() + 1e-9  # a soft max lies between mean and max
@@ -74,11 +87,11 @@ def test_terms_against_independent_quadrature(benign):
 def test_masking_drops_untrusted_samples_exactly(benign):
     # A step cap between the samples' step counts makes one sample `max_steps`.
     x0s = starts(3, 0, benign)
-    steps = np.asarray(_batch_loss_jit(lb.pack_gains(benign), jnp.asarray(x0s), benign, T, settings=SETTINGS).num_steps)
+    steps = np.asarray(_batch_loss_jit(pack_gains(benign), jnp.asarray(x0s), benign, T, settings=SETTINGS).num_steps)
     order = np.argsort(steps)
     cap = int((steps[order[1]] + steps[order[2]]) // 2)
     s = SETTINGS._replace(max_steps=cap)
-    th = lb.pack_gains(benign)
+    th = pack_gains(benign)
     r_all, g_all = _loss_and_grad_jit(th, jnp.asarray(x0s), benign, T, settings=s)
     keep = np.sort(order[:2])
     r_ok, g_ok = _loss_and_grad_jit(th, jnp.asarray(x0s[keep]), benign, T, settings=s)
@@ -87,7 +100,7 @@ def test_masking_drops_untrusted_samples_exactly(benign):
     assert np.all(np.isfinite(g_all))
     np.testing.assert_allclose(g_all, g_ok, rtol=1e-10, atol=1e-15)
     np.testing.assert_allclose(r_all.loss, r_ok.loss, rtol=1e-12)
-    ev = lb.evaluate(benign, x0s, T, settings=s)
+    ev = evaluate(benign, x0s, T, settings=s)
     assert ev["n_masked"] == 1 and ev["counts"]["max_steps"] == 1
 
 
@@ -98,7 +111,7 @@ def test_masking_drops_non_finite_tangents(benign):
     bad = x0s[0].copy()
     bad[0] = np.nan
     s = SETTINGS._replace(max_steps=2000)
-    th = lb.pack_gains(benign)
+    th = pack_gains(benign)
     r_all, g_all = _loss_and_grad_jit(th, jnp.asarray(np.vstack([bad, x0s])), benign, T, settings=s)
     r_ok, g_ok = _loss_and_grad_jit(th, jnp.asarray(x0s), benign, T, settings=s)
     assert not bool(r_all.trusted[0]) and int(r_all.n_trusted) == int(r_ok.n_trusted)
@@ -117,7 +130,7 @@ def test_early_stopping_prefers_fewer_masked(benign):
         va,
         T,
         settings=SETTINGS,
-        optimizer=lb.make_optimizer(learning_rate=2.0),
+        optimizer=make_optimizer(learning_rate=2.0),
         patience=1,
         steps=5,
         progress=False,
@@ -135,7 +148,7 @@ def test_tuning_recovers_known_gains(benign):
     x0s = starts(3, 1, benign)
     ref = np.stack([np.asarray(lb.simulate(x, truth, T, settings=SETTINGS).xs) for x in x0s])
     start = truth._replace(gains=truth.gains._replace(delta=truth.gains.delta * jnp.exp(jnp.asarray([0.3, -0.3] * 3))))
-    w = lb.LossWeights(position=0.0, tilt=0.0, margin=0.0, reference=1.0)
+    w = LossWeights(position=0.0, tilt=0.0, margin=0.0, reference=1.0)
     res = lb.tune(
         start,
         x0s,
@@ -143,7 +156,7 @@ def test_tuning_recovers_known_gains(benign):
         T,
         settings=SETTINGS,
         weights=w,
-        optimizer=lb.make_optimizer("adam", 0.05, schedule="cosine", steps=120),
+        optimizer=make_optimizer("adam", learning_rate=0.05, schedule="cosine", steps=120),
         steps=120,
         patience=200,
         progress=False,
@@ -165,7 +178,7 @@ def test_study_config_loss_decreases_without_recompiling():
     cfg["train"]["n"] = cfg["heldout"]["n"] = 2
     params, tr, va = build_tune_inputs(cfg)
     before = _loss_and_grad_jit._cache_size(), _batch_loss_jit._cache_size()
-    kw = dict(settings=cfg["settings"], progress=False, optimizer=lb.make_optimizer(learning_rate=0.1))
+    kw = dict(settings=cfg["settings"], progress=False, optimizer=make_optimizer(learning_rate=0.1))
     res = lb.tune(params, tr, va, cfg["t1"], weights=cfg["loss"], steps=3, **kw)
     # One trace of the gradient and one of the held-out evaluation for all steps.
     assert _loss_and_grad_jit._cache_size() - before[0] <= 1 and _batch_loss_jit._cache_size() - before[1] <= 1
@@ -173,7 +186,7 @@ def test_study_config_loss_decreases_without_recompiling():
     assert len(losses) == 4 and losses[1] < losses[0] and losses[2] < losses[0]
     # Weights are traced values, not static: new weights do not recompile either.
     lb.tune(params, tr, va, cfg["t1"], weights=cfg["loss"]._replace(tilt=5.0), steps=1, **kw)
-    lb.evaluate(params, va, cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
+    evaluate(params, va, cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
     assert _loss_and_grad_jit._cache_size() - before[0] <= 1 and _batch_loss_jit._cache_size() - before[1] <= 1
 
 
@@ -306,9 +319,9 @@ def test_to_entry_window_trusts_stalls_after_the_entry_and_integrates_up_to_it(s
     x0s = np.zeros((2, 12))
     x0s[:, :3] = np.asarray(p.target.tau) + np.array([[0.8, -0.6, -0.9], [-1.0, 0.7, 0.5]])
     s = SETTINGS._replace(max_steps=4000)
-    th = lb.pack_gains(p)
-    full = _batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=lb.DEFAULT_WEIGHTS)
-    win = _batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=lb.LossWeights(to_entry=1.0))
+    th = pack_gains(p)
+    full = _batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=DEFAULT_WEIGHTS)
+    win = _batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=LossWeights(to_entry=1.0))
     assert [lb.OUTCOMES[i] for i in np.asarray(full.outcome)] == ["max_steps", "max_steps"]
     assert int(full.n_trusted) == 0 and int(win.n_trusted) == 2
     # independent quadrature of (|e|² − r²)₊ up to the first saved time inside r_τ
@@ -323,9 +336,9 @@ def test_to_entry_window_trusts_stalls_after_the_entry_and_integrates_up_to_it(s
     # the same window on the one-by-one run, term by term (the batch differs from it by rounding,
     # which moves the ~1e-4 rad attitude noise by more than the position)
     window = jnp.arange(len(ts)) <= k
-    terms = np.asarray(lb.trajectory_loss_terms(tr, p, 3.0, s, 10.0, None, window, 0.25**2))
+    terms = np.asarray(trajectory_loss_terms(tr, p, 3.0, s, sharpness=10.0, ref_xs=None, window=window, floor2=0.25**2))
     np.testing.assert_allclose(terms[0], want, rtol=1e-9)
     want_tilt = np.trapezoid(tr.xs[: k + 1, 3] ** 2 + tr.xs[: k + 1, 4] ** 2, ts[: k + 1]) / 3.0
     np.testing.assert_allclose(terms[1], want_tilt, rtol=1e-9)
-    everything = np.asarray(lb.trajectory_loss_terms(tr, p, 3.0, s))
+    everything = np.asarray(trajectory_loss_terms(tr, p, 3.0, s))
     assert everything[0] > 1.05 * terms[0]  # the window does cut the run short

@@ -20,7 +20,9 @@ import lbcs_jax as lb
 from lbcs_jax.formulation import FORMULATIONS
 from lbcs_jax.realizability import realizability, summarize_realizability
 from lbcs_jax.reproduce import NEAR_HORIZONTAL_RAD, PAPER_REACH_TIME, Run, evaluate_claims
-from lbcs_jax.simulate import verification_partner, verify_trajectories
+from lbcs_jax.simulate import SOLVERS, label_solution, verification_partner, verify_trajectories
+from lbcs_jax.sweep import roa_radius
+from lbcs_jax.tune import trajectory_loss_terms
 
 sim_mod = sys.modules["lbcs_jax.simulate"]
 sweep_mod = sys.modules["lbcs_jax.sweep"]  # the package re-exports a function of the same name
@@ -81,10 +83,10 @@ def state(params, e=(0.0, 0.0, 0.0), ang=(0.0, 0.0, 0.0), vel=(0.0,) * 6):
 
 
 def _implicit(name):
-    return issubclass(lb.SOLVERS[name], diffrax.AbstractImplicitSolver)
+    return issubclass(SOLVERS[name], diffrax.AbstractImplicitSolver)
 
 
-@pytest.mark.parametrize("solver", sorted(lb.SOLVERS))
+@pytest.mark.parametrize("solver", sorted(SOLVERS))
 def test_default_partner_is_another_family_at_tighter_tolerances(solver):
     s = lb.Settings(solver=solver, rtol=1e-8, atol=1e-10, n_save=41, newton_rtol=1e-5)
     b = verification_partner(s)
@@ -168,7 +170,7 @@ def label(params, x_end, settings=None, saved=None, result=SUCCESSFUL, t1=10.0):
     x_end = jnp.asarray(x_end, jnp.float64)
     ys = jnp.tile(x_end, (s.n_save, 1)) if saved is None else jnp.asarray(saved, jnp.float64)
     ts = jnp.linspace(0.0, t1, s.n_save)
-    tr = lb.label_solution(ts, ts, ys, jnp.float64(t1), x_end, jnp.int32(result), (10, 10, 0), params, s)
+    tr = label_solution(ts, ts, ys, jnp.float64(t1), x_end, jnp.int32(result), (10, 10, 0), params, s)
     return tr.label
 
 
@@ -217,7 +219,7 @@ def test_failure_labels_and_their_precedence(p1):
     assert label(p1, x_ok, result=int(diffrax.RESULTS.singular._value)) == "solver_failed"
     # L rising between saved times (closer, then farther away): lyapunov_increase outranks max_steps.
     saved = np.stack([state(p1, e=(3.0, 0, 0)), state(p1, e=(1.0, 0, 0)), state(p1, e=(2.0, 0, 0))])
-    L = [float(lb.lyapunov(jnp.asarray(x), p1)) for x in saved]
+    L = [float(lb.paper.lyapunov(jnp.asarray(x), p1)) for x in saved]
     assert L[2] > L[1] * (1 + 1e-3)  # the premise
     assert label(p1, x_ok, saved=saved) == "lyapunov_increase"
     assert label(p1, x_ok, saved=saved, result=MAX_STEPS_REACHED) == "lyapunov_increase"
@@ -502,7 +504,7 @@ def test_roa_radius_brackets_a_known_boundary(monkeypatch, p1):
 
     monkeypatch.setattr(sweep_mod, "sweep", fake_sweep)
     dirs = np.array([[1.0, 0.0], [0.0, 2.0], [-1.0, -1.0]])
-    out = lb.roa_radius(state(p1), p1, ("x", "y"), dirs, r_max=10.0, t1=1.0, n_bisect=8)
+    out = roa_radius(state(p1), p1, ("x", "y"), dirs, r_max=10.0, t1=1.0, n_bisect=8)
     lo, hi = out["low"], out["high"]
     assert lo[0] <= 3.3 < hi[0] and hi[0] - lo[0] == pytest.approx(10.0 / 2**8, rel=1e-12)
     assert lo[1] == 10.0 and hi[1] == np.inf
@@ -549,12 +551,12 @@ def test_loss_terms_against_independent_quadrature(p1, beta):
     T, ts, xs, s, tr = _loss_case(p1)
     dt = ts[1] - ts[0]
     ref = xs + 0.01 * np.arange(12)[None, :]
-    terms = np.asarray(lb.trajectory_loss_terms(tr, p1, T, s, sharpness=beta, ref_xs=jnp.asarray(ref)))
+    terms = np.asarray(trajectory_loss_terms(tr, p1, T, s, sharpness=beta, ref_xs=jnp.asarray(ref)))
     e = xs[:, :3] - np.asarray(p1.target.tau)
     amax, vmax = np.asarray(p1.limits.angle_max), np.asarray(p1.limits.vel_max)
     frac = np.concatenate([xs[:, 3:6] / amax, xs[:, 6:12] / vmax], axis=1)
     b = -np.log1p(-(frac**2))  # −log(S/S_max), −log(D/D_max)
-    acc = np.array([np.asarray(lb.closed_loop(jnp.asarray(x), p1))[6:12] for x in xs])  # natural coordinates
+    acc = np.array([np.asarray(lb.paper.closed_loop(jnp.asarray(x), p1))[6:12] for x in xs])  # natural coordinates
     want = [
         _trapz(np.sum(e * e, 1), dt) / T,
         _trapz(xs[:, 3] ** 2 + xs[:, 4] ** 2, dt) / T,
@@ -570,16 +572,16 @@ def test_margin_term_limits_and_masking(p1):
     T, ts, xs, s, tr = _loss_case(p1)
     amax, vmax = np.asarray(p1.limits.angle_max), np.asarray(p1.limits.vel_max)
     b = -np.log1p(-(np.concatenate([xs[:, 3:6] / amax, xs[:, 6:12] / vmax], axis=1) ** 2))
-    sharp = float(lb.trajectory_loss_terms(tr, p1, T, s, sharpness=1e4)[2])
+    sharp = float(trajectory_loss_terms(tr, p1, T, s, sharpness=1e4)[2])
     assert b.max() - np.log(b.size) / 1e4 - 1e-12 <= sharp <= b.max() + 1e-12
     # At rest and level: every barrier is 0, so is the term (and so is the effort at the target).
     rest = make_traj(p1, ts, np.tile(state(p1), (len(ts), 1)))
-    t_rest = np.asarray(lb.trajectory_loss_terms(rest, p1, T, s))
+    t_rest = np.asarray(trajectory_loss_terms(rest, p1, T, s))
     assert t_rest[2] == pytest.approx(0.0, abs=1e-15) and t_rest[3] == pytest.approx(0.0, abs=1e-20)
     # An early stop: the unreached saved times add nothing to the soft maximum's mean.
     valid = np.arange(len(ts)) < 5
     _, _, _, _, cut = _loss_case(p1, valid=valid)
-    got = lb.trajectory_loss_terms(cut, p1, T, s, sharpness=0.5)
+    got = trajectory_loss_terms(cut, p1, T, s, sharpness=0.5)
     np.testing.assert_allclose(float(got[2]), _soft_max(b[valid], 0.5), rtol=1e-9)
     # The integrals run over the cells whose both ends were reached: no half cell past the stop.
     e2 = np.sum((xs[valid, :3] - np.asarray(p1.target.tau)) ** 2, 1)
@@ -590,8 +592,8 @@ def test_effort_of_a_constant_state_is_its_squared_acceleration(p1):
     T, ts, _, s, _ = _loss_case(p1)
     x = state(p1, e=(2.0, -1.0, 0.5), ang=(0.1, 0.05, 0.0), vel=(0.2, 0.1, -0.3, 0.0, 0.1, 0.0))
     tr = make_traj(p1, ts, np.tile(x, (len(ts), 1)))
-    acc = np.asarray(lb.closed_loop(jnp.asarray(x), p1))[6:12]
-    got = np.asarray(lb.trajectory_loss_terms(tr, p1, T, s))
+    acc = np.asarray(lb.paper.closed_loop(jnp.asarray(x), p1))[6:12]
+    got = np.asarray(trajectory_loss_terms(tr, p1, T, s))
     np.testing.assert_allclose(got[3], np.sum(acc**2), rtol=1e-10)
     np.testing.assert_allclose(got[0], 2.0**2 + 1.0 + 0.25, rtol=1e-12)
     np.testing.assert_allclose(got[1], 0.1**2 + 0.05**2, rtol=1e-12)
@@ -601,5 +603,5 @@ def test_barrier_and_natural_trajectories_give_the_same_terms(p1):
     T, ts, xs, _, tr_b = _loss_case(p1)
     s_n = lb.Settings(formulation="natural", n_save=len(ts))
     tr_n = make_traj(p1, ts, xs, formulation="natural")
-    a = np.asarray(lb.trajectory_loss_terms(tr_b, p1, T, lb.Settings(n_save=len(ts))))
-    np.testing.assert_allclose(np.asarray(lb.trajectory_loss_terms(tr_n, p1, T, s_n)), a, rtol=1e-9)
+    a = np.asarray(trajectory_loss_terms(tr_b, p1, T, lb.Settings(n_save=len(ts))))
+    np.testing.assert_allclose(np.asarray(trajectory_loss_terms(tr_n, p1, T, s_n)), a, rtol=1e-9)
