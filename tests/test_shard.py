@@ -3,14 +3,19 @@ also when the shards come from N separate processes; every way shard folders can
 sweep is refused in one line (exit status 2)."""
 
 import json
+import math
 import os
 import re
 import shutil
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lbcs_jax.cli import main
 from lbcs_jax.shard import load_shard, merge_shards, parse_shard, run_shard, shard_rows
@@ -129,6 +134,44 @@ def test_shard_rows_are_whole_chunks_covering_the_sweep_once():
     for bad in ("0/3", "4/3", "3", "a/b", "-1/2", "1/0", ""):
         with pytest.raises(ValueError, match=r"option '--shard': must be K/N with integers 1 <= K <= N"):
             parse_shard(bad)
+
+
+def _props(n):
+    return settings(max_examples=n, deadline=None, derandomize=True, database=None)
+
+
+@_props(300)
+@given(n=st.integers(1, 5000), chunk=st.integers(1, 300), data=st.data())
+def test_shard_rows_partition_any_sweep_into_whole_chunks(n, chunk, data):
+    # Property (issue 20): for every n, chunk size and shard count, the shards cover each sample
+    # exactly once, in whole chunks, with sizes that differ by at most one chunk.
+    m = math.ceil(n / chunk)
+    n_shards = data.draw(st.integers(1, min(m, 64)), label="n_shards")
+    cover = np.zeros(n, int)
+    sizes = []
+    for k in range(1, n_shards + 1):
+        lo, hi = shard_rows(n, chunk, k, n_shards)
+        assert lo % chunk == 0 and lo < hi
+        cover[lo:hi] += 1
+        sizes.append(math.ceil((hi - lo) / chunk))
+    assert np.all(cover == 1) and sum(sizes) == m and max(sizes) - min(sizes) <= 1
+    with pytest.raises(ValueError, match="a shard is at least one whole chunk"):
+        shard_rows(n, chunk, 1, m + 1)
+
+
+@_props(4)
+@given(n_shards=st.integers(1, 4), order=st.randoms(use_true_random=False))
+def test_sharded_equals_unsharded_for_any_shard_count_and_merge_order(study, n_shards, order):
+    # Property (issue 20): merging the shards of a sweep, in any order, gives the single run's files.
+    d, cfg = study
+    with tempfile.TemporaryDirectory() as tmp:
+        dirs = [Path(tmp) / f"s{k}" for k in range(1, n_shards + 1)]
+        for k, sd in enumerate(dirs, 1):
+            run_shard(cfg, sd, shard=(k, n_shards), progress=False, workers=1)
+        order.shuffle(dirs)
+        merge_shards(dirs, Path(tmp) / "m")
+        _same_files(d / "single" / "samples.npz", Path(tmp) / "m" / "samples.npz")
+        _same_summary(d / "single", Path(tmp) / "m")
 
 
 def _refused(argv, capsys, pattern):
