@@ -225,7 +225,7 @@ def claim_reaches_target(n: int, run: Run, *, finished: bool, span: str, r_tau: 
         "reaches_target",
         "a smooth trajectory from the initial position to the target",
         "abstract, section VI",
-        {"min_distance_m": dmin, "t_first_inside_m": t_reach},
+        {"min_distance_m": dmin, "t_first_inside_s": t_reach},
         "reproduced" if t_reach is not None else "unresolved",
         f"closest approach {dmin:.3g} m {span}; inside r_τ = {r_tau:g} m from t = {t_reach} s.",
     )

@@ -62,7 +62,7 @@ def test_lyapunov_nonincreasing(p1):
 def test_reaches_target(p1):
     arrives = make_run(1, TS3, _approach(p1, [3.0, 1.0, 0.5]))  # |x − τ| = r_τ exactly counts as inside
     row = claim_reaches_target(1, arrives, finished=True, span="", r_tau=R_TAU)
-    assert row["verdict"] == "reproduced" and row["measured"]["t_first_inside_m"] == 1.0
+    assert row["verdict"] == "reproduced" and row["measured"]["t_first_inside_s"] == 1.0
     assert row["measured"]["min_distance_m"] == 0.5
     never = make_run(1, TS3, _approach(p1, [3.0, 2.0, 1.5]))
     assert verdict(claim_reaches_target, never) == "unresolved"
