@@ -2,7 +2,7 @@
 
     python benchmarks/lane_step.py [--n 300] [--lanes 16] [--repeats 3] [--json OUT]
 
-Both run `lbcs_jax.lane_solve` on the benign workload of benchmarks/throughput.py (vertical starts
+Both run `lbcs_jax.lanes.lane_solve` on the benign workload of benchmarks/throughput.py (vertical starts
 within 1 m, δ3 = 100, 10 s, rtol 1e-8, atol 1e-10), in one process on one thread, alternating, best
 of ``--repeats``: the two differ only in ``unrolled``, so machine drift affects both alike. Also
 reports the largest difference in the final states and whether the labels agree (the steps are the

@@ -12,11 +12,10 @@ module that defines it, e.g. ``from lbcs_jax.sweep import roa_summary, wilson_in
 """
 
 from . import paper
-from ._precision import require_x64
 from .certify import Certificate, certify
 from .params import Params, make_params, scenario
 from .simulate import OUTCOMES, Settings, Trajectory, simulate, simulate_batchable
-from .sweep import SweepResult, sample_box, sweep
+from .sweep import SweepResult, place, roa_summary, sample_box, sweep
 from .tune import TuneResult, tune
 
 __version__ = "0.1.0"
@@ -32,8 +31,9 @@ __all__ = [
     "certify",
     "make_params",
     "paper",
-    "require_x64",
+    "place",
     "sample_box",
+    "roa_summary",
     "scenario",
     "simulate",
     "simulate_batchable",

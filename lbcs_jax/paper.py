@@ -1,14 +1,16 @@
 """The paper's equations, one name each: ``import lbcs_jax as lb; lb.paper.lyapunov(x, p)``.
 
-Every function takes a state ``x`` of shape (12,) ordered as ``STATE_NAMES`` (m, rad, m/s,
-rad/s) and a :class:`Params`, is pure and jit-able, and cites its equation in its docstring.
+The functions are pure and jit-able and cite their equation in their docstring. Most take a
+state ``x`` of shape (12,) ordered as ``STATE_NAMES`` (m, rad, m/s, rad/s) and a :class:`Params`;
+``rotation_matrix``, ``transformation_matrix`` and ``thrust_directions`` take the angles (3,) only,
+and ``plant(x, U, params)`` the inputs U (6,) too.
 
 ========================================  ==============================================
 Paper                                     Function
 ========================================  ==============================================
 eq. (1), (2): rotation, transformation    :func:`rotation_matrix`, :func:`transformation_matrix`
 eq. (6): the quadrotor model              :func:`plant`, :func:`thrust_directions`
-eq. (7)–(10): attractive potentials       :func:`target_attraction`, :func:`posture_arms`,
+eq. (7)–(10): attractive potentials       :func:`target_error`, :func:`target_attraction`, :func:`posture_arms`,
                                           :func:`posture_stabilisation`,
                                           :func:`velocity_attraction`, :func:`attractive_potential`
 eq. (11)–(19): barriers                   :func:`angle_barriers`, :func:`velocity_barriers`
@@ -20,8 +22,9 @@ eq. (29): L̇ = −Σ δ_i vel_i²               :func:`lyapunov_rate`; ∇L by 
 eq. (30): the virtual inputs              :func:`controls`, :func:`controls_defined`
 ========================================  ==============================================
 
-The names are re-exported from :mod:`lbcs_jax.model`, :mod:`lbcs_jax.lyapunov` and
-:mod:`lbcs_jax.controller`, where they are defined.
+The names are re-exported from :mod:`lbcs_jax.model`, :mod:`lbcs_jax.lyapunov`,
+:mod:`lbcs_jax.controller` and :mod:`lbcs_jax.params` (``STATE_NAMES``, ``CONTROL_NAMES``), where
+they are defined.
 """
 
 from .controller import (

@@ -126,7 +126,7 @@ def run_shard(
         shard: (K, N), 1 ≤ K ≤ N ≤ the number of chunks.
         progress: show a progress bar.
         max_chunks: stop after this many new chunks (to test interruption).
-        workers: chunks computed at once (default :func:`~lbcs_jax.default_workers`).
+        workers: chunks computed at once (default :func:`~lbcs_jax.sweep.default_workers`).
 
     Returns:
         The shard's summary (what summary.json holds).

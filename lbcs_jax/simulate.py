@@ -1,6 +1,6 @@
 """Closed-loop simulation with diffrax, with an honest outcome label per trajectory.
 
-:func:`simulate` integrates eq. (31) (sign-corrected, :func:`~lbcs_jax.closed_loop`) and
+:func:`simulate` integrates eq. (31) (sign-corrected, :func:`~lbcs_jax.paper.closed_loop`) and
 checks the result against what the paper's theory guarantees: the state stays in D(L)
 and L does not increase (eq. 29). Every way a trajectory can fail comes back as a label
 (:data:`OUTCOMES`), never as an exception that kills a batch and never as a silent NaN.

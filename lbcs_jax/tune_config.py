@@ -15,7 +15,7 @@ Schema (every key optional unless marked; unknown keys are errors that name the 
                                  # to_entry (0/1: every term only up to the first entry into r_τ)
     [optimizer]                  # name, learning_rate, schedule, clip, steps, patience,
                                  # min_delta, checkpoint_every
-    [settings]                   # Settings fields (defaults: lbcs_jax.TUNE_SETTINGS)
+    [settings]                   # Settings fields (defaults: lbcs_jax.tune.TUNE_SETTINGS)
 
 Types are checked strictly by the reader shared with ``lbcs sweep`` (:mod:`lbcs_jax.sweep_config`):
 booleans are not numbers, integers must be integers, every number must be finite, seeds are in

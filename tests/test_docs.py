@@ -2,6 +2,7 @@
 label, the performance page shows the last benchmark run, the front page stays short, and every
 relative link in the README, CHANGELOG.md and docs/ points to a file that exists."""
 
+import json
 import re
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 import lbcs_jax as lb
 
 ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
 README = ROOT / "README.md"
 GUIDE = ROOT / "docs" / "guide.md"
 PERFORMANCE = ROOT / "docs" / "performance.md"
@@ -105,3 +107,17 @@ def test_the_top_level_holds_the_entry_points_and_paper_the_equations():
                 continue
             assert re.search(r"\beqs?\. \(|section IV", doc), f"lb.paper.{name} does not cite the paper"
     assert "lyapunov_grad" in lb.paper.__doc__ and "eq. (20)" in lb.paper.__doc__
+
+
+def test_docs_and_the_notebook_name_only_what_the_top_level_holds():
+    # Every `lb.X` in the README, docs/ and the notebook (prose and code) is an entry point, and
+    # every `lb.paper.X` is one of the paper's names: renamed or moved names are caught here.
+    texts = {p: p.read_text() for p in [ROOT / "README.md", ROOT / "notebooks" / "README.md", *DOCS.rglob("*.md")]}
+    nb = json.loads((ROOT / "notebooks" / "gain_tradeoffs.ipynb").read_text())
+    texts["gain_tradeoffs.ipynb"] = "\n".join("".join(c["source"]) for c in nb["cells"])
+    for path, text in texts.items():
+        for m in re.finditer(r"\blb\.([A-Za-z_]\w*)(?:\.([A-Za-z_]\w*))?", text):
+            name, sub = m.groups()
+            assert name in lb.__all__ or name == "__version__", f"{path}: lb.{name} is not in lbcs_jax.__all__"
+            if name == "paper" and sub is not None:
+                assert sub in lb.paper.__all__, f"{path}: lb.paper.{sub} is not in lbcs_jax.paper.__all__"

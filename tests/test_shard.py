@@ -159,8 +159,9 @@ def test_shard_rows_partition_any_sweep_into_whole_chunks(n, chunk, data):
         shard_rows(n, chunk, 1, m + 1)
 
 
-@_props(4)
-@given(n_shards=st.integers(1, 4), order=st.randoms(use_true_random=False))
+@pytest.mark.parametrize("n_shards", [1, 2, 3, 4])
+@_props(1)
+@given(order=st.randoms(use_true_random=False))
 def test_sharded_equals_unsharded_for_any_shard_count_and_merge_order(study, n_shards, order):
     # Property (issue 20): merging the shards of a sweep, in any order, gives the single run's files.
     d, cfg = study
