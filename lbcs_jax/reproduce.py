@@ -429,8 +429,13 @@ def claim_inputs_bounded(n: int, run: Run, *, finished: bool, span: str, r_tau: 
             "max_abs_U": {k: float(v) for k, v in zip(CONTROL_NAMES, umax_by, strict=True)},
         },
         "contradicted" if undefined > 0 or np.max(umax_by[:3]) > 1e3 else "reproduced",
-        f"U1x/U1y undefined (zero direction factor) at {undefined} saved (time, input) pairs, including t = 0; "
-        f"max |U1x|, |U1y|, |U1z| where defined: {umax_by[0]:.3g}, {umax_by[1]:.3g}, {umax_by[2]:.3g} N "
+        (
+            f"U1x/U1y undefined (zero direction factor) at {undefined} saved (time, input) pairs"
+            f"{', including t = 0' if not np.all(run.U_ok[0, :2]) else ''}; "
+            if undefined
+            else "U1x, U1y defined at every saved time; "
+        )
+        + f"max |U1x|, |U1y|, |U1z| where defined: {umax_by[0]:.3g}, {umax_by[1]:.3g}, {umax_by[2]:.3g} N "
         f"(the vehicle weighs {float(sc.params.physical.m * sc.params.physical.g):.3g} N).",
     )
 

@@ -174,6 +174,14 @@ def test_inputs_bounded(p1):
     torque = run.U.copy()
     torque[1, 3] = 2e3  # only the thrust components count against 1e3 N
     assert verdict(claim_inputs_bounded, run._replace(U=torque)) == "reproduced"
+    # The evidence names t = 0 only when the inputs are undefined there, and says when none is.
+    ev = lambda r: claim_inputs_bounded(1, r, finished=True, span="", r_tau=1.0)["evidence"]  # noqa: E731
+    assert ev(run).startswith("U1x, U1y defined at every saved time; ")
+    U_ok = np.ones((3, 6), bool)
+    U_ok[2, 1] = False
+    assert "at 1 saved (time, input) pairs; " in ev(make_run(1, TS3, xs, U_ok=U_ok))
+    U_ok[0, 0] = False
+    assert "at 2 saved (time, input) pairs, including t = 0; " in ev(make_run(1, TS3, xs, U_ok=U_ok))
 
 
 def test_physical_realizability(p1):

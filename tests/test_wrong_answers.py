@@ -92,7 +92,9 @@ def test_default_partner_is_another_family_at_tighter_tolerances(solver):
     b = verification_partner(s)
     assert b != s, "verify=True would compare a run with itself"
     assert _implicit(b.solver) != _implicit(s.solver)
-    assert b.rtol == pytest.approx(s.rtol / 10, rel=1e-12) and b.atol == pytest.approx(s.atol / 10, rel=1e-12)
+    assert b.rtol == pytest.approx(s.rtol / 10, rel=1e-12, abs=0) and b.atol == pytest.approx(
+        s.atol / 10, rel=1e-12, abs=0
+    )
     assert (b.formulation, b.n_save, b.max_steps) == (s.formulation, s.n_save, s.max_steps)
     assert (b.verify_atol, b.verify_rtol) == (s.verify_atol, s.verify_rtol)
 
