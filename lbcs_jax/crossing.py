@@ -16,8 +16,8 @@ of t = 85 s, and the lateral amplitude is below atol = 1e-12 m. This module remo
   ``atol·min(1, σ) + rtol·σ`` with σ = sqrt(2G) (the distance to the target, ≥ √2 ε), the other
   components against ``atol + rtol·|y|`` as usual.
 
-The method is Dormand–Prince 5(4) (FSAL) with an integral step-size controller, in one
-``lax.while_loop`` (≈ 3.4 µs per step on this CPU, against ≈ 20 µs per step of diffrax's loop on one
+The method is Dormand–Prince 5(4) (FSAL) with an integral step-size controller, in two nested
+``lax.while_loop`` (≈ 3 µs per step on this CPU, against ≈ 20 µs per step of diffrax's loop on one
 trajectory). A step that would pass a save time is shortened to end just past it (by ≈ 0.1 %; the
 step after it resumes the controller's size), and the saved state is the cubic Hermite interpolant in s
 at the exact save time (t(s) inverted by Newton's method on the same cubic), whose error ∝ θ²(1 − θ)²
@@ -160,14 +160,11 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
     f0, k0 = field(y0)
     ys_saved = jnp.zeros((n_save, 12), y0.dtype).at[0].set(y0)
     ts_saved = jnp.full((n_save,), jnp.inf, ts.dtype).at[0].set(ts[0])
-    init = (ts[0], 0.0 * ts[0], y0, f0, k0, jnp.asarray(h0, y0.dtype), 1, ys_saved, ts_saved, 0, 0, 0)
+    h_init = jnp.asarray(h0, y0.dtype)
 
-    def cond(c):
-        t, _, _, _, _, _, i, _, _, acc, rej, code = c
-        return (i < n_save) & (acc + rej < max_steps) & (code == 0)
-
-    def body(c):
-        t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code = c
+    def step(c, i):
+        """One attempted step; ``c`` = (t, tc, y, f, k, h, acc, rej, code, crossed, before)."""
+        t, tc, y, f, k, h, acc, rej, code, _, before = c
         # Aim a step that would pass the next save time to end just past it, where the cubic Hermite
         # interpolant's error (∝ θ²(1 − θ)²) vanishes; the controller's h is kept for the step after.
         to_save = (ts[jnp.minimum(i, n_save - 1)] - t) - tc
@@ -182,15 +179,11 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
             inside, jnp.clip(_SAFETY * jnp.maximum(r, 1e-10) ** -0.2, _MIN_FACTOR, _MAX_FACTOR), _MIN_FACTOR
         )
         t1, tc1 = _kahan_add(t, tc, dt)
-        i1, ys1, ts1 = jax.lax.cond(
-            ok,
-            lambda: save_until(t, tc, y, f, k, t1, y1, f1, k1, h_use, i, ys_saved, ts_saved),
-            lambda: (i, ys_saved, ts_saved),
-        )
         # D(L) is open and the barrier velocities cannot leave it: a step that leaves it (an angle
         # past its bound, a non-finite stage) is retried smaller; only a vanishing step stops (code 2).
         stuck = (~ok) & (h_use * factor < 1e-200)
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+        crossed = ok & (ts[jnp.minimum(i, n_save - 1)] <= t1)  # an accepted step past the next save time
         return (
             keep(t1, t),
             keep(tc1, tc),
@@ -198,15 +191,38 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
             keep(f1, f),
             keep(k1, k),
             jnp.where(aimed & ok, jnp.maximum(h, h_use), h_use * factor),
-            i1,
-            ys1,
-            ts1,
             acc + ok,
             rej + (~ok),
             jnp.where(stuck, 2, code),
+            crossed,
+            (t, tc, y, f, k, h_use),  # the start of this step, for the save interpolation
         )
 
-    out = jax.lax.while_loop(cond, body, init)
+    # Two loops, so that the hot one carries no save buffers: the inner one steps until an accepted
+    # step passes the next save time (or the run ends); the outer one saves and starts it again. It
+    # takes the steps one loop doing both took (same step counts; states equal to rounding, as XLA
+    # contracts the arithmetic differently), at ≈ 3.0 instead of ≈ 4.6 µs a step here once n_save > 5
+    # (the one loop's carry then passed ≈ 512 bytes; docs/performance.md).
+    def outer_cond(c):
+        t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code = c
+        return (i < n_save) & (acc + rej < max_steps) & (code == 0)
+
+    def outer_body(c):
+        t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code = c
+        inner0 = (t, tc, y, f, k, h, acc, rej, code, jnp.asarray(False), (t, tc, y, f, k, h))
+        t, tc, y, f, k, h, acc, rej, code, crossed, before = jax.lax.while_loop(
+            lambda s: (s[6] + s[7] < max_steps) & (s[8] == 0) & ~s[9], lambda s: step(s, i), inner0
+        )
+        t_lo, tc_lo, y_lo, f_lo, k_lo, h_use = before
+        i, ys_saved, ts_saved = jax.lax.cond(
+            crossed,
+            lambda: save_until(t_lo, tc_lo, y_lo, f_lo, k_lo, t, y, f, k, h_use, i, ys_saved, ts_saved),
+            lambda: (i, ys_saved, ts_saved),
+        )
+        return t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code
+
+    init = (ts[0], 0.0 * ts[0], y0, f0, k0, h_init, 1, ys_saved, ts_saved, 0, 0, 0)
+    out = jax.lax.while_loop(outer_cond, outer_body, init)
     t, _, y, _, _, _, i, ys_saved, ts_saved, acc, rej, code = out
     reached = i >= n_save
     code = jnp.where(reached, 0, jnp.where(code == 2, 2, 1))
