@@ -188,11 +188,11 @@ def flops_per_rhs(params):
     return float(cost.get("flops", float("nan")))
 
 
-def rhs_seconds_per_lane(params, coords, lanes, reps=2000):
+def rhs_seconds_per_lane(params, coords, lanes, reps=2000, *, clock=time.perf_counter, repeats=3):
     """Seconds per evaluation of the closed loop per lane, as the lanes evaluate it: vmapped over
-    ``lanes`` states (XLA:CPU runs arrays this small on one thread; best of 3). Times steps ×
-    evaluations per step give the floor of an integration that did nothing but evaluate the
-    right-hand side."""
+    ``lanes`` states (XLA:CPU runs arrays this small on one thread; best of ``repeats``, timed by
+    ``clock``: wall time by default, ``time.process_time`` for CPU time). Times steps × evaluations
+    per step give the floor of an integration that did nothing but evaluate the right-hand side."""
     form = lb.formulation.FORMULATIONS[coords]
     pb = broadcast_params(params, lanes)
     x0 = jnp.zeros((lanes, 12)).at[:, 0:3].set(params.target.tau).at[:, 2].add(jnp.linspace(-0.9, 0.9, lanes))
@@ -200,10 +200,10 @@ def rhs_seconds_per_lane(params, coords, lanes, reps=2000):
     f = jax.jit(lambda y: jax.lax.fori_loop(0, reps, lambda i, y: y + 1e-12 * jax.vmap(form.vector_field)(y, pb), y))
     f(y).block_until_ready()
     best = float("inf")
-    for _ in range(3):
-        t = time.perf_counter()
+    for _ in range(repeats):
+        t = clock()
         f(y).block_until_ready()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, clock() - t)
     return best / (reps * lanes)
 
 

@@ -85,7 +85,9 @@ def worker(args):
     rec["rhs_cpu_ns_per_lane"] = {}
     for lanes in (16, 64):
         rec["rhs_ns_per_lane"][str(lanes)] = 1e9 * rhs_seconds_per_lane(params, "barrier", lanes)
-        rec["rhs_cpu_ns_per_lane"][str(lanes)] = 1e9 * rhs_cpu_seconds_per_lane(params, lanes)
+        # CPU time (best of 5): other jobs on the machine inflate it much less than wall time
+        cpu = rhs_seconds_per_lane(params, "barrier", lanes, clock=time.process_time, repeats=5)
+        rec["rhs_cpu_ns_per_lane"][str(lanes)] = 1e9 * cpu
     # The RHS values themselves (64 lanes, spread over the box), for the agreement check.
     form = lb.formulation.FORMULATIONS["barrier"]
     pb = broadcast_params(params, 64)
@@ -127,29 +129,6 @@ def worker(args):
     rec["process_s"] = time.perf_counter() - t_start
     with open(os.path.join(args.out, "rec.json"), "w") as f:
         json.dump(rec, f)
-
-
-def rhs_cpu_seconds_per_lane(params, lanes, reps=2000):
-    """As throughput.rhs_seconds_per_lane (barrier), but in process CPU seconds (best of 5): CPU time
-    is what this process used, so other jobs on the machine inflate it much less than wall time."""
-    import jax
-    import jax.numpy as jnp
-
-    import lbcs_jax as lb
-    from lbcs_jax.sweep import broadcast_params
-
-    form = lb.formulation.FORMULATIONS["barrier"]
-    pb = broadcast_params(params, lanes)
-    x0 = jnp.zeros((lanes, 12)).at[:, 0:3].set(params.target.tau).at[:, 2].add(jnp.linspace(-0.9, 0.9, lanes))
-    y = jax.vmap(form.to_internal)(x0, pb)
-    f = jax.jit(lambda y: jax.lax.fori_loop(0, reps, lambda i, y: y + 1e-12 * jax.vmap(form.vector_field)(y, pb), y))
-    f(y).block_until_ready()
-    best = float("inf")
-    for _ in range(5):
-        c = time.process_time()
-        f(y).block_until_ready()
-        best = min(best, time.process_time() - c)
-    return best / (reps * lanes)
 
 
 # --------------------------------------------------------------------------------------- parent

@@ -167,7 +167,8 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
         t, tc, y, f, k, h, acc, rej, code, _, before = c
         # Aim a step that would pass the next save time to end just past it, where the cubic Hermite
         # interpolant's error (∝ θ²(1 − θ)²) vanishes; the controller's h is kept for the step after.
-        to_save = (ts[jnp.minimum(i, n_save - 1)] - t) - tc
+        t_save = ts[jnp.minimum(i, n_save - 1)]  # the next save time
+        to_save = (t_save - t) - tc
         aimed = to_save < k * h
         h_use = jnp.where(aimed, to_save / k * (1.0 + _AIM_PAST), h)
         y1, f1, k1, dt, err = dp5_step(field, y, f, k, h_use)
@@ -183,7 +184,7 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
         # past its bound, a non-finite stage) is retried smaller; only a vanishing step stops (code 2).
         stuck = (~ok) & (h_use * factor < 1e-200)
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
-        crossed = ok & (ts[jnp.minimum(i, n_save - 1)] <= t1)  # an accepted step past the next save time
+        crossed = ok & (t_save <= t1)  # an accepted step past the next save time
         return (
             keep(t1, t),
             keep(tc1, tc),
@@ -210,9 +211,12 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
     def outer_body(c):
         t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code = c
         inner0 = (t, tc, y, f, k, h, acc, rej, code, jnp.asarray(False), (t, tc, y, f, k, h))
-        t, tc, y, f, k, h, acc, rej, code, crossed, before = jax.lax.while_loop(
-            lambda s: (s[6] + s[7] < max_steps) & (s[8] == 0) & ~s[9], lambda s: step(s, i), inner0
-        )
+
+        def stepping(s):  # steps left, no failure, and no save time passed yet
+            _, _, _, _, _, _, acc, rej, code, crossed, _ = s
+            return (acc + rej < max_steps) & (code == 0) & ~crossed
+
+        t, tc, y, f, k, h, acc, rej, code, crossed, before = jax.lax.while_loop(stepping, lambda s: step(s, i), inner0)
         t_lo, tc_lo, y_lo, f_lo, k_lo, h_use = before
         i, ys_saved, ts_saved = jax.lax.cond(
             crossed,
