@@ -28,14 +28,36 @@ It is explicit: on the stiff δ3 = 1000 start it is stability-bound (≈ 3e-3 s 
 periods. Use it through :func:`lbcs_jax.simulate` with ``solver="sundman_dp5"``.
 """
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
 from .params import Params
 
-# Dormand–Prince 5(4): nodes, stages, 5th-order weights (= the last stage row, FSAL), error weights.
-_A = (
-    (),
+
+class Tableau(NamedTuple):
+    """An explicit embedded Runge–Kutta pair whose last stage is its solution (FSAL).
+
+    Attributes:
+        name: short name. a: rows 2..S of the lower-triangular stage matrix; the last row holds the
+            solution weights, so the last stage is the field at the new state. e: the error weights
+            (solution minus embedded, S entries). order: the local order of the error estimate
+            (h^order), which the step-size controller's exponent −1/order uses.
+    """
+
+    name: str
+    a: tuple
+    e: tuple
+    order: int
+
+
+def _fsal_error(a_rows, b_embedded):
+    return tuple(b - bh for b, bh in zip((*a_rows[-1], 0.0), b_embedded, strict=True))
+
+
+# Dormand–Prince 5(4) (Hairer, Nørsett & Wanner, Table II.5.2).
+_DP5_A = (
     (1 / 5,),
     (3 / 40, 9 / 40),
     (44 / 45, -56 / 15, 32 / 9),
@@ -43,8 +65,54 @@ _A = (
     (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
     (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
 )
-_B4 = (5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40)
-_E = tuple(b5 - b4 for b5, b4 in zip((*_A[6], 0.0), _B4, strict=True))
+DP5 = Tableau(
+    "dp5",
+    _DP5_A,
+    _fsal_error(_DP5_A, (5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40)),
+    5,
+)
+"""Dormand–Prince 5(4): 7 stages, 6 new field evaluations per step."""
+
+# Prince & Dormand RK8(7)13M (Prince & Dormand 1981, the rational approximations of their Table 2, as
+# used by diffrax's Dopri8), with the 14th, FSAL stage appended: 13 new field evaluations per step.
+_DP8_B = (
+    14005451 / 335480064, 0.0, 0.0, 0.0, 0.0, -59238493 / 1068277825, 181606767 / 758867731,
+    561292985 / 797845732, -1041891430 / 1371343529, 760417239 / 1151165299, 118820643 / 751138087,
+    -528747749 / 2220607170, 1 / 4,
+)  # fmt: skip
+_DP8_A = (
+    (1 / 18,),
+    (1 / 48, 1 / 16),
+    (1 / 32, 0.0, 3 / 32),
+    (5 / 16, 0.0, -75 / 64, 75 / 64),
+    (3 / 80, 0.0, 0.0, 3 / 16, 3 / 20),
+    (29443841 / 614563906, 0.0, 0.0, 77736538 / 692538347, -28693883 / 1125000000, 23124283 / 1800000000),
+    (16016141 / 946692911, 0.0, 0.0, 61564180 / 158732637, 22789713 / 633445777, 545815736 / 2771057229,
+     -180193667 / 1043307555),
+    (39632708 / 573591083, 0.0, 0.0, -433636366 / 683701615, -421739975 / 2616292301, 100302831 / 723423059,
+     790204164 / 839813087, 800635310 / 3783071287),
+    (246121993 / 1340847787, 0.0, 0.0, -37695042795 / 15268766246, -309121744 / 1061227803,
+     -12992083 / 490766935, 6005943493 / 2108947869, 393006217 / 1396673457, 123872331 / 1001029789),
+    (-1028468189 / 846180014, 0.0, 0.0, 8478235783 / 508512852, 1311729495 / 1432422823,
+     -10304129995 / 1701304382, -48777925059 / 3047939560, 15336726248 / 1032824649,
+     -45442868181 / 3398467696, 3065993473 / 597172653),
+    (185892177 / 718116043, 0.0, 0.0, -3185094517 / 667107341, -477755414 / 1098053517,
+     -703635378 / 230739211, 5731566787 / 1027545527, 5232866602 / 850066563, -4093664535 / 808688257,
+     3962137247 / 1805957418, 65686358 / 487910083),
+    (403863854 / 491063109, 0.0, 0.0, -5068492393 / 434740067, -411421997 / 543043805,
+     652783627 / 914296604, 11173962825 / 925320556, -13158990841 / 6184727034,
+     3936647629 / 1978049680, -160528059 / 685178525, 248638103 / 1413531060, 0.0),
+    _DP8_B,
+)  # fmt: skip
+_DP8_B7 = (
+    13451932 / 455176623, 0.0, 0.0, 0.0, 0.0, -808719846 / 976000145, 1757004468 / 5645159321,
+    656045339 / 265891186, -3867574721 / 1518517206, 465885868 / 322736535, 53011238 / 667516719,
+    2 / 45, 0.0, 0.0,
+)  # fmt: skip
+DP8 = Tableau("dp8", _DP8_A, _fsal_error(_DP8_A, _DP8_B7), 8)
+"""Prince–Dormand 8(7): 14 stages (the last FSAL), 13 new field evaluations per step."""
+
+TABLEAUS = {t.name: t for t in (DP5, DP8)}
 _SAFETY, _MIN_FACTOR, _MAX_FACTOR = 0.9, 0.2, 5.0
 _AIM_PAST = 1e-3  # an aimed step ends ≈ 0.1 % of itself past the save time
 
@@ -91,22 +159,27 @@ def _theta_at(dt_target, dt_step, k0, k1, h):
     return jax.lax.fori_loop(0, 4, newton, jnp.clip(dt_target / dt_step, 0.0, 1.0))
 
 
-def dp5_step(field, y, f, k, h):
-    """One Dormand–Prince 5(4) step of dz/ds = (κ·F(y), κ) from y with FSAL values f = κF(y), k = κ.
+def rk_step(tableau: Tableau, field, y, f, k, h):
+    """One step of an FSAL :class:`Tableau` for dz/ds = (κ·F(y), κ) from y with f = κF(y), k = κ.
 
     Returns:
-        (y1, f1, k1, dt, err): the 5th-order state, its field and clock rate, the elapsed time t(s+h) − t(s)
+        (y1, f1, k1, dt, err): the solution, its field and clock rate, the elapsed time t(s+h) − t(s)
         (integrated by the same method) and the embedded error estimate of y (12,).
     """
     ks, kts = [f], [k]
-    for s in range(1, 7):
-        ys = y + h * sum(a * kk for a, kk in zip(_A[s], ks, strict=False) if a != 0.0)
+    for row in tableau.a:
+        ys = y + h * sum(a * kk for a, kk in zip(row, ks, strict=False) if a != 0.0)
         fs, kt = field(ys)
         ks.append(fs)
         kts.append(kt)
-    dt = h * sum(a * kk for a, kk in zip(_A[6], kts, strict=False) if a != 0.0)
-    err = h * sum(e * kk for e, kk in zip(_E, ks, strict=True) if e != 0.0)
-    return ys, ks[6], kts[6], dt, err  # the last stage is the 5th-order solution (FSAL)
+    dt = h * sum(a * kk for a, kk in zip(tableau.a[-1], kts, strict=False) if a != 0.0)
+    err = h * sum(e * kk for e, kk in zip(tableau.e, ks, strict=True) if e != 0.0)
+    return ys, ks[-1], kts[-1], dt, err  # the last stage is the solution (FSAL)
+
+
+def dp5_step(field, y, f, k, h):
+    """One Dormand–Prince 5(4) step (:func:`rk_step` with :data:`DP5`)."""
+    return rk_step(DP5, field, y, f, k, h)
 
 
 def _kahan_add(t, c, dt):
@@ -116,7 +189,7 @@ def _kahan_add(t, c, dt):
     return t1, (t1 - t) - yk
 
 
-def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_G_REF, h0=1e-4):
+def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, tableau=DP5, g_ref=DEFAULT_G_REF, h0=1e-4):
     """Integrate the formulation's vector field from ``ts[0]`` to ``ts[-1]`` in Sundman time.
 
     Args:
@@ -126,6 +199,7 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
         ts: save times (n_save,), increasing, s.
         rtol, atol: tolerances (see the module docstring for the position components).
         max_steps: cap on accepted + rejected steps.
+        tableau: the Runge–Kutta pair (:data:`DP5`, the default, or :data:`DP8`).
         g_ref: the clock's reference G, m².
         h0: first step in s.
 
@@ -171,13 +245,15 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, g_ref=DEFAULT_
         to_save = (t_save - t) - tc
         aimed = to_save < k * h
         h_use = jnp.where(aimed, to_save / k * (1.0 + _AIM_PAST), h)
-        y1, f1, k1, dt, err = dp5_step(field, y, f, k, h_use)
+        y1, f1, k1, dt, err = rk_step(tableau, field, y, f, k, h_use)
         r = _error_ratio(err, y, y1, params, rtol, atol)
         inside = jnp.all(jnp.isfinite(y1)) & jnp.all(form.margins(y1, params) > 0) & jnp.isfinite(r)
         ok = (r <= 1.0) & inside
         # the usual factor on an error ratio (below 1 after a rejection); the smallest where none is usable
         factor = jnp.where(
-            inside, jnp.clip(_SAFETY * jnp.maximum(r, 1e-10) ** -0.2, _MIN_FACTOR, _MAX_FACTOR), _MIN_FACTOR
+            inside,
+            jnp.clip(_SAFETY * jnp.maximum(r, 1e-10) ** (-1.0 / tableau.order), _MIN_FACTOR, _MAX_FACTOR),
+            _MIN_FACTOR,
         )
         t1, tc1 = _kahan_add(t, tc, dt)
         # D(L) is open and the barrier velocities cannot leave it: a step that leaves it (an angle

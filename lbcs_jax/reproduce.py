@@ -21,6 +21,7 @@ import numpy as np
 
 from .certify import certify, trap_level
 from .formulation import FORMULATIONS
+from .mirror import mirror_check
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
 from .realizability import summarize_realizability
@@ -505,13 +506,43 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
     return [claim(n, run, finished=finished, span=span, r_tau=r_tau) for claim in RUN_CLAIMS]
 
 
-def _claims_markdown(claims: dict, sensitivity: dict) -> str:
+def lateral_mirror(run: Run) -> list[dict]:
+    """The mirror law (:func:`lbcs_jax.mirror.mirror_check`) at each target crossing of ``run``: the
+    lateral energy after / before at equal G, per crossing (JSON-ready)."""
+    rows = []
+    for c in mirror_check(run.traj, run.scenario.params):
+        rows.append(
+            {
+                "t_cross_s": c.t_cross,
+                "ratio_min": float(np.min(c.ratio)),
+                "ratio_max": float(np.max(c.ratio)),
+                "n_samples": int(c.g.size),
+                "kept": c.kept,
+            }
+        )
+    return rows
+
+
+def _mirror_sentence(row: dict) -> str:
+    span = f"{row['ratio_min']:.3g}–{row['ratio_max']:.3g}"
+    if row["kept"]:
+        return f"crossing at {row['t_cross_s']:.5g} s: lateral energy after/before {span}, the mirror law is kept"
+    return (
+        f"crossing at {row['t_cross_s']:.5g} s: lateral energy after/before {span}, the mirror law is "
+        "broken, so the lateral state after it is not a result of this run"
+    )
+
+
+def _claims_markdown(claims: dict, sensitivity: dict, mirror: dict | None = None) -> str:
     lines = ["# Claims of Raj et al. (2020) against lbcs_jax measurements", ""]
     for n, rows in claims.items():
         lines += [f"## Scenario {n}", "", "| claim | where | verdict | evidence |", "|---|---|---|---|"]
         for r in rows:
             lines.append(f"| {r['claim']} | {r['where']} | **{r['verdict']}** | {r['evidence']} |")
         lines.append("")
+        if mirror and mirror.get(n):
+            lines += ["Lateral motion through the crossings (the mirror law, docs/numerics.md section 2):", ""]
+            lines += [f"- {_mirror_sentence(row)}" for row in mirror[n]] + [""]
     if sensitivity:
         names = list(sensitivity)
         lines += ["## Verdicts over the angle limits (φmax, θmax, ψmax), which the paper does not give", ""]
@@ -557,12 +588,16 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
             )
             if k == 0:
                 claims[n] = rows
+                mirror = lateral_mirror(run)
+                for row in mirror:
+                    log(f"  {_mirror_sentence(row)}", flush=True)
                 runs_meta[n] = {
                     "outcome": tr.label,
                     "t_end": float(tr.t_end),
                     "num_steps": int(tr.num_steps),
                     "wall_s": run.wall_s,
                     "final_distance_m": float(tr.final_distance),
+                    "lateral_mirror": mirror,
                 }
                 atomic_savez(
                     out / f"scenario{n}.npz",
@@ -589,6 +624,7 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
         "provenance": provenance(),
     }
     write_json(out / "claims.json", payload)  # strict: non-finite numbers as null
-    atomic_write_text(out / "claims.md", _claims_markdown(claims, sensitivity))
+    mirror = {n: meta["lateral_mirror"] for n, meta in runs_meta.items()}
+    atomic_write_text(out / "claims.md", _claims_markdown(claims, sensitivity, mirror))
     log(f"wrote {out}/claims.md, claims.json, scenario{{1,2}}.npz and figures", flush=True)
     return payload

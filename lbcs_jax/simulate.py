@@ -43,9 +43,11 @@ SOLVERS = {
 }
 """diffrax solvers accepted by ``simulate(solver=...)``, implicit (Kvaerno) or explicit."""
 
-CROSSING_SOLVERS = ("sundman_dp5",)
-"""Solvers of :mod:`lbcs_jax.crossing` (not diffrax): Dormand–Prince 5(4) in a Sundman time with errors
-measured against the distance to the target — the one that integrates through the target crossing.
+_CROSSING_TABLEAUS = MappingProxyType({"sundman_dp5": crossing.DP5, "sundman_dp8": crossing.DP8})
+CROSSING_SOLVERS = tuple(_CROSSING_TABLEAUS)
+"""Solvers of :mod:`lbcs_jax.crossing` (not diffrax): Dormand–Prince 5(4) or Prince–Dormand 8(7) in a
+Sundman time with errors measured against the distance to the target — the ones that integrate through
+the target crossing.
 Barrier-type formulations only; no persistent lanes (a sweep runs it vmapped, in groups of ``lanes``);
 not reverse-differentiable."""
 
@@ -410,7 +412,7 @@ _SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED = (
 def _simulate_crossing(x0, params, ts, s: Settings, form) -> Trajectory:
     y0 = form.to_internal(x0, params)
     ts_saved, ys_saved, t_end, y_end, code, stats = crossing.solve(
-        y0, params, form, ts, rtol=s.rtol, atol=s.atol, max_steps=s.max_steps
+        y0, params, form, ts, rtol=s.rtol, atol=s.atol, max_steps=s.max_steps, tableau=_CROSSING_TABLEAUS[s.solver]
     )
     result = jnp.asarray((_SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED))[code]
     return label_solution(ts, ts_saved, ys_saved, t_end, y_end, result, stats, params, s)
@@ -515,11 +517,12 @@ def verification_partner(settings: Settings) -> Settings:
 
     A diffrax solver gets the other family (implicit Kvaerno5 ↔ explicit Tsit5) at 10× tighter
     rtol and atol; Newton tolerances that were named are tightened 10× too, unnamed ones keep the
-    measured default (:func:`step_control`). The crossing solver gets **itself** at 10× tighter
-    tolerances: the other families stall at the crossing, so this is a convergence check, not an
-    independent method (docs/numerics.md, section 4)."""
-    if settings.solver in CROSSING_SOLVERS:  # the others stall at the crossing: a convergence check
-        return settings._replace(rtol=settings.rtol / 10, atol=settings.atol / 10)
+    measured default (:func:`step_control`). A crossing solver gets ``sundman_dp5`` at 10× tighter
+    rtol and atol: for ``sundman_dp5`` itself that is a convergence check, not an independent method
+    (the diffrax families stall at the crossing), chosen by measurement over ``sundman_dp8``, which
+    is independent but converges more slowly in the lateral relay (docs/numerics.md, section 4)."""
+    if settings.solver in CROSSING_SOLVERS:
+        return settings._replace(solver="sundman_dp5", rtol=settings.rtol / 10, atol=settings.atol / 10)
     other = "tsit5" if settings.solver in IMPLICIT_SOLVERS else "kvaerno5"
     tighter = {k: getattr(settings, k) / 10 for k in ("newton_rtol", "newton_atol") if getattr(settings, k) is not None}
     return settings._replace(solver=other, rtol=settings.rtol / 10, atol=settings.atol / 10, **tighter)

@@ -49,18 +49,52 @@ def test_the_dp5_step_has_order_five_on_a_smooth_state():
     assert 50 < errs[0] / errs[1] < 80, errs
 
 
-def test_agrees_with_dopri8_on_the_benign_workload_and_labels_unchanged():
+@pytest.mark.parametrize("tableau, lo, hi", [(crossing.DP5, 50, 140), (crossing.DP8, 380, 620)])
+def test_each_pair_has_its_order_on_an_eccentric_kepler_orbit(tableau, lo, hi):
+    """A smooth nonlinear problem with no relation to the model (planar Kepler, eccentricity 0.5, from
+    pericentre): the local error of one step falls as h^(p+1) — ≈ 64 (DP5, measured 86–116 at
+    h = 0.2 … 0.05) and ≈ 512 (DP8, 420–490) per halving; the embedded estimate as h^p. A wrong
+    tableau entry breaks it (planted: DP8's stage-7 entry 3rd digit → ratio 60)."""
+
+    def field(y):
+        r3 = (y[0] ** 2 + y[1] ** 2) ** 1.5
+        return jnp.stack([y[2], y[3], -y[0] / r3, -y[1] / r3]), 1.0 + 0.0 * y[0]
+
+    y0 = jnp.array([0.5, 0.0, 0.0, np.sqrt(3.0)])
+    f0, k0 = field(y0)
+    step = jax.jit(lambda y, f, k, h: crossing.rk_step(tableau, field, y, f, k, h))
+
+    def fine(h, n=16):
+        y, f, k = y0, f0, k0
+        for _ in range(n):
+            y, f, k, _, _ = step(y, f, k, h / n)
+        return y
+
+    h = 0.1 if tableau is crossing.DP8 else 0.2
+    err = [float(jnp.max(jnp.abs(step(y0, f0, k0, hh)[0] - fine(hh)))) for hh in (h, h / 2)]
+    assert lo < err[0] / err[1] < hi, err
+    est = [float(jnp.max(jnp.abs(step(y0, f0, k0, hh)[4]))) for hh in (h / 2, h / 4)]
+    assert 0.5 * 2**tableau.order < est[0] / est[1] < 1.5 * 2**tableau.order, est
+    # elapsed time of dz/ds = (F, 1): exactly h
+    assert float(step(y0, f0, k0, h)[3]) == pytest.approx(h, rel=1e-14)
+
+
+@pytest.mark.parametrize("solver", ["sundman_dp5", "sundman_dp8"])
+def test_agrees_with_dopri8_on_the_benign_workload_and_labels_unchanged(solver):
     params, x0s = _benign_starts()
     tight = dict(rtol=1e-12, atol=1e-12, n_save=11, max_steps=2_000_000)
     for x0 in x0s:
-        a = lb.simulate(x0, params, 10.0, solver="sundman_dp5", rtol=1e-11, atol=1e-11, n_save=11, max_steps=2_000_000)
+        a = lb.simulate(x0, params, 10.0, solver=solver, rtol=1e-11, atol=1e-11, n_save=11, max_steps=2_000_000)
         b = lb.simulate(x0, params, 10.0, solver="dopri8", **tight)
         assert a.label == b.label
         # saved states (interpolated in s at the exact times) and the end. The lateral motion that l
-        # couples in through the crossing (up to 5e-4 m) is the sensitive part: 1e-5 m apart at rtol
-        # 1e-9, 3e-9 to 5e-8 m at 1e-11 (measured); the height to 1e-9 m.
+        # couples in through the crossing (up to 5e-4 m) is the sensitive part: DP5 1e-5 m apart at
+        # rtol 1e-9, 3e-9 to 5e-8 m at 1e-11; DP8, with 4-6x fewer steps, converges more slowly there
+        # (against Dopri8 at 1e-13 on the first start: 2.6e-6, 9.7e-7, 3.9e-7 m at rtol 1e-10, 1e-11,
+        # 1e-12; DP5 9.4e-7, 4.4e-8, 5.9e-10; measured); the height to 1e-9 m.
         d = np.abs(np.asarray(a.xs)[:, :3] - np.asarray(b.xs)[:, :3])
-        assert np.max(d[:, 2]) < 2e-9 and np.max(d[:, :2]) < 2e-7, d.max(axis=0)
+        lateral = 2e-7 if solver == "sundman_dp5" else 2e-6
+        assert np.max(d[:, 2]) < 2e-9 and np.max(d[:, :2]) < lateral, d.max(axis=0)
         assert float(a.t_end) == 10.0
 
 
@@ -149,6 +183,7 @@ def test_crossing_solver_settings_partner_and_sweep():
 
     p = verification_partner(s)
     assert p.solver == "sundman_dp5" and p.rtol == pytest.approx(1e-9)
+    assert verification_partner(s._replace(solver="sundman_dp8")).solver == "sundman_dp5"
     params, x0s = _benign_starts(2)
     s = s._replace(n_save=5, max_steps=1_000_000)
     res = lb.sweep(x0s, params, 2.0, settings=s, lanes=8, chunk_size=2, progress=False)

@@ -362,7 +362,7 @@ def test_the_partner_is_ten_times_tighter_in_every_tolerance(solver):
     b = verification_partner(s)
     assert b.rtol == pytest.approx(1e-9, rel=1e-12, abs=0) and b.atol == pytest.approx(1e-11, rel=1e-12, abs=0)
     if solver in CROSSING_SOLVERS:
-        assert b.solver == solver and (b.newton_rtol, b.newton_atol) == (1e-5, None)
+        assert b.solver == "sundman_dp5" and (b.newton_rtol, b.newton_atol) == (1e-5, None)
     else:
         assert (b.solver in IMPLICIT_SOLVERS) != (solver in IMPLICIT_SOLVERS)
         assert b.newton_rtol == pytest.approx(1e-6, rel=1e-12, abs=0) and b.newton_atol is None

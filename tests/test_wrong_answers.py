@@ -114,12 +114,15 @@ def test_simulate_verify_true_integrates_the_partner(monkeypatch, sc1):
     assert len(calls) == 2 and calls[1] != calls[0]
     assert _implicit(calls[1].solver) != _implicit(calls[0].solver) and calls[1].rtol < calls[0].rtol
     assert tr.label == "converged" and float(tr.verify_max_diff) == 0.0
-    # The default crossing solver has no other family that gets through the crossing: its partner is
-    # itself at 10x tighter tolerances (a convergence check), still a second integration.
+    # A crossing solver's partner is sundman_dp5 at 10x tighter tolerances (the diffrax families stall at
+    # the crossing): for the default solver itself a convergence check, still a second integration.
     calls.clear()
     lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True)
     assert len(calls) == 2 and calls[0].solver == calls[1].solver == "sundman_dp5"
     assert calls[1].rtol == pytest.approx(calls[0].rtol / 10) and calls[1].atol == pytest.approx(calls[0].atol / 10)
+    calls.clear()
+    lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True, solver="sundman_dp8")
+    assert (calls[0].solver, calls[1].solver) == ("sundman_dp8", "sundman_dp5")
 
 
 def _pair(params, shift_from=None, shift=0.0, b_valid=None, b_outcome=CONVERGED, a_outcome=CONVERGED, e0=3.0):
