@@ -5,7 +5,7 @@ each lateral channel k (x with v, y with w) is a Hamiltonian oscillator in (e_k,
 P_k = vel_k + γ_k G ∫ dvel/D_k², whose energy is its part of L (eq. 20). G changes slowly on the
 oscillator's period, and the action changes at a rate ∝ dG/dt plus the damping δ_k vel_k², so as a
 function of G it is the same on the way in and on the way out: **after the crossing, the lateral energy
-at a given G equals the energy before it at that G**, less at most δ_k vmax_k² times the time between.
+at a given G equals the energy before it at that G**, less what the damping δ_k vel_k² removes in between.
 That holds whatever the lateral phase (which no integration resolves after a close crossing), so it
 checks an integration through the crossing without relying on it. Checked on converged runs
 (ε = 1e-3 … 1e-6, two Runge–Kutta pairs, two tolerances: within 2 %) in ``tests/test_mirror.py``.
@@ -46,7 +46,8 @@ class MirrorCheck(NamedTuple):
         g: G at the compared samples after the crossing (n,), m².
         ratio: lateral energy after / before at the same G (n, 2), per axis (x, y); 1 where both are
             below ``energy_atol``, inf where only the one after is.
-        floor: the lowest ratio the damping allows, 1 − δ_k vmax_k² Δt / E_before (n, 2).
+        floor: the lowest ratio the damping allows over the time Δt between the two samples,
+            max(1 − δ_k vmax_k² Δt / E_before, exp(−2 δ_k Δt)) (n, 2).
         kept: every ratio within [floor·(1 − rtol), 1 + rtol].
     """
 
@@ -81,8 +82,10 @@ def _compare(ts, G, E, pre, post, params, rtol, energy_atol):
     small_b, small_a = np.abs(before) <= energy_atol, np.abs(after) <= energy_atol
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(small_b, np.where(small_a, 1.0, np.inf), after / before)
-        dissipated = np.asarray(params.gains.delta)[:2] * np.asarray(params.limits.vel_max)[:2] ** 2 * dt
-        floor = np.where(small_b, 1.0, 1.0 - dissipated / before)
+        # damping removes δ_k vel_k² ≤ δ_k min(vmax_k², 2E) a second (E ≥ ½ vel_k²): two lower bounds
+        delta = np.asarray(params.gains.delta)[:2]
+        by_bound = 1.0 - delta * np.asarray(params.limits.vel_max)[:2] ** 2 * dt / before
+        floor = np.where(small_b, 1.0, np.maximum(by_bound, np.exp(-2.0 * delta * dt)))
     kept = bool(np.all((ratio >= floor * (1 - rtol)) & (ratio <= 1 + rtol)))
     return g, ratio, floor, kept
 

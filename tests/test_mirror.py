@@ -63,6 +63,13 @@ def test_mirror_law_catches_planted_energy_loss_and_gain(converged_crossing):
         xs[after, 6 + axis] *= factor
         (check,) = mirror_check(tr._replace(xs=jnp.asarray(xs)), p)
         assert not check.kept, (factor, check)
+    # tiny lateral motion (as after a crossing a loose run has damped): the floor is e^(−2δΔt), not
+    # 1 − δ vmax² Δt / E (< 0 here), so a loss to 0.3 of the energy is still caught
+    xs = np.asarray(tr.xs).copy()
+    xs[:, [0, 1, 6, 7]] *= 1e-4
+    xs[np.ix_(after, [0, 1, 6, 7])] *= 0.55
+    (check,) = mirror_check(tr._replace(xs=jnp.asarray(xs)), p)
+    assert np.all(check.floor > 0.8) and not check.kept, check
 
 
 def test_no_lateral_motion_is_kept_and_no_crossing_gives_no_check(converged_crossing):

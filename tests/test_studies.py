@@ -78,3 +78,31 @@ def test_probe_crossing_smoke():
     # the invariant D3/G of docs/numerics.md, and the recorded table's first column
     assert rows[0]["D3_over_G"] == pytest.approx(rows[1]["D3_over_G"], rel=1e-3)
     assert rows[0]["rho2_over_G"] == pytest.approx(2.98e-5, rel=0.01)
+
+
+def test_mirror_crossing_prototype_on_the_one_metre_start():
+    """studies/mirror_crossing.py on the 1-m start (Table 1, ε = 1e-12): through the crossing in
+    2.7e5 steps (the full integration needs ≈ 1e7), the vertical channel the 30-digit reduction's,
+    and the lateral energy put back within a few % of the entry's (the mirror law)."""
+    import jax.numpy as jnp
+    import mirror_crossing
+    import numpy as np
+    from mp_reference import integrate_vertical
+
+    import lbcs_jax as lb
+
+    p = lb.scenario(1).params
+    x0 = np.zeros(12)
+    x0[0:3] = np.asarray(p.target.tau) + np.array([1e-3, -2e-3, -1.0])
+    x0[8] = 1.0 - 1e-13
+    y0 = mirror_crossing.FORM.to_internal(jnp.asarray(x0), p)
+    res = mirror_crossing.mirrored_run(p, y0, 2.0, rtol=1e-8, atol=1e-10, chunk=0.5)
+    (c,) = res["crossings"]
+    assert c["t_in"] == pytest.approx(0.9, abs=1e-3) and c["t_out"] == pytest.approx(1.1, abs=1e-3)
+    assert res["steps"] < 400_000, res["steps"]  # measured 2.7e5, 427 of them inside the ball
+    e_in, e_out = np.array(c["lateral_energy_in"]), np.array(c["lateral_energy_out"])
+    assert np.all(np.abs(e_out / e_in - 1) < 0.05), (e_in, e_out)
+    out, _ = integrate_vertical(-1.0, 1.0 - 1e-13, lb.make_params(l=1e-12), [0.5, 1.5, 2.0], dps=30, order=20)
+    for t, e, _, _ in out:
+        i = int(np.argmin(np.abs(res["ts"] - t)))
+        assert abs(res["ts"][i] - t) < 1e-9 and abs(res["ys"][i, 2] - float(e)) < 1e-8, (t, res["ys"][i, 2] - float(e))
