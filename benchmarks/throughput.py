@@ -219,7 +219,7 @@ def machine_flops():
 # RHS evaluations per step: stages less the FSAL one (Tsit5 7 − 1, Dopri8 14 − 1; counted in
 # tests/test_benchmark.py); for Kvaerno5 a rough count: 4 implicit stages × ~2 chord iterations
 # + 1 explicit + 12 for the Jacobian by forward mode.
-EVALS_PER_STEP = {"tsit5": 6, "dopri8": 13, "kvaerno5": 21, "sundman_dp5": 6}  # DP5: 7 stages, FSAL
+EVALS_PER_STEP = {"tsit5": 6, "dopri8": 13, "kvaerno5": 21, "sundman_dp5": 6, "sundman_dp8": 13}  # FSAL pairs
 
 
 def markdown_table(report) -> str:

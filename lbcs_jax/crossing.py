@@ -25,7 +25,8 @@ nearly vanishes there: saving costs one short step per saved time, not accuracy.
 
 It is explicit: on the stiff δ3 = 1000 start it is stability-bound (≈ 3e-3 s steps), which costs
 ≈ 1e5 steps over 300 s, small against the ≈ 1e7 steps a crossing needs to resolve ≈ 2e4 lateral
-periods. Use it through :func:`lbcs_jax.simulate` with ``solver="sundman_dp5"``.
+periods. Use it through :func:`lbcs_jax.simulate` with ``solver="sundman_dp5"``; ``"sundman_dp8"`` is the
+same loop with the Prince–Dormand 8(7) pair (:data:`DP8`, 13 field evaluations a step), for cross-checks.
 """
 
 from typing import NamedTuple

@@ -1,14 +1,15 @@
-"""The lateral motion through a target crossing: its adiabatic invariant and the mirror law.
+"""The lateral motion through a target crossing: its action, and the mirror law it implies.
 
-docs/numerics.md, section 2 ("The lateral action"), derives it: with the vertical speed at its bound,
-each lateral channel k (x with v, y with w) is a Hamiltonian oscillator in (e_k, P_k),
-P_k = vel_k + γ_k G ∫ dvel/D_k², whose energy is its part of L (eq. 20). G changes slowly on the
-oscillator's period, and the action changes at a rate ∝ dG/dt plus the damping δ_k vel_k², so as a
-function of G it is the same on the way in and on the way out: **after the crossing, the lateral energy
-at a given G equals the energy before it at that G**, less what the damping δ_k vel_k² removes in between.
-That holds whatever the lateral phase (which no integration resolves after a close crossing), so it
-checks an integration through the crossing without relying on it. Checked on converged runs
-(ε = 1e-3 … 1e-6, two Runge–Kutta pairs, two tolerances: within 2 %) in ``tests/test_mirror.py``.
+docs/numerics.md, section 2 ("The lateral action through the crossing"), derives it: with the
+vertical speed at its bound, each lateral channel k (x with v, y with w) is a Hamiltonian oscillator
+in (e_k, P_k), P_k = vel_k + γ_k G ∫ dvel/D_k², whose energy is its part of L (eq. 20); its action
+changes at a rate ∝ dG/dt plus the damping δ_k vel_k², so as a function of G it is the same on the
+way in and on the way out of a symmetric crossing: **after the crossing, the lateral energy at a given
+G equals the energy before it at that G**, less what the damping removes in between. Only the energy
+is constrained, not the phase. The law needs the vertical channel to pass symmetrically (u at its
+bound, D3/G the same at equal G on both sides); :func:`mirror_check` tests that premise too and says
+"not applicable" where it fails. Converged runs keep the law to ≤ 1.3 % (ε = 1e-3 … 1e-6, both crossing
+solvers at rtol 1e-10; docs/numerics.md); ``tests/test_mirror.py`` checks one of them (ε = 1e-3).
 """
 
 from typing import NamedTuple
@@ -17,25 +18,66 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .lyapunov import lyapunov
+from .formulation import FORMULATIONS
+from .lyapunov import arms_from_error
 from .params import Params
 
 DEFAULT_G_RANGE = (0.01, 0.5)
 """G window (m²) of the samples compared: 0.14–1 m from the target, where the oscillation is well
 established and each saved sample is within ≈ 2 % of its cycle's energy (measured)."""
 
-
-def lateral_energies(x: jax.Array, params: Params) -> jax.Array:
-    """The parts of L (eq. 20) owned by the two lateral channels at the natural state ``x`` (12,):
-    L(x) − L(x with e_k = 0 and vel_k = 0) for k = x (with v), y (with w). Shape (2,), L's units."""
-    L = lyapunov(x, params)
-    tau = params.target.tau
-    no_x = x.at[0].set(tau[0]).at[6].set(0.0)
-    no_y = x.at[1].set(tau[1]).at[7].set(0.0)
-    return jnp.stack([L - lyapunov(no_x, params), L - lyapunov(no_y, params)])
+PREMISE_RTOL = 0.01
+"""The vertical channel counts as symmetric when D3/G at equal G after the crossing is within this
+of its value before (on Table 1 crossings it is the invariant C of docs/numerics.md, (N1))."""
 
 
-_lateral_energies_batched = jax.jit(jax.vmap(lateral_energies, (0, None)))
+def lateral_energies_from_parts(e, angles, vel, S, D, params: Params) -> jax.Array:
+    """The parts of L (eq. 20) owned by the two lateral channels, L − L|_{e_k = 0, vel_k = 0} for
+    k = x (with v) and y (with w), written term by term so that no cancellation of L ≈ 1e6 occurs:
+    ½(3 + B) e_k² + e_k (r_k + r_{k+3}) + ½ vel_k² + G0_k γ_k vel_k² / (2 D_k D_k(0)), with r the arms'
+    l-terms (eq. 8), G0_k = G − ½ e_k², D_k(0) = ½ vmax_k².
+
+    Args:
+        e: position error (3,), m; angles (3,), rad; vel: velocities (6,); S (3,), D (6,): the margins.
+        params: :class:`~lbcs_jax.Params`.
+
+    Returns:
+        (2,), L's units.
+    """
+    gn = params.gains
+    r = arms_from_error(jnp.zeros(3), angles, params.physical.l)
+    G = 0.5 * jnp.sum(e * e) + gn.eps**2
+    B = jnp.sum(gn.xi / S) + jnp.sum(gn.gamma / D)
+    ek, vk, Dk = e[0:2], vel[0:2], D[0:2]
+    D0 = 0.5 * params.limits.vel_max[0:2] ** 2
+    G0 = G - 0.5 * ek * ek
+    return (
+        0.5 * (3.0 + B) * ek * ek
+        + ek * (r[0:2] + r[3:5])
+        + 0.5 * vk * vk
+        + G0 * gn.gamma[0:2] * vk * vk / (2 * Dk * D0)
+    )
+
+
+def lateral_energies(y: jax.Array, params: Params, *, formulation: str = "barrier") -> jax.Array:
+    """:func:`lateral_energies_from_parts` at the internal state ``y`` (12,) of ``formulation`` (its
+    margins carry the digits that ``vmax − |vel|`` loses near a bound). Shape (2,)."""
+    form = FORMULATIONS[formulation]
+    x = form.from_internal(y, params)
+    m = form.margins(y, params)
+    return lateral_energies_from_parts(form.position_error(y, params), x[3:6], x[6:12], m[0:3], m[3:9], params)
+
+
+def _check_quantities(y, params, formulation):
+    m = FORMULATIONS[formulation].margins(y, params)
+    e = FORMULATIONS[formulation].position_error(y, params)
+    G = 0.5 * jnp.sum(e * e) + params.gains.eps**2
+    return lateral_energies(y, params, formulation=formulation), G, m[5] / G
+
+
+_BATCHED = {
+    name: jax.jit(jax.vmap(lambda y, p, f=name: _check_quantities(y, p, f), (0, None))) for name in FORMULATIONS
+}
 
 
 class MirrorCheck(NamedTuple):
@@ -45,39 +87,53 @@ class MirrorCheck(NamedTuple):
         t_cross: saved time of the closest approach, s.
         g: G at the compared samples after the crossing (n,), m².
         ratio: lateral energy after / before at the same G (n, 2), per axis (x, y); 1 where both are
-            below ``energy_atol``, inf where only the one after is.
+            at or below ``energy_atol``, inf where only the one after is.
         floor: the lowest ratio the damping allows over the time Δt between the two samples,
-            max(1 − δ_k vmax_k² Δt / E_before, exp(−2 δ_k Δt)) (n, 2).
-        kept: every ratio within [floor·(1 − rtol), 1 + rtol].
+            max(1 − δ_k vmax_k² Δt / E_before, exp(−2 δ_k Δt)) (n, 2), ≤ 1.
+        c_ratio: (D3/G) after / before at the same G (n,): the premise (a symmetric vertical passage).
+        applicable: the premise holds (every |c_ratio − 1| ≤ :data:`PREMISE_RTOL`) and there are samples.
+        kept: with ``applicable``, every ratio within [floor·(1 − rtol), 1 + rtol]; else None.
+        reason: why the check is not applicable ("" when it is).
     """
 
     t_cross: float
     g: np.ndarray
     ratio: np.ndarray
     floor: np.ndarray
-    kept: bool
+    c_ratio: np.ndarray
+    applicable: bool
+    kept: bool | None
+    reason: str
 
     def __repr__(self):
-        span = f"{np.min(self.ratio):.3g}…{np.max(self.ratio):.3g}" if self.ratio.size else "no samples"
+        if not self.applicable:
+            return f"MirrorCheck(t_cross={self.t_cross:.4g} s, not applicable: {self.reason})"
+        span = f"{np.min(self.ratio):.3g}…{np.max(self.ratio):.3g}"
         return f"MirrorCheck(t_cross={self.t_cross:.4g} s, ratio {span}, kept={self.kept})"
 
 
+_MONOTONE_SLACK = 1e-6  # relative: equal-G samples of a symmetric grid must not be dropped by rounding
+
+
 def _branch(G, i, step, g_max):
-    """Indices from i (exclusive) along ``step`` while G rises and stays ≤ g_max."""
+    """Indices from i (exclusive) along ``step`` while G rises (to a relative slack) and stays ≤ g_max."""
     out, j = [], i + step
-    while 0 <= j < G.size and G[j] > G[j - step] and G[j] <= g_max:
+    while 0 <= j < G.size and G[j] > G[j - step] * (1 - _MONOTONE_SLACK) and G[j] <= g_max:
         out.append(j)
         j += step
     return np.asarray(out, int)
 
 
-def _compare(ts, G, E, pre, post, params, rtol, energy_atol):
-    order = np.argsort(G[pre])
-    g_pre, t_pre, e_pre = G[pre][order], ts[pre][order], E[pre][order]
-    post = post[(G[post] >= g_pre[0]) & (G[post] <= g_pre[-1])]
+def _compare(ts, G, E, C, pre, post, params, rtol, energy_atol):
+    order = np.argsort(G[pre], kind="stable")
+    g_pre, t_pre, e_pre, c_pre = G[pre][order], ts[pre][order], E[pre][order], C[pre][order]
+    slack = 1e-3  # np.interp clamps: a sample this close outside the range (the lateral offsets differ) counts
+    post = post[(G[post] >= g_pre[0] * (1 - slack)) & (G[post] <= g_pre[-1] * (1 + slack))]
     g = G[post]
-    before = np.stack([np.interp(np.log(g), np.log(g_pre), e_pre[:, k]) for k in range(2)], axis=1)
-    dt = (ts[post] - np.interp(np.log(g), np.log(g_pre), t_pre))[:, None]
+    lg, lgp = np.log(g), np.log(g_pre)
+    before = np.stack([np.interp(lg, lgp, e_pre[:, k]) for k in range(2)], axis=1)
+    c_ratio = C[post] / np.interp(lg, lgp, c_pre)
+    dt = (ts[post] - np.interp(lg, lgp, t_pre))[:, None]
     after = E[post]
     small_b, small_a = np.abs(before) <= energy_atol, np.abs(after) <= energy_atol
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -85,44 +141,57 @@ def _compare(ts, G, E, pre, post, params, rtol, energy_atol):
         # damping removes δ_k vel_k² ≤ δ_k min(vmax_k², 2E) a second (E ≥ ½ vel_k²): two lower bounds
         delta = np.asarray(params.gains.delta)[:2]
         by_bound = 1.0 - delta * np.asarray(params.limits.vel_max)[:2] ** 2 * dt / before
-        floor = np.where(small_b, 1.0, np.maximum(by_bound, np.exp(-2.0 * delta * dt)))
+        floor = np.where(small_b, 1.0, np.minimum(1.0, np.maximum(by_bound, np.exp(-2.0 * delta * dt))))
+    return g, ratio, floor, c_ratio
+
+
+def _one_crossing(ts, G, E, C, i, params, g_range, rtol, energy_atol):
+    g_lo, g_hi = g_range
+    pre, post = _branch(G, i, -1, g_hi), _branch(G, i, +1, g_hi)
+    pre, post = pre[G[pre] >= g_lo], post[G[post] >= g_lo]
+    empty = np.zeros((0, 2))
+    if pre.size < 2 or post.size < 1:
+        reason = f"fewer than 2 saved samples before or 1 after with G in [{g_lo:g}, {g_hi:g}] m²"
+        return MirrorCheck(float(ts[i]), np.zeros(0), empty, empty, np.zeros(0), False, None, reason)
+    g, ratio, floor, c_ratio = _compare(ts, G, E, C, pre, post, params, rtol, energy_atol)
+    if g.size == 0:
+        reason = "no sample after the crossing within the G range of the samples before it"
+        return MirrorCheck(float(ts[i]), g, ratio, floor, c_ratio, False, None, reason)
+    if np.any(np.isnan(ratio)) or not np.all(np.isfinite(c_ratio)):
+        return MirrorCheck(float(ts[i]), g, ratio, floor, c_ratio, False, None, "non-finite energies or margins")
+    if np.any(np.abs(c_ratio - 1) > PREMISE_RTOL):
+        reason = f"the vertical passage is not symmetric: D3/G after/before {np.min(c_ratio):.3g}–{np.max(c_ratio):.3g}"
+        return MirrorCheck(float(ts[i]), g, ratio, floor, c_ratio, False, None, reason)
     kept = bool(np.all((ratio >= floor * (1 - rtol)) & (ratio <= 1 + rtol)))
-    return g, ratio, floor, kept
+    return MirrorCheck(float(ts[i]), g, ratio, floor, c_ratio, True, kept, "")
 
 
-def mirror_check(tr, params: Params, *, g_range=DEFAULT_G_RANGE, rtol=0.2, energy_atol=1e-9) -> list[MirrorCheck]:
+def mirror_check(
+    tr, params: Params, *, formulation="barrier", g_range=DEFAULT_G_RANGE, rtol=0.2, energy_atol=1e-9
+) -> list[MirrorCheck]:
     """Check the mirror law at every target crossing of a saved trajectory (numpy; not jit-able).
 
     A crossing is a saved local minimum of G below ``g_range[0]``; the samples compared are the
     monotone run of saved samples on each side with G in ``g_range``; the energy before is interpolated
-    (in log G) at each G after.
+    (in log G) at each G after. Energies and D3/G come from ``tr.ys`` (exact margins).
 
     Args:
         tr: a :class:`~lbcs_jax.Trajectory` (unbatched); its save grid must resolve the approach
             (a few samples inside 1 m of the target on each side).
         params: :class:`~lbcs_jax.Params`.
+        formulation: the one ``tr`` was integrated in (its ``ys`` are in those coordinates).
         g_range: (G_lo, G_hi), m².
         rtol: relative band around [floor, 1] (per-sample scatter is ≈ 2 % on converged runs).
         energy_atol: energies at or below this are "no lateral motion" (L's units).
 
     Returns:
-        One :class:`MirrorCheck` per crossing with samples on both sides, in time order.
+        One :class:`MirrorCheck` per crossing, in time order; those that cannot be checked say why.
     """
     valid = np.asarray(tr.valid)
-    ts, xs = np.asarray(tr.ts)[valid], np.asarray(tr.xs)[valid]
-    e = xs[:, :3] - np.asarray(params.target.tau)
-    G = 0.5 * np.sum(e * e, axis=1) + float(params.gains.eps) ** 2
-    E = np.asarray(_lateral_energies_batched(jnp.asarray(xs), params))
-    g_lo, g_hi = g_range
+    ts, ys = np.asarray(tr.ts)[valid], np.asarray(tr.ys)[valid]
+    E, G, C = (np.asarray(a) for a in _BATCHED[formulation](jnp.asarray(ys), params))
     out = []
     for i in range(1, G.size - 1):
-        if not (G[i] < g_lo and G[i] <= G[i - 1] and G[i] < G[i + 1]):
-            continue
-        pre, post = _branch(G, i, -1, g_hi), _branch(G, i, +1, g_hi)
-        pre, post = pre[G[pre] >= g_lo], post[G[post] >= g_lo]
-        if pre.size < 2 or post.size < 1:
-            continue
-        g, ratio, floor, kept = _compare(ts, G, E, pre, post, params, rtol, energy_atol)
-        if g.size:
-            out.append(MirrorCheck(float(ts[i]), g, ratio, floor, kept))
+        if G[i] < g_range[0] and G[i] <= G[i - 1] and G[i] < G[i + 1]:
+            out.append(_one_crossing(ts, G, E, C, i, params, g_range, rtol, energy_atol))
     return out

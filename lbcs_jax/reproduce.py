@@ -506,30 +506,32 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
     return [claim(n, run, finished=finished, span=span, r_tau=r_tau) for claim in RUN_CLAIMS]
 
 
-def lateral_mirror(run: Run) -> list[dict]:
+def lateral_mirror(run: Run, *, formulation: str = "barrier") -> list[dict]:
     """The mirror law (:func:`lbcs_jax.mirror.mirror_check`) at each target crossing of ``run``: the
-    lateral energy after / before at equal G, per crossing (JSON-ready)."""
+    lateral energy after / before at equal G, per axis, per crossing (JSON-ready)."""
     rows = []
-    for c in mirror_check(run.traj, run.scenario.params):
-        rows.append(
-            {
-                "t_cross_s": c.t_cross,
-                "ratio_min": float(np.min(c.ratio)),
-                "ratio_max": float(np.max(c.ratio)),
-                "n_samples": int(c.g.size),
-                "kept": c.kept,
-            }
-        )
+    for c in mirror_check(run.traj, run.scenario.params, formulation=formulation):
+        row = {"t_cross_s": c.t_cross, "applicable": c.applicable, "kept": c.kept, "reason": c.reason}
+        row["n_samples"] = int(c.g.size)
+        if c.applicable:
+            for k, axis in enumerate("xy"):
+                row[f"ratio_{axis}"] = [float(np.min(c.ratio[:, k])), float(np.max(c.ratio[:, k]))]
+        rows.append(row)
     return rows
 
 
 def _mirror_sentence(row: dict) -> str:
-    span = f"{row['ratio_min']:.3g}–{row['ratio_max']:.3g}"
+    head = f"crossing at {row['t_cross_s']:.5g} s: "
+    if not row["applicable"]:
+        return head + f"the mirror law does not apply or cannot be checked ({row['reason']})"
+    spans = ", ".join(f"{a} {row[f'ratio_{a}'][0]:.3g}–{row[f'ratio_{a}'][1]:.3g}" for a in "xy")
     if row["kept"]:
-        return f"crossing at {row['t_cross_s']:.5g} s: lateral energy after/before {span}, the mirror law is kept"
-    return (
-        f"crossing at {row['t_cross_s']:.5g} s: lateral energy after/before {span}, the mirror law is "
-        "broken, so the lateral state after it is not a result of this run"
+        return (
+            head + f"lateral energy after/before {spans}: the mirror law is kept (the energy; the phase is not checked)"
+        )
+    return head + (
+        f"lateral energy after/before {spans}: the mirror law is broken, so the lateral state after it is "
+        "not a result of this run"
     )
 
 
@@ -588,7 +590,7 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
             )
             if k == 0:
                 claims[n] = rows
-                mirror = lateral_mirror(run)
+                mirror = lateral_mirror(run, formulation=settings.formulation)
                 for row in mirror:
                     log(f"  {_mirror_sentence(row)}", flush=True)
                 runs_meta[n] = {

@@ -148,8 +148,9 @@ class Settings(_SettingsFields):
         formulation: key of :data:`~lbcs_jax.formulation.FORMULATIONS`: ``"barrier"``
             (error + tanh-velocity coordinates, the default: faithful where the velocities
             hug their bounds) or ``"natural"`` (the paper's coordinates, for reference).
-        solver: key of :data:`SOLVERS` (diffrax) or ``"sundman_dp5"`` (:mod:`lbcs_jax.crossing`, the
-            one that integrates through the target crossing; see docs/numerics.md). ``None``
+        solver: key of :data:`SOLVERS` (diffrax) or one of :data:`CROSSING_SOLVERS`
+            (``"sundman_dp5"``, ``"sundman_dp8"``: :mod:`lbcs_jax.crossing`, the ones that integrate
+            through the target crossing; see docs/numerics.md). ``None``
             (default): :data:`DEFAULT_SOLVER` of the formulation, filled in when the settings are
             built; changing only the formulation with ``_replace`` moves a defaulted solver along.
         rtol, atol: step-size controller tolerances (default 1e-8, 1e-10: the benchmark's and

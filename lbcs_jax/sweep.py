@@ -888,7 +888,8 @@ def roa_radius(
 
     For each unit direction d (in the space of ``coords``, positions as offsets from the
     target) find the radius where samples ``base + r·d`` stop being attracted, assuming the
-    ROA is star-shaped along the ray. All rays are simulated together in each bisection step.
+    ROA is star-shaped along the ray. All rays are simulated together in each bisection step;
+    ``progress=True`` shows one bar over the steps.
 
     Returns:
         dict with ``low`` (largest radius found attracted), ``high`` (smallest found not
@@ -909,11 +910,18 @@ def roa_radius(
         o = np.asarray(res.outcome)
         return o == CONVERGED, ~np.isin(o, RESOLVED)
 
+    bar = None
+    if progress:  # one bar over the bisection steps (each a sweep of the m rays, without its own bar)
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_bisect + 1, unit="step", desc="roa_radius")
     ok_max, un = attracted(hi)
     unresolved += un
     hi = np.where(ok_max, np.inf, hi)
     lo = np.where(ok_max, float(r_max), lo)
     for _ in range(n_bisect):
+        if bar is not None:
+            bar.update(1)
         active = np.isfinite(hi)
         if not active.any():
             break
@@ -922,4 +930,6 @@ def roa_radius(
         unresolved += un & active
         lo = np.where(active & ok, mid, lo)
         hi = np.where(active & ~ok, mid, hi)
+    if bar is not None:
+        bar.close()
     return {"directions": d, "low": lo, "high": hi, "width": hi - lo, "n_unresolved": unresolved}

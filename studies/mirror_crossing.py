@@ -8,7 +8,8 @@ vertical channel and the attitude) is integrated with the lateral channels held 
 rates zeroed). Where the ball is left, the lateral state is put back as the time-reversal image of
 the entry state (e_x, e_y kept, η_v, η_w negated). That state has the entry's lateral energy at
 (nearly) the same G, which is what the mirror law prescribes, and *a* phase: the true phase after a
-close crossing is not determined by anything yet. The vertical channel is compared with the full
+close crossing is not determined by anything yet. It applies to vertical passages at the speed bound only (the
+law's premise); a lateral approach or a bent passage raises. The vertical channel is compared with the full
 integration (``--reference``, an ``lbcs reproduce`` scenario1.npz) and the lateral energies with
 the law (docs/numerics.md, section 4, has the measured run).
 
@@ -54,8 +55,13 @@ def _radial(y, params):
     return d, float(e @ vel) / d
 
 
-def mirrored_run(params, y0, t1, *, r_switch=0.1, rtol=1e-8, atol=1e-10, chunk=0.5, n_chunk=6, max_steps=20_000_000):
+def mirrored_run(
+    params, y0, t1, *, r_switch=0.1, rtol=1e-8, atol=1e-10, chunk=0.5, n_chunk=6, max_steps=20_000_000, zero_exit=False
+):
     """Integrate from y0 (internal, t = 0) to t1 with the mirror model inside r_switch.
+
+    ``zero_exit`` puts the lateral state back as zero instead (a control run). Raises where a passage
+    is not straight at constant speed (the model's premise).
 
     Returns:
         dict with ts (n,), ys (n, 12) internal states (lateral set aside inside the ball), inside (n,)
@@ -83,14 +89,27 @@ def mirrored_run(params, y0, t1, *, r_switch=0.1, rtol=1e-8, atol=1e-10, chunk=0
         if rate < 0 and d > r_switch and t + (d - r_switch) / -rate < t_next:
             t_in = t + (d - r_switch) / -rate
             y_in = run(y, t, t_in, False)
-            e_in = lateral_energies(FORM.from_internal(y_in, params), params)
+            rho = float(np.hypot(y_in[0], y_in[1]))
+            if rho > 0.1 * r_switch:
+                raise RuntimeError(
+                    f"the approach at {t_in:.6g} s is not vertical (lateral offset {rho:.3g} m at "
+                    f"{r_switch:g} m from the target): the model does not apply"
+                )
+            e_in = lateral_energies(y_in, params)
             y_r = y_in.at[LATERAL].set(0.0)
             d_in, rate_in = _radial(y_r, params)
             t_out = min(t_in + 2 * d_in / -rate_in, t1)  # the vertical speed sits at its bound
             y_r = run(y_r, t_in, t_out, True)
-            mirror = jnp.asarray(y_in)[LATERAL] * jnp.array([1.0, 1.0, -1.0, -1.0])
+            d_out, rate_out = _radial(y_r, params)
+            if t_out < t1 and not (abs(d_out - d_in) <= 1e-6 * d_in and rate_out > 0):
+                raise RuntimeError(
+                    f"the passage through the ball at {t_in:.6g} s is not straight at constant speed "
+                    f"(distance {d_in:.6g} m in, {d_out:.6g} m out, radial rate {rate_out:.3g} m/s): "
+                    "the model does not apply"
+                )
+            mirror = jnp.asarray(y_in)[LATERAL] * jnp.array([1.0, 1.0, -1.0, -1.0]) * (0.0 if zero_exit else 1.0)
             y = y_r.at[LATERAL].set(mirror)
-            e_out = lateral_energies(FORM.from_internal(y, params), params)
+            e_out = lateral_energies(y, params)
             events.append(
                 {
                     "t_in": t_in,
@@ -116,6 +135,9 @@ def mirrored_run(params, y0, t1, *, r_switch=0.1, rtol=1e-8, atol=1e-10, chunk=0
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", type=int, choices=(1, 2), default=1)
+    ap.add_argument("--angle-max", type=float, nargs=3, help="(phi_max, theta_max, psi_max), rad (default Table 1's)")
+    ap.add_argument("--zero-exit", action="store_true", help="control run: put the lateral state back as zero")
     ap.add_argument("--t1", type=float, default=300.0)
     ap.add_argument("--r-switch", type=float, default=0.1, help="ball radius of the mirror model, m (default 0.1)")
     ap.add_argument("--rtol", type=float, default=1e-8)
@@ -123,17 +145,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--reference", help="an lbcs reproduce scenario1.npz to compare the vertical channel with")
     ap.add_argument("--out", help="write the summary JSON here")
     args = ap.parse_args(argv)
-    sc = lb.scenario(1)
+    sc = lb.scenario(args.scenario, **({"angle_max": tuple(args.angle_max)} if args.angle_max else {}))
     p = sc.params
     y0 = FORM.to_internal(jnp.asarray(sc.x0), p)
     t = time.perf_counter()
-    res = mirrored_run(p, y0, args.t1, r_switch=args.r_switch, rtol=args.rtol, atol=args.atol)
+    res = mirrored_run(p, y0, args.t1, r_switch=args.r_switch, rtol=args.rtol, atol=args.atol, zero_exit=args.zero_exit)
     wall = time.perf_counter() - t
     summary = {"t1": args.t1, "r_switch": args.r_switch, "steps": res["steps"], "wall_s": wall}
     summary["crossings"] = res["crossings"]
     L = np.asarray(jax.vmap(FORM.lyapunov, (0, None))(jnp.asarray(res["ys"]), p))
     summary["L0"], summary["L_end"] = float(L[0]), float(L[-1])
-    print(f"scenario 1, 0–{args.t1:g} s, mirror model inside {args.r_switch:g} m: {res['steps']} steps, {wall:.1f} s")
+    head = f"scenario {args.scenario}, 0–{args.t1:g} s, mirror model inside {args.r_switch:g} m"
+    print(f"{head}: {res['steps']} steps, {wall:.1f} s")
     for c in res["crossings"]:
         print(
             f"  ball {c['t_in']:.6f} → {c['t_out']:.6f} s; lateral energy in {np.round(c['lateral_energy_in'], 4)}"
