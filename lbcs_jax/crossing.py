@@ -169,7 +169,7 @@ def rk_step(tableau: Tableau, field, y, f, k, h):
     """
     ks, kts = [f], [k]
     for row in tableau.a:
-        ys = y + h * sum(a * kk for a, kk in zip(row, ks, strict=False) if a != 0.0)
+        ys = y + h * sum(a * kk for a, kk in zip(row, ks, strict=True) if a != 0.0)  # row s: s entries
         fs, kt = field(ys)
         ks.append(fs)
         kts.append(kt)

@@ -83,7 +83,7 @@ def test_probe_crossing_smoke():
 def test_mirror_crossing_prototype_on_the_one_metre_start():
     """studies/mirror_crossing.py on the 1-m start (Table 1, ε = 1e-12): through the crossing in
     2.7e5 steps (the full integration needs ≈ 1e7), the vertical channel the 30-digit reduction's,
-    and the lateral energy put back within a few % of the entry's (the mirror law)."""
+    and the lateral state put back at the entry's distance with its energy (the mirror law)."""
     import jax.numpy as jnp
     import mirror_crossing
     import numpy as np
@@ -100,8 +100,11 @@ def test_mirror_crossing_prototype_on_the_one_metre_start():
     (c,) = res["crossings"]
     assert c["t_in"] == pytest.approx(0.9, abs=1e-3) and c["t_out"] == pytest.approx(1.1, abs=1e-3)
     assert res["steps"] < 400_000, res["steps"]  # measured 2.7e5, 427 of them inside the ball
+    # the exit state is the entry's time-reversal image at the same distance: the same energy (to the
+    # drift of D3/G inside the ball; measured 1e-8 and 2e-6)
+    assert c["distance_out"] == pytest.approx(c["distance_in"], rel=1e-6)
     e_in, e_out = np.array(c["lateral_energy_in"]), np.array(c["lateral_energy_out"])
-    assert np.all(np.abs(e_out / e_in - 1) < 0.05), (e_in, e_out)
+    assert np.all(np.abs(e_out / e_in - 1) < 1e-4), (e_in, e_out)
     out, _ = integrate_vertical(-1.0, 1.0 - 1e-13, lb.make_params(l=1e-12), [0.5, 1.5, 2.0], dps=30, order=20)
     for t, e, _, _ in out:
         i = int(np.argmin(np.abs(res["ts"] - t)))
