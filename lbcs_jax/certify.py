@@ -140,8 +140,8 @@ def settled_level(params: Params, *, radius=None, speed_tol=0.05, rate_tol=0.05,
 
 def settle_time_bound(L0, params: Params, **tolerances) -> jax.Array:
     """Earliest time (s, after the state with L = L0) any trajectory can be in the settled set:
-    max(0, (L0 − L_Σ)/R) by the band; ``inf`` where Σ is not inside D(L) (no bound: 0 is returned
-    only when L0 ≤ L_Σ)."""
+    max(0, (L0 − L_Σ)/R) by the band; 0 (no bound) where Σ is not inside D(L) (L_Σ = inf: an infinite
+    time would claim "never settles", which the band does not prove)."""
     ls = settled_level(params, **tolerances)
     gap = L0 * _DOWN - ls
     return jnp.where(jnp.isfinite(ls), jnp.maximum(gap, 0.0) / dissipation_rate_bound(params) * _DOWN, 0.0)
