@@ -69,10 +69,11 @@ def lateral_energies(y: jax.Array, params: Params, *, formulation: str = "barrie
 
 
 def _check_quantities(y, params, formulation):
-    m = FORMULATIONS[formulation].margins(y, params)
-    e = FORMULATIONS[formulation].position_error(y, params)
+    """(lateral energies (2,), G, D3/G) at the internal state ``y``, the parts computed once."""
+    form = FORMULATIONS[formulation]
+    x, m, e = form.from_internal(y, params), form.margins(y, params), form.position_error(y, params)
     G = 0.5 * jnp.sum(e * e) + params.gains.eps**2
-    return lateral_energies(y, params, formulation=formulation), G, m[5] / G
+    return lateral_energies_from_parts(e, x[3:6], x[6:12], m[0:3], m[3:9], params), G, m[5] / G
 
 
 _BATCHED = {

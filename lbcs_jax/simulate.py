@@ -43,7 +43,7 @@ SOLVERS = {
 }
 """diffrax solvers accepted by ``simulate(solver=...)``, implicit (Kvaerno) or explicit."""
 
-_CROSSING_TABLEAUS = MappingProxyType({"sundman_dp5": crossing.DP5, "sundman_dp8": crossing.DP8})
+_CROSSING_TABLEAUS = MappingProxyType({f"sundman_{name}": t for name, t in crossing.TABLEAUS.items()})
 CROSSING_SOLVERS = tuple(_CROSSING_TABLEAUS)
 """Solvers of :mod:`lbcs_jax.crossing` (not diffrax): Dormand–Prince 5(4) or Prince–Dormand 8(7) in a
 Sundman time with errors measured against the distance to the target — the ones that integrate through

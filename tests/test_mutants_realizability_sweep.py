@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_wrong_answers import _b3
 
 import lbcs_jax as lb
 from lbcs_jax.realizability import (
@@ -45,15 +46,6 @@ def _params(**kw):
 
 
 P = _params()
-
-
-def _b3(phi, theta, psi):
-    """Body z-axis in the earth frame: third column of Rz(ψ)·Ry(θ)·Rx(φ), built by matrix product."""
-    c, s = np.cos, np.sin
-    Rx = np.array([[1, 0, 0], [0, c(phi), -s(phi)], [0, s(phi), c(phi)]])
-    Ry = np.array([[c(theta), 0, s(theta)], [0, 1, 0], [-s(theta), 0, c(theta)]])
-    Rz = np.array([[c(psi), -s(psi), 0], [s(psi), c(psi), 0], [0, 0, 1]])
-    return (Rz @ Ry @ Rx)[:, 2]
 
 
 def _x(ang=(0.0, 0.0, 0.0), vel=(0.0,) * 6, pos=(1.0, -2.0, 50.0)):
