@@ -109,3 +109,12 @@ def test_mirror_crossing_prototype_on_the_one_metre_start():
     for t, e, _, _ in out:
         i = int(np.argmin(np.abs(res["ts"] - t)))
         assert abs(res["ts"][i] - t) < 1e-9 and abs(res["ys"][i, 2] - float(e)) < 1e-8, (t, res["ys"][i, 2] - float(e))
+
+
+def test_mirror_scan_one_row():
+    """studies/mirror_scan.py at its smallest (ε = 1e-2, a gentle crossing): the law kept."""
+    import mirror_scan
+
+    (row,) = mirror_scan.main(["--eps", "1e-2", "--rtol", "1e-8", "--solver", "sundman_dp8"])
+    assert row["label"] == "not_converged" and row["kept"] is True
+    assert abs(row["ratio_x"] - 1) < 0.05 and abs(row["ratio_y"] - 1) < 0.05, row
