@@ -33,7 +33,7 @@ import numpy as np
 from .formulation import FORMULATIONS
 from .params import STATE_NAMES, scenario
 from .reproduce import REPRODUCE_SETTINGS
-from .simulate import OUTCOMES, SOLVER_NAMES, Settings, simulate
+from .simulate import CROSSING_SOLVERS, LATERAL_MODES, OUTCOMES, SOLVER_NAMES, Settings, simulate
 from .store import atomic_savez, provenance
 from .sweep_config import (
     MAX_STEPS_MAX,
@@ -110,6 +110,13 @@ def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, fo
     g.add_argument("--atol", type=float, default=defaults.atol, help="absolute tolerance (default %(default)g)")
     g.add_argument("--max-steps", type=int, default=defaults.max_steps, help="solver step cap (default %(default)d)")
     g.add_argument("--n-save", type=int, default=defaults.n_save, help="number of saved times (default %(default)d)")
+    g.add_argument(
+        "--lateral",
+        choices=LATERAL_MODES,
+        default=None,
+        help="lateral motion inside the target crossings: full, or the mirror model (docs/numerics.md section 2; "
+        f"crossing solvers only; default {defaults.lateral}, full with a diffrax --solver)",
+    )
     if formulation:
         g.add_argument(
             "--formulation",
@@ -129,16 +136,22 @@ def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, fo
 
 def _settings_from(args, defaults: Settings = _DEF) -> Settings:
     _check_settings_flags(args)
+    formulation = getattr(args, "formulation", defaults.formulation)
+    # the mirror model is the paper model's with a crossing solver: other choices without --lateral get full
+    model_fits = formulation == "barrier" and (args.solver is None or args.solver in CROSSING_SOLVERS)
+    lateral = args.lateral or (defaults.lateral if model_fits else "full")
     try:  # a Settings checks itself
         s = defaults._replace(
-            formulation=getattr(args, "formulation", defaults.formulation),
+            formulation=formulation,
             rtol=args.rtol,
             atol=args.atol,
             max_steps=args.max_steps,
             n_save=args.n_save,
+            lateral="full",
         )
         if args.solver is not None:  # otherwise the formulation's default solver
             s = s._replace(solver=args.solver)
+        s = s._replace(lateral=lateral)
     except ValueError as exc:
         raise ValueError(f"numerics options: {exc}") from None
     s = _apply_set(s, args.set, formulation=hasattr(args, "formulation"))
@@ -173,7 +186,19 @@ def _apply_set(s: Settings, pairs: list, *, formulation: bool = True) -> Setting
 
 
 def explain_outcome(traj, params) -> str:
-    """One sentence on what a scenario run's label means, for a reader who has not read the docs."""
+    """One or two sentences on what a scenario run's label means, for a reader who has not read the docs."""
+    text = _explain_label(traj, params)
+    n = int(traj.n_modelled)
+    if n and traj.label in ("converged", "not_converged"):
+        text += (
+            f" The lateral motion inside {n} target crossing(s) is the mirror model's, from t = "
+            f"{float(traj.modelled_from):.6g} s on (the lateral energy by the mirror law, the phase modelled; "
+            "docs/numerics.md, sections 2 and 5)."
+        )
+    return text
+
+
+def _explain_label(traj, params) -> str:
     label, t_end = traj.label, float(traj.t_end)
     d = float(traj.final_distance)
     speed = float(np.max(np.abs(np.asarray(traj.x_end)[6:9])))
@@ -181,8 +206,13 @@ def explain_outcome(traj, params) -> str:
         return f"it ends at rest within r_τ = {float(params.target.radius):g} m of the target ({d:.3g} m away)."
     if label == "not_converged":
         return (
-            f"integrated faithfully to t1 = {t_end:g} s, where it is {d:.3g} m from the target moving at "
+            f"integrated to t1 = {t_end:g} s, where it is {d:.3g} m from the target moving at "
             f"{speed:.3g} m/s: not at rest there (docs/numerics.md: what the gains do after the arrival)."
+        )
+    if label == "unresolved" and int(traj.n_modelled):
+        return (
+            f"the mirror model cannot answer this run: a passage broke its premise or the run ends inside a ball "
+            f"(t_end = {t_end:g} s; docs/numerics.md, section 2)."
         )
     if label == "max_steps":
         return f"the solver used up its step cap at t = {t_end:.7g} s; raise --max-steps or see docs/numerics.md."
@@ -226,6 +256,8 @@ def cmd_simulate(args) -> int:
         "num_accepted": int(traj.num_accepted),
         "num_rejected": int(traj.num_rejected),
         "solver_result": int(traj.solver_result),
+        "n_modelled": int(traj.n_modelled),
+        "modelled_from": None if np.isnan(float(traj.modelled_from)) else float(traj.modelled_from),
         "wall_time_s_including_compile": wall,
         "settings": settings._asdict(),
     }
@@ -328,6 +360,10 @@ def _print_summary(summary: dict, wrote: str) -> None:
     frac = summary["roa_fraction"]
     shown = "n/a" if frac is None else f"{frac:.4f} [{summary['ci_low']:.4f}, {summary['ci_high']:.4f}]"
     print(f"n={summary['n']} attracted fraction of resolved samples: {shown}; unresolved: {summary['n_unresolved']}")
+    if "if_mirror_law" in summary:
+        m = summary["if_mirror_law"]
+        f = "n/a" if m["roa_fraction"] is None else f"{m['roa_fraction']:.4f} [{m['ci_low']:.4f}, {m['ci_high']:.4f}]"
+        print(f"  {summary['n_modelled']} sample(s) modelled (mirror model); counting their labels: {f}")
     for q, a in summary.get("questions", {}).items():
         if isinstance(a, dict):
             f = "n/a" if a["fraction"] is None else f"{a['fraction']:.4f} [{a['ci_low']:.4f}, {a['ci_high']:.4f}]"

@@ -34,6 +34,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import mirror
 from .params import Params
 
 
@@ -190,7 +191,20 @@ def _kahan_add(t, c, dt):
     return t1, (t1 - t) - yk
 
 
-def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, tableau=DP5, g_ref=DEFAULT_G_REF, h0=1e-4):
+def solve(
+    y0,
+    params: Params,
+    form,
+    ts,
+    *,
+    rtol,
+    atol,
+    max_steps,
+    tableau=DP5,
+    g_ref=DEFAULT_G_REF,
+    h0=1e-4,
+    mirror_radius=None,
+):
     """Integrate the formulation's vector field from ``ts[0]`` to ``ts[-1]`` in Sundman time.
 
     Args:
@@ -203,56 +217,121 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, tableau=DP5, g
         tableau: the Runge–Kutta pair (:data:`DP5`, the default, or :data:`DP8`).
         g_ref: the clock's reference G, m².
         h0: first step in s.
+        mirror_radius: ``None`` (default): the full closed loop everywhere. A radius (m, static): the
+            mirror model (:mod:`lbcs_jax.mirror`) inside the ball |e| ≤ radius of every vertical
+            passage — the lateral state set aside on entry, its channels held at rest inside, its
+            time-reversal image put back where the ball is left at the entry distance (a step is
+            aimed at that distance, as at a save time).
 
     Returns:
-        ``(ts_saved, ys_saved, t_end, y_end, code, (steps, accepted, rejected))`` with ``code`` 0
-        (reached ts[-1]), 1 (max_steps) or 2 (left D(L) or non-finite), ``ts_saved`` inf where not
-        reached — the arguments :func:`lbcs_jax.simulate.label_solution` takes.
+        ``(ts_saved, ys_saved, t_end, y_end, code, (steps, accepted, rejected), mirrored)`` with
+        ``code`` 0 (reached ts[-1]), 1 (max_steps) or 2 (left D(L) or non-finite), ``ts_saved`` inf
+        where not reached — the arguments :func:`lbcs_jax.simulate.label_solution` takes — and
+        ``mirrored`` ``None`` without the model, else ``(aside, inside, passages)``: the part of L set
+        aside at each saved time (n_save,) (0 outside a ball), whether it was inside a ball (n_save,)
+        and a :class:`~lbcs_jax.mirror.Passages`.
     """
     n_save = ts.shape[0]
-    t_final = ts[-1]
+    model = None if mirror_radius is None else _MirrorModel(params, form, mirror_radius)
 
-    def field(y):
+    def field(y, inside=False, axis=2):
         k = sundman_rate(y, params, g_ref=g_ref)
-        return k * form.vector_field(y, params), k
+        ydot = form.vector_field(y, params)
+        return k * (ydot if model is None else mirror.freeze_lateral(ydot, inside, axis)), k
 
-    def save_until(t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i, ys_saved, ts_saved):
-        dt_step = t_hi - t_lo
+    step = _stepper(field, params, form, ts, tableau, rtol, atol, model)
 
-        def cond(c):
-            i, _, _ = c
-            return (i < n_save) & (ts[jnp.minimum(i, n_save - 1)] <= t_hi)
+    # Two loops, so that the hot one carries no save buffers: the inner one steps until an accepted
+    # step passes the next save time (or the run ends, or a ball is entered or left); the outer one
+    # saves (and switches the model) and starts it again. It takes the steps one loop doing both took
+    # (same step counts; states equal to rounding, as XLA contracts the arithmetic differently), at
+    # ≈ 3.0 instead of ≈ 4.6 µs a step here once n_save > 5 (the one loop's carry then passed ≈ 512
+    # bytes; docs/performance.md).
+    def outer_cond(c):
+        i, acc, rej, code = c[6], c[9], c[10], c[11]
+        return (i < n_save) & (acc + rej < max_steps) & (code == 0)
 
-        def body(c):
-            i, ys_saved, ts_saved = c
-            target = (ts[i] - t_lo) - tc_lo
-            th = _theta_at(target, dt_step, k_lo, k_hi, h)
-            y = _hermite(th, y_lo, f_lo, y_hi, f_hi, h)
-            return i + 1, ys_saved.at[i].set(y), ts_saved.at[i].set(ts[i])
+    def outer_body(c):
+        t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code, m, rec = c
+        inner0 = (t, tc, y, f, k, h, acc, rej, code, jnp.asarray(False), (t, tc, y, f, k, h), m)
 
-        return jax.lax.while_loop(cond, body, (i, ys_saved, ts_saved))
+        def stepping(s):  # steps left, no failure, no save time passed and no ball entered or left
+            acc, rej, code, crossed, m = s[6], s[7], s[8], s[9], s[11]
+            go = (acc + rej < max_steps) & (code == 0) & ~crossed
+            return go if model is None else go & (m.event == 0)
+
+        t, tc, y, f, k, h, acc, rej, code, crossed, before, m = jax.lax.while_loop(
+            stepping, lambda s: step(s, i), inner0
+        )
+        t_lo, tc_lo, y_lo, f_lo, k_lo, h_use = before
+        i_new, ys_saved, ts_saved = jax.lax.cond(
+            crossed,
+            lambda: _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t, y, f, k, h_use, i, ys_saved, ts_saved),
+            lambda: (i, ys_saved, ts_saved),
+        )
+        if model is not None:
+            rec = model.record(rec, m, i, i_new)  # the saves just made, before the switch
+            y, f, k, m, rec = model.switch(y, f, k, t, m, rec, field, i_new)
+        return t, tc, y, f, k, h, i_new, ys_saved, ts_saved, acc, rej, code, m, rec
 
     f0, k0 = field(y0)
     ys_saved = jnp.zeros((n_save, 12), y0.dtype).at[0].set(y0)
     ts_saved = jnp.full((n_save,), jnp.inf, ts.dtype).at[0].set(ts[0])
-    h_init = jnp.asarray(h0, y0.dtype)
+    m0, rec0 = ((), ()) if model is None else model.initial(y0, n_save)
+    init = (ts[0], 0.0 * ts[0], y0, f0, k0, jnp.asarray(h0, y0.dtype), 1, ys_saved, ts_saved, 0, 0, 0, m0, rec0)
+    t, _, y, _, _, _, i, ys_saved, ts_saved, acc, rej, code, m, rec = jax.lax.while_loop(outer_cond, outer_body, init)
+    reached = i >= n_save
+    code = jnp.where(reached, 0, jnp.where(code == 2, 2, 1))
+    t_end = jnp.where(reached, ts[-1], t)
+    y_end = jnp.where(reached, ys_saved[-1], y)
+    mirrored = None if model is None else model.result(m, rec, reached)
+    return ts_saved, ys_saved, t_end, y_end, code, (acc + rej, acc, rej), mirrored
+
+
+def _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i, ys_saved, ts_saved):
+    """Save the states at every save time ts[i], … ≤ t_hi inside the step (t_lo, y_lo) → (t_hi, y_hi)
+    (cubic Hermite in s, t(s) inverted by Newton's method); returns (next i, ys_saved, ts_saved)."""
+    n_save = ts.shape[0]
+    dt_step = t_hi - t_lo
+
+    def cond(c):
+        i, _, _ = c
+        return (i < n_save) & (ts[jnp.minimum(i, n_save - 1)] <= t_hi)
+
+    def body(c):
+        i, ys_saved, ts_saved = c
+        target = (ts[i] - t_lo) - tc_lo
+        th = _theta_at(target, dt_step, k_lo, k_hi, h)
+        y = _hermite(th, y_lo, f_lo, y_hi, f_hi, h)
+        return i + 1, ys_saved.at[i].set(y), ts_saved.at[i].set(ts[i])
+
+    return jax.lax.while_loop(cond, body, (i, ys_saved, ts_saved))
+
+
+def _stepper(field, params, form, ts, tableau, rtol, atol, model):
+    """The attempted-step function of :func:`solve`'s inner loop: ``step(carry, i) -> carry`` with
+    carry = (t, tc, y, f, k, h, acc, rej, code, crossed, before, m)."""
+    n_save = ts.shape[0]
 
     def step(c, i):
-        """One attempted step; ``c`` = (t, tc, y, f, k, h, acc, rej, code, crossed, before)."""
-        t, tc, y, f, k, h, acc, rej, code, _, before = c
-        # Aim a step that would pass the next save time to end just past it, where the cubic Hermite
-        # interpolant's error (∝ θ²(1 − θ)²) vanishes; the controller's h is kept for the step after.
+        t, tc, y, f, k, h, acc, rej, code, _, before, m = c
+        inside, axis = (False, 2) if model is None else (m.inside, m.axis)
+        # Aim a step that would pass the next save time (or, inside a ball, the exit distance) to end
+        # just past it, where the cubic Hermite interpolant's error (∝ θ²(1 − θ)²) vanishes; the
+        # controller's h is kept for the step after.
         t_save = ts[jnp.minimum(i, n_save - 1)]  # the next save time
-        to_save = (t_save - t) - tc
-        aimed = to_save < k * h
-        h_use = jnp.where(aimed, to_save / k * (1.0 + _AIM_PAST), h)
-        y1, f1, k1, dt, err = rk_step(tableau, field, y, f, k, h_use)
+        to_aim = (t_save - t) - tc
+        if model is not None:
+            to_aim = jnp.minimum(to_aim, model.time_to_exit(y, m))
+        aimed = to_aim < k * h
+        h_use = jnp.where(aimed, to_aim / k * (1.0 + _AIM_PAST), h)
+        y1, f1, k1, dt, err = rk_step(tableau, lambda z: field(z, inside, axis), y, f, k, h_use)
         r = _error_ratio(err, y, y1, params, rtol, atol)
-        inside = jnp.all(jnp.isfinite(y1)) & jnp.all(form.margins(y1, params) > 0) & jnp.isfinite(r)
-        ok = (r <= 1.0) & inside
+        in_domain = jnp.all(jnp.isfinite(y1)) & jnp.all(form.margins(y1, params) > 0) & jnp.isfinite(r)
+        ok = (r <= 1.0) & in_domain
         # the usual factor on an error ratio (below 1 after a rejection); the smallest where none is usable
         factor = jnp.where(
-            inside,
+            in_domain,
             jnp.clip(_SAFETY * jnp.maximum(r, 1e-10) ** (-1.0 / tableau.order), _MIN_FACTOR, _MAX_FACTOR),
             _MIN_FACTOR,
         )
@@ -262,6 +341,8 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, tableau=DP5, g
         stuck = (~ok) & (h_use * factor < 1e-200)
         keep = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
         crossed = ok & (t_save <= t1)  # an accepted step past the next save time
+        if model is not None:
+            m = model.detect(m, y, y1, ok)
         return (
             keep(t1, t),
             keep(tc1, tc),
@@ -274,39 +355,98 @@ def solve(y0, params: Params, form, ts, *, rtol, atol, max_steps, tableau=DP5, g
             jnp.where(stuck, 2, code),
             crossed,
             (t, tc, y, f, k, h_use),  # the start of this step, for the save interpolation
+            m,
         )
 
-    # Two loops, so that the hot one carries no save buffers: the inner one steps until an accepted
-    # step passes the next save time (or the run ends); the outer one saves and starts it again. It
-    # takes the steps one loop doing both took (same step counts; states equal to rounding, as XLA
-    # contracts the arithmetic differently), at ≈ 3.0 instead of ≈ 4.6 µs a step here once n_save > 5
-    # (the one loop's carry then passed ≈ 512 bytes; docs/performance.md).
-    def outer_cond(c):
-        t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code = c
-        return (i < n_save) & (acc + rej < max_steps) & (code == 0)
+    return step
 
-    def outer_body(c):
-        t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code = c
-        inner0 = (t, tc, y, f, k, h, acc, rej, code, jnp.asarray(False), (t, tc, y, f, k, h))
 
-        def stepping(s):  # steps left, no failure, and no save time passed yet
-            _, _, _, _, _, _, acc, rej, code, crossed, _ = s
-            return (acc + rej < max_steps) & (code == 0) & ~crossed
+class _BallState(NamedTuple):
+    inside: jax.Array  # bool: the lateral part is set aside
+    axis: jax.Array  # the approach axis of the current (or last) ball
+    lateral: jax.Array  # (12,) the entry's lateral part (zero elsewhere)
+    r_in: jax.Array  # entry distance with the lateral part set aside, m
+    aside: jax.Array  # the part of L set aside
+    c_in: jax.Array  # D_a/G at entry
+    i_in: jax.Array  # the next save index at entry
+    event: jax.Array  # 0 none, 1 entered, 2 left (in the step just taken)
 
-        t, tc, y, f, k, h, acc, rej, code, crossed, before = jax.lax.while_loop(stepping, lambda s: step(s, i), inner0)
-        t_lo, tc_lo, y_lo, f_lo, k_lo, h_use = before
-        i, ys_saved, ts_saved = jax.lax.cond(
-            crossed,
-            lambda: save_until(t_lo, tc_lo, y_lo, f_lo, k_lo, t, y, f, k, h_use, i, ys_saved, ts_saved),
-            lambda: (i, ys_saved, ts_saved),
-        )
-        return t, tc, y, f, k, h, i, ys_saved, ts_saved, acc, rej, code
 
-    init = (ts[0], 0.0 * ts[0], y0, f0, k0, h_init, 1, ys_saved, ts_saved, 0, 0, 0)
-    out = jax.lax.while_loop(outer_cond, outer_body, init)
-    t, _, y, _, _, _, i, ys_saved, ts_saved, acc, rej, code = out
-    reached = i >= n_save
-    code = jnp.where(reached, 0, jnp.where(code == 2, 2, 1))
-    t_end = jnp.where(reached, t_final, t)
-    y_end = jnp.where(reached, ys_saved[-1], y)
-    return ts_saved, ys_saved, t_end, y_end, code, (acc + rej, acc, rej)
+class _MirrorModel:
+    """The ball bookkeeping of :func:`solve` with ``mirror_radius`` (see :mod:`lbcs_jax.mirror`)."""
+
+    def __init__(self, params, form, radius):
+        self.params, self.form, self.radius = params, form, radius
+
+    def initial(self, y0, n_save):
+        z = jnp.zeros((), y0.dtype)
+        i0 = jnp.asarray(0)
+        m = _BallState(jnp.asarray(False), jnp.asarray(2), jnp.zeros(12, y0.dtype), z, z, z + 1.0, i0, i0)
+        aside, inside = jnp.zeros(n_save, y0.dtype), jnp.zeros(n_save, bool)
+        rec = ((aside, inside), jnp.asarray(0), jnp.asarray(jnp.inf, y0.dtype), jnp.asarray(False))
+        return m, rec
+
+    def time_to_exit(self, y, m):
+        d, rate, _, _ = mirror.approach(y, self.params, self.form)
+        moving_out = m.inside & (rate > 0)
+        return jnp.where(moving_out, jnp.maximum(m.r_in - d, 0.0) / jnp.where(moving_out, rate, 1.0), jnp.inf)
+
+    def detect(self, m, y, y1, ok):
+        d0 = mirror.approach(y, self.params, self.form)[0]
+        d1, rate1, axis1, across1 = mirror.approach(y1, self.params, self.form)
+        R = self.radius
+        enter = ok & ~m.inside & (d0 > R) & (d1 <= R) & mirror.axial(y1, axis1, across1, R, self.params, self.form)
+        leave = ok & m.inside & (d1 >= m.r_in) & (rate1 > 0)
+        return m._replace(event=jnp.where(enter, 1, jnp.where(leave, 2, 0)))
+
+    def record(self, rec, m, i_lo, i_hi):
+        (aside, inside), count, first, asym = rec
+        idx = jnp.arange(aside.shape[0])
+        now = (idx >= i_lo) & (idx < i_hi) & m.inside
+        return (jnp.where(now, m.aside, aside), inside | now), count, first, asym
+
+    def switch(self, y, f, k, t, m, rec, field, i_next):
+        p, form = self.params, self.form
+        n_save = rec[0][0].shape[0]
+
+        def apply():
+            axis = jnp.where(m.event == 1, mirror.approach(y, p, form)[2], m.axis)
+            y_in, lateral, aside, c_in = mirror.set_aside(y, axis, p, form)
+            # a wide lateral swing can cross the axis as the ball is entered: declined (the full loop goes on)
+            narrow = mirror.across_amplitude(y, aside, p, form) <= mirror.APPROACH_RTOL * self.radius
+            enter, leave = (m.event == 1) & narrow, m.event == 2
+            axis = jnp.where(enter, axis, m.axis)
+            d = mirror.approach(y_in, p, form)[0]  # left at this distance: G as at entry once put back
+            y_out, carried = mirror.put_back(y, m.lateral, m.aside, p, form)
+            y2 = jnp.where(enter, y_in, jnp.where(leave, y_out, y))
+            f2, k2 = field(y2, enter, axis)
+            m2 = _BallState(
+                enter | (m.inside & ~leave),
+                axis,
+                jnp.where(enter, lateral, m.lateral),
+                jnp.where(enter, d, m.r_in),
+                jnp.where(enter, aside, 0.0),
+                jnp.where(enter, c_in, m.c_in),
+                jnp.where(enter, i_next, m.i_in),
+                jnp.asarray(0),
+            )
+            (aside_saved, inside_saved), count, first, asym = rec
+            c_out = mirror.d_over_g(y, m.axis, p, form)
+            # the premise, and the energy put back (a secant that did not converge is no model of it)
+            asym = asym | (leave & ((jnp.abs(c_out / m.c_in - 1.0) > mirror.PREMISE_RTOL) | ~carried))
+            # a ball passed between two saved times marks the first saved time after it
+            between = leave & (i_next == m.i_in)
+            j = jnp.minimum(i_next, n_save - 1)
+            inside_saved = inside_saved.at[j].set(inside_saved[j] | between)
+            first = jnp.where(enter, jnp.minimum(first, t), first)
+            return y2, f2, k2, m2, ((aside_saved, inside_saved), count + enter, first, asym)
+
+        # nothing to switch once the last save time is reached (that step may pass a ball's edge)
+        go = (m.event != 0) & (i_next < n_save)
+        return jax.lax.cond(go, apply, lambda: (y, f, k, m._replace(event=jnp.asarray(0)), rec))
+
+    def result(self, m, rec, reached):
+        (aside, inside), count, first, asym = rec
+        # where t1 was reached, the last saved state (y_end) is the one to ask
+        inside_end = jnp.where(reached, inside[-1], m.inside)
+        return aside, inside, mirror.Passages(count, first, asym, inside_end)

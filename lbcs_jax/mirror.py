@@ -10,6 +10,12 @@ is constrained, not the phase. The law needs the vertical channel to pass symmet
 bound, D3/G the same at equal G on both sides); :func:`mirror_check` tests that premise too and says
 "not applicable" where it fails. Converged runs keep the law to ≤ 1.3 % (ε = 1e-3 … 1e-6, both crossing
 solvers at rtol 1e-10; docs/numerics.md); ``tests/test_mirror.py`` checks one of them (ε = 1e-3).
+
+The second half of the module is the law as a model, the ``lateral="mirror"`` mode of the crossing
+solver (docs/numerics.md, section 5): on a passage along one axis at its speed bound, the lateral part
+is set aside on entry into a small ball around the target (:func:`set_aside`), held at rest inside
+(:func:`freeze_lateral`), and put back on leaving as the time-reversal image carrying the energy set
+aside (:func:`put_back`); :class:`Passages` records what it did.
 """
 
 from typing import NamedTuple
@@ -196,3 +202,146 @@ def mirror_check(
         if G[i] < g_range[0] and G[i] <= G[i - 1] and G[i] < G[i + 1]:
             out.append(_one_crossing(ts, G, E, C, i, params, g_range, rtol, energy_atol))
     return out
+
+
+# --- The mirror model as a solver mode (crossing.solve with ``mirror_radius``) ----------------------
+
+DEFAULT_RADIUS = 0.1
+"""Radius of the ball inside which the mirror model replaces the lateral motion, m (measured on scenario 1:
+outside it the full integration costs ≈ 2.5e5 steps over 300 s; docs/numerics.md, section 5)."""
+
+APPROACH_RTOL = 0.1
+"""A passage is modelled only where it enters the ball along one axis: the offset across that axis, and
+the largest one its lateral energy can reach (:func:`across_amplitude`), ≤ this × the radius (the law's
+premise; elsewhere the full integration goes on)."""
+
+
+MODELLED_AXIS = 2
+"""Only vertical passages are modelled: the law is derived (docs/numerics.md, section 2) and measured for
+the lateral channels x, y across a vertical approach (light damping δ1, δ2). Across a lateral approach
+one of the two channels would be the vertical one, overdamped with Table 1's δ3 = 1000, whose energy a
+passage removes rather than keeps."""
+
+APPROACH_SPEED_FRAC = 0.999
+"""…and at its speed bound: the speed along the axis, towards the target, ≥ this × its bound (the law's
+premise is a passage with that speed pinned; a slow, settling approach is integrated in full, where it
+is cheap)."""
+
+
+class Passages(NamedTuple):
+    """What the mirror model did along one integration (arrays; batched under ``vmap``).
+
+    Attributes:
+        count: ball passages whose lateral motion the model replaced (entries), int.
+        first: time of the first entry, s (inf: none) — the lateral phase after it is modelled.
+        asymmetric: some passage left the ball with D_a/G (a: the approach axis) differing from its
+            entry value by more than :data:`PREMISE_RTOL` (the law's premise failed there), bool.
+        inside_end: the integration ended inside a ball (its lateral state is set aside), bool.
+    """
+
+    count: jax.Array
+    first: jax.Array
+    asymmetric: jax.Array
+    inside_end: jax.Array
+
+
+def approach(y: jax.Array, params: Params, form) -> tuple:
+    """At the internal state ``y``: (distance |e| (m), its rate (m/s), the approach axis a (the largest
+    |e_k|), the offset across it |e − e_a â| (m))."""
+    e = form.position_error(y, params)
+    vel = form.from_internal(y, params)[6:9]
+    d2 = jnp.sum(e * e)
+    d = jnp.sqrt(d2)
+    axis = jnp.argmax(jnp.abs(e))
+    across = jnp.sqrt(jnp.maximum(d2 - e[axis] ** 2, 0.0))
+    return d, jnp.dot(e, vel) / jnp.where(d > 0, d, 1.0), axis, across
+
+
+def axial(y: jax.Array, axis, across, radius, params: Params, form) -> jax.Array:
+    """Whether a passage entering the ball of ``radius`` at ``y`` is one the model applies to: along
+    ``axis``, the vertical one (:data:`MODELLED_AXIS`), with the offset ``across`` it ≤
+    :data:`APPROACH_RTOL` × radius, at its speed bound towards the target (:data:`APPROACH_SPEED_FRAC`)."""
+    e_a = form.position_error(y, params)[axis]
+    vel_a = form.from_internal(y, params)[6 + axis]
+    pinned = -jnp.sign(e_a) * vel_a >= APPROACH_SPEED_FRAC * params.limits.vel_max[axis]
+    return (axis == MODELLED_AXIS) & (across <= APPROACH_RTOL * radius) & pinned
+
+
+def across_amplitude(y: jax.Array, aside, params: Params, form) -> jax.Array:
+    """The largest offset across the approach axis that the lateral part ``aside`` of L can reach at the
+    state ``y``, sqrt(2·aside/(3 + B)) (m), B = Σ ξ_i/S_i + Σ γ_j/D_j: the part's e² term is ½(3 + B)e²
+    (:func:`lateral_energies_from_parts`). An instantaneous offset can be near zero on a wide swing."""
+    m = form.margins(y, params)
+    B = jnp.sum(params.gains.xi / m[0:3]) + jnp.sum(params.gains.gamma / m[3:9])
+    return jnp.sqrt(2.0 * jnp.maximum(aside, 0.0) / (3.0 + B))
+
+
+def lateral_mask(axis) -> jax.Array:
+    """(12,) 1 at the internal entries of the two channels across ``axis`` (their errors e_k and
+    velocity coordinates η_k, k ≠ axis, in error coordinates), 0 elsewhere."""
+    across = (jnp.arange(3) != axis).astype(float)
+    return jnp.concatenate([across, jnp.zeros(3), across, jnp.zeros(3)])
+
+
+def freeze_lateral(ydot: jax.Array, inside, axis) -> jax.Array:
+    """``ydot`` (12,) with the rates of the channels across ``axis`` zeroed where ``inside``: inside a
+    ball they are held at rest (without that the arms' coupling re-excites a relay there, ≈ 6e5 steps
+    a ball)."""
+    return ydot * jnp.where(inside, 1.0 - lateral_mask(axis), 1.0)
+
+
+def set_aside(y: jax.Array, axis, params: Params, form) -> tuple:
+    """Entry into a ball along ``axis``: (the state with the channels across it zeroed, their part
+    (12,) (zero elsewhere), the part of L it carries, L(y) − L(zeroed), and D_a/G of the zeroed state)."""
+    lateral = y * lateral_mask(axis)
+    y0 = y - lateral
+    aside = form.lyapunov(y, params) - form.lyapunov(y0, params)
+    return y0, lateral, aside, d_over_g(y0, axis, params, form)
+
+
+_TIME_REVERSAL = jnp.concatenate([jnp.ones(6), -jnp.ones(6)])  # errors kept, velocities negated
+
+
+_ENERGY_ITERATIONS = 8  # secant steps on the scale (superlinear; the energy is ≈ quadratic in it)
+ENERGY_RTOL = 1e-6
+"""The exit state must carry the part set aside to this (relative); otherwise the passage counts as one
+that broke the premise (:class:`Passages` ``asymmetric``)."""
+
+
+def put_back(y: jax.Array, lateral: jax.Array, aside, params: Params, form) -> tuple:
+    """Exit from a ball: the time-reversal image of the entry's lateral part (e kept, η negated), scaled so
+    that the part of L it carries equals ``aside``, the part set aside at entry, added to ``y`` (lateral
+    zeroed). At the entry's G that is the mirror law's energy; the image alone carries it only to the
+    drift of the barrier sum B inside the ball (≤ 1 % by the premise, 5e-4 of the part on a Table 1 ROA
+    start's lateral passages — more than the L check allows, and L cannot rise, eq. 29). The phase is
+    *a* phase: the true one is not determined.
+
+    Returns:
+        (the state (12,), whether it carries ``aside`` to :data:`ENERGY_RTOL`).
+    """
+    image = lateral * _TIME_REVERSAL
+    L0 = form.lyapunov(y, params)
+
+    def excess(scale):
+        return form.lyapunov(y + scale * image, params) - L0 - aside
+
+    def secant(_, c):
+        s0, f0, s1 = c
+        f1 = excess(s1)
+        step = jnp.where(f1 != f0, f1 * (s1 - s0) / jnp.where(f1 != f0, f1 - f0, 1.0), 0.0)
+        return s1, f1, jnp.clip(s1 - step, 0.5 * s1, 2.0 * s1)
+
+    one = jnp.ones((), y.dtype)
+    f_one = excess(one)
+    usable = (aside > 0) & (f_one + aside > 0)  # something to scale, and a part that carries energy
+    first = jnp.where(usable, jnp.sqrt(jnp.where(usable, aside / (f_one + aside), 1.0)), one)
+    _, _, scale = jax.lax.fori_loop(0, _ENERGY_ITERATIONS, secant, (one, f_one, first))
+    scale = jnp.where(usable & jnp.isfinite(scale), scale, one)
+    carried = jnp.abs(excess(scale)) <= ENERGY_RTOL * jnp.abs(aside) + 1e-12 * jnp.abs(L0)
+    return y + scale * image, carried
+
+
+def d_over_g(y: jax.Array, axis, params: Params, form) -> jax.Array:
+    """D_a/G at the internal state ``y``: the velocity margin of the approach axis over G (eq. 21)."""
+    e = form.position_error(y, params)
+    return form.margins(y, params)[3 + axis] / (0.5 * jnp.sum(e * e) + params.gains.eps**2)

@@ -29,12 +29,21 @@ from .simulate import Settings, Trajectory, simulate
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 
 REPRODUCE_SETTINGS = Settings(
-    formulation="barrier", solver="sundman_dp5", rtol=1e-8, atol=1e-10, max_steps=60_000_000, n_save=3001
+    formulation="barrier",
+    solver="sundman_dp5",
+    rtol=1e-8,
+    atol=1e-10,
+    max_steps=60_000_000,
+    n_save=3001,
+    lateral="mirror",
 )
-"""Settings of ``lbcs reproduce``: barrier coordinates with the crossing solver (:mod:`lbcs_jax.crossing`),
-the one that integrates through the target crossings over the paper's 300 s (≈ 1e7 steps per crossing;
-docs/numerics.md). The vertical channel agrees with rtol 1e-10 and with the extended-precision
-reduction; the lateral motion after a crossing (≤ 1e-4 m) does not converge and decides no claim."""
+"""Settings of ``lbcs reproduce`` (and ``lbcs simulate``): barrier coordinates with the crossing solver
+(:mod:`lbcs_jax.crossing`) and the mirror model inside 0.1 m of the target on vertical passages at the
+speed bound (docs/numerics.md, section 2): scenario 1 over 300 s in ≈ 2.5e5 steps, its vertical channel
+within 2e-13 m of an independent implementation of the model and of the full integration to the first
+turn-around (the full lateral relay costs ≈ 1e7 steps a crossing and, at ε = 1e-12, breaks the mirror law).
+Scenario 2 approaches along y (a lateral passage, across a relay): the model declines it and the full
+integration gets through (≈ 3.1e7 steps under this step cap)."""
 
 PAPER_REACH_TIME = {1: 90.0, 2: 70.0}
 """t_τ claimed in the paper (Fig. 5 caption: hovering from t = 90; section VI-B: t_τ = 70)."""
@@ -115,6 +124,8 @@ def evaluate_claims(n: int, run: Run) -> list:
     t_end = float(tr.t_end)
     finished = tr.label in ("converged", "not_converged")
     span = f"over [0, {t_end:.6g}] s" + ("" if finished else f" (the integration stopped there: {tr.label})")
+    if int(tr.n_modelled):
+        span += f" (the lateral motion inside the crossings from {float(tr.modelled_from):.5g} s: the mirror model)"
     r_tau = float(sc.params.target.radius)
     rows = evaluate_claims_unchecked(n, run, finished, span, r_tau)
     if tr.label not in ("converged", "not_converged", "max_steps"):
@@ -510,8 +521,11 @@ def lateral_mirror(run: Run, *, formulation: str = "barrier") -> list[dict]:
     """The mirror law (:func:`lbcs_jax.mirror.mirror_check`) at each target crossing of ``run``: the
     lateral energy after / before at equal G, per axis, per crossing (JSON-ready)."""
     rows = []
+    ts, modelled = np.asarray(run.traj.ts), np.asarray(run.traj.modelled)
     for c in mirror_check(run.traj, run.scenario.params, formulation=formulation):
         row = {"t_cross_s": c.t_cross, "applicable": c.applicable, "kept": c.kept, "reason": c.reason}
+        # the mirror model's own crossing: its energies hold by construction, so this is no check
+        row["modelled"] = bool(np.any(modelled & (np.abs(ts - c.t_cross) <= _MODELLED_WINDOW_S)))
         row["n_samples"] = int(c.g.size)
         if c.applicable:
             for k, axis in enumerate("xy"):
@@ -520,8 +534,16 @@ def lateral_mirror(run: Run, *, formulation: str = "barrier") -> list[dict]:
     return rows
 
 
+_MODELLED_WINDOW_S = 0.5  # a crossing is the model's where a saved time this close to it is inside a ball
+
+
 def _mirror_sentence(row: dict) -> str:
     head = f"crossing at {row['t_cross_s']:.5g} s: "
+    if row.get("modelled"):
+        return head + (
+            "the lateral motion through it is the mirror model's (the energy at equal G by construction, the "
+            "phase modelled), so this is not a check of the law"
+        )
     if not row["applicable"]:
         return head + f"the mirror law does not apply or cannot be checked ({row['reason']})"
     spans = ", ".join(f"{a} {row[f'ratio_{a}'][0]:.3g}–{row[f'ratio_{a}'][1]:.3g}" for a in "xy")
@@ -593,8 +615,16 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
                 mirror = lateral_mirror(run, formulation=settings.formulation)
                 for row in mirror:
                     log(f"  {_mirror_sentence(row)}", flush=True)
+                if int(tr.n_modelled):
+                    log(
+                        f"  lateral motion modelled (mirror model) in {int(tr.n_modelled)} ball(s) from "
+                        f"t = {float(tr.modelled_from):.6g} s",
+                        flush=True,
+                    )
                 runs_meta[n] = {
                     "outcome": tr.label,
+                    "n_modelled": int(tr.n_modelled),
+                    "modelled_from": None if np.isnan(float(tr.modelled_from)) else float(tr.modelled_from),
                     "t_end": float(tr.t_end),
                     "num_steps": int(tr.num_steps),
                     "wall_s": run.wall_s,
@@ -609,6 +639,7 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
                     outcome=np.asarray(tr.label),
                     valid=np.asarray(tr.valid),
                     ys_internal=np.asarray(tr.ys),
+                    modelled=np.asarray(tr.modelled),
                 )
                 title = f"Scenario {n} ({tr.label} at t = {float(tr.t_end):.6g} s)"
                 plot_path(run, PAPER_SNAPSHOTS[n], title=title).savefig(out / f"scenario{n}_path.png", dpi=110)

@@ -19,7 +19,11 @@ import numpy as np
 from . import crossing
 from ._precision import as_f64, require_x64
 from .formulation import FORMULATIONS
+from .mirror import DEFAULT_RADIUS
 from .params import Params, validate_params, validate_state
+
+LATERAL_MODES = ("full", "mirror")
+"""Values of ``Settings.lateral``: the full lateral motion, or the mirror model inside the crossings."""
 
 OUTCOMES = (
     "converged",
@@ -79,6 +83,17 @@ def _check_settings(s) -> None:
             f"solver {s.solver!r} needs error coordinates: formulation 'barrier' or 'physical' "
             "(with 'natural', name a diffrax solver, e.g. solver='kvaerno5')"
         )
+    if not isinstance(s.lateral, str) or s.lateral not in LATERAL_MODES:
+        raise ValueError(f"lateral must be one of {list(LATERAL_MODES)}, got {s.lateral!r}")
+    if s.lateral == "mirror" and s.solver not in CROSSING_SOLVERS:
+        raise ValueError(f"lateral='mirror' needs a crossing solver ({', '.join(CROSSING_SOLVERS)}), got {s.solver!r}")
+    if s.lateral == "mirror" and s.formulation != "barrier":
+        raise ValueError(
+            f"lateral='mirror' is the paper's closed loop's (formulation 'barrier'), got {s.formulation!r}: the "
+            "mirror law is not derived for the physical single-thrust model"
+        )
+    if not _is_number(s.mirror_radius) or not s.mirror_radius > 0:
+        raise ValueError(f"mirror_radius must be a number > 0 (m), got {s.mirror_radius!r}")
     if not isinstance(s.adjoint, str) or s.adjoint not in ADJOINTS:
         raise ValueError(f"adjoint must be one of {sorted(ADJOINTS)}, got {s.adjoint!r}")
     for k in ("n_save", "max_steps"):
@@ -135,6 +150,8 @@ class _SettingsFields(NamedTuple):
     verify_atol: float = 1e-6
     verify_rtol: float = 1e-6
     adjoint: str = "recursive"
+    lateral: str = "full"
+    mirror_radius: float = DEFAULT_RADIUS
 
 
 class Settings(_SettingsFields):
@@ -184,6 +201,13 @@ class Settings(_SettingsFields):
             where their position errors differ by more than ``verify_atol + verify_rtol·|e|``
             (m).
         adjoint: key of :data:`ADJOINTS`; only matters when differentiating the solve.
+        lateral: ``"full"`` (default): the closed loop as it is, everywhere. ``"mirror"`` (crossing
+            solvers, ``barrier`` formulation only): inside the ball |e| ≤ ``mirror_radius`` of every
+            vertical passage the lateral motion is replaced by the mirror law (:mod:`lbcs_jax.mirror`, docs/numerics.md
+            section 2) — the way through the target crossings of the paper's gains, where the full
+            lateral relay costs ≈ 1e7 steps a crossing or more. The trajectory says where the model
+            took over (``modelled_from``, ``n_modelled``); the lateral phase after it is modelled.
+        mirror_radius: the ball's radius, m (default 0.1).
     """
 
     __slots__ = ()
@@ -237,6 +261,12 @@ class Trajectory(NamedTuple):
             integrations differ by more than the tolerance (NaN: never, or not verified).
         verify_max_diff: with ``verify``, the largest position difference (m) up to the
             end of the shorter run (NaN if not verified).
+        modelled: the saved times inside a ball of the mirror model (n_save,), bool (all False without it).
+        modelled_from: with ``lateral="mirror"``, the time the mirror model first replaced the
+            lateral motion (entry into a ball), s: from there on the lateral phase is the model's, and
+            ``ys`` holds the lateral state at rest inside each ball (L adds the part set aside). NaN:
+            never.
+        n_modelled: the number of ball passages the mirror model replaced (0 without it).
     """
 
     ts: jax.Array
@@ -257,6 +287,9 @@ class Trajectory(NamedTuple):
     solver_result: jax.Array
     parted_at: jax.Array
     verify_max_diff: jax.Array
+    modelled: jax.Array
+    modelled_from: jax.Array
+    n_modelled: jax.Array
 
     @property
     def label(self):
@@ -272,9 +305,10 @@ class Trajectory(NamedTuple):
         try:
             o = np.asarray(self.outcome)
             if o.ndim == 0:
-                return (
-                    f"Trajectory({OUTCOMES[int(o)]}, t_end={float(self.t_end):g} s, {int(self.num_steps)} steps, {xs})"
-                )
+                n = int(self.n_modelled)
+                model = f", lateral modelled in {n} ball(s) from {float(self.modelled_from):g} s" if n else ""
+                head = f"Trajectory({OUTCOMES[int(o)]}, t_end={float(self.t_end):g} s, {int(self.num_steps)} steps"
+                return f"{head}{model}, {xs})"
             counts = np.bincount(o.ravel(), minlength=len(OUTCOMES))
             labels = ", ".join(f"{c} {k}" for k, c in zip(OUTCOMES, counts, strict=False) if c)
             n = o.shape[0] if o.ndim == 1 else o.shape
@@ -412,15 +446,23 @@ _SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED = (
 
 def _simulate_crossing(x0, params, ts, s: Settings, form) -> Trajectory:
     y0 = form.to_internal(x0, params)
-    ts_saved, ys_saved, t_end, y_end, code, stats = crossing.solve(
-        y0, params, form, ts, rtol=s.rtol, atol=s.atol, max_steps=s.max_steps, tableau=_CROSSING_TABLEAUS[s.solver]
+    ts_saved, ys_saved, t_end, y_end, code, stats, mirrored = crossing.solve(
+        y0,
+        params,
+        form,
+        ts,
+        rtol=s.rtol,
+        atol=s.atol,
+        max_steps=s.max_steps,
+        tableau=_CROSSING_TABLEAUS[s.solver],
+        mirror_radius=s.mirror_radius if s.lateral == "mirror" else None,
     )
     result = jnp.asarray((_SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED))[code]
-    return label_solution(ts, ts_saved, ys_saved, t_end, y_end, result, stats, params, s)
+    return label_solution(ts, ts_saved, ys_saved, t_end, y_end, result, stats, params, s, mirrored=mirrored)
 
 
 def label_solution(
-    ts, ts_saved, ys_saved, t_end, y_end, result, stats, params: Params, settings: Settings
+    ts, ts_saved, ys_saved, t_end, y_end, result, stats, params: Params, settings: Settings, *, mirrored=None
 ) -> Trajectory:
     """Label one integration and compute its integrity checks (pure; shared by :func:`simulate_batchable`
     and the persistent-lane engine of :mod:`lbcs_jax.lanes`).
@@ -434,6 +476,11 @@ def label_solution(
             (the stop condition: outside D(L) or non-finite) or a solver failure.
         stats: (num_steps, num_accepted, num_rejected).
         params: :class:`~lbcs_jax.Params`; settings: :class:`Settings`.
+        mirrored: ``None``, or the mirror model's record from :func:`lbcs_jax.crossing.solve`
+            ``(aside (n_save,), inside (n_save,), passages)``: L adds the part set aside inside a ball;
+            a ``converged`` or ``not_converged`` answer becomes ``unresolved`` where a passage broke the
+            law's premise (asymmetric), and ``converged`` where the run ends inside a ball (its lateral
+            state set aside).
     """
     s = settings
     form = FORMULATIONS[s.formulation]
@@ -446,7 +493,10 @@ def label_solution(
 
     margins = jax.vmap(form.margins, (0, None))(ys, params)
     inside = jnp.all(margins > 0, axis=-1) & valid
-    L = jnp.where(inside, jax.vmap(form.lyapunov, (0, None))(ys, params), jnp.nan)
+    L = jax.vmap(form.lyapunov, (0, None))(ys, params)
+    if mirrored is not None:
+        L = L + mirrored[0]  # the lateral part set aside inside a ball
+    L = jnp.where(inside, L, jnp.nan)
     min_margin = jnp.min(jnp.where(valid[:, None], margins, jnp.inf))
 
     # L must be non-increasing (eq. 29): compare with its running minimum.
@@ -483,6 +533,10 @@ def label_solution(
         [NONFINITE, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, SOLVER_FAILED, CONVERGED],
         default=NOT_CONVERGED,
     )
+    if mirrored is not None:
+        passages = mirrored[2]
+        doubt = passages.asymmetric | (passages.inside_end & (outcome == CONVERGED))
+        outcome = jnp.where(doubt & ((outcome == CONVERGED) | (outcome == NOT_CONVERGED)), UNRESOLVED, outcome)
     outside_saved = valid & ~inside
     first_outside = jnp.where(jnp.any(outside_saved), ts[jnp.argmax(outside_saved)], jnp.inf)
     event_time = jnp.select(
@@ -510,6 +564,9 @@ def label_solution(
         solver_result=result,
         parted_at=nan,
         verify_max_diff=nan,
+        modelled=jnp.zeros(ts.shape, bool) if mirrored is None else mirrored[1] & valid,
+        modelled_from=nan if mirrored is None else jnp.where(mirrored[2].count > 0, mirrored[2].first, jnp.nan),
+        n_modelled=jnp.zeros((), jnp.int32) if mirrored is None else mirrored[2].count.astype(jnp.int32),
     )
 
 
@@ -521,7 +578,10 @@ def verification_partner(settings: Settings) -> Settings:
     measured default (:func:`step_control`). A crossing solver gets ``sundman_dp5`` at 10× tighter
     rtol and atol: for ``sundman_dp5`` itself that is a convergence check, not an independent method
     (the diffrax families stall at the crossing), chosen by measurement over ``sundman_dp8``, which
-    is independent but converges more slowly in the lateral relay (docs/numerics.md, section 4)."""
+    is independent but converges more slowly in the lateral relay (docs/numerics.md, section 4). With
+    ``lateral="mirror"`` the partner runs the same model and the positions are compared up to where the
+    model first takes over (its lateral phase is *a* phase): it checks the integration up to the model,
+    not the model (whose evidence is the mirror law's, docs/numerics.md sections 2 and 5)."""
     if settings.solver in CROSSING_SOLVERS:
         return settings._replace(solver="sundman_dp5", rtol=settings.rtol / 10, atol=settings.atol / 10)
     other = "tsit5" if settings.solver in IMPLICIT_SOLVERS else "kvaerno5"
@@ -532,7 +592,8 @@ def verification_partner(settings: Settings) -> Settings:
 def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> Trajectory:
     """Compare two integrations of the same problem on the same grid; return ``a`` with
     ``parted_at``, ``verify_max_diff`` set and the outcome ``unresolved`` where a
-    ``converged``/``not_converged`` answer is not confirmed by ``b`` up to ``a.t_end``.
+    ``converged``/``not_converged`` answer is not confirmed by ``b`` up to ``a.t_end`` (with the mirror
+    model, positions are compared up to where either run's model took over; the labels still).
 
     Pure (jit/vmap-able); ``sa``, ``sb`` are the settings used for ``a`` and ``b``.
     """
@@ -540,12 +601,15 @@ def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settin
         raise ValueError("verification needs the same n_save for both runs")
     ea = jax.vmap(FORMULATIONS[sa.formulation].position_error, (0, None))(a.ys, params)
     eb = jax.vmap(FORMULATIONS[sb.formulation].position_error, (0, None))(b.ys, params)
-    both = a.valid & b.valid
+    # the mirror model's lateral phase is *a* phase, different at each tolerance: compare up to it
+    cut = jnp.fmin(a.modelled_from, b.modelled_from)
+    before = jnp.isnan(cut) | (a.ts < cut)
+    both = a.valid & b.valid & before
     diff = jnp.where(both, jnp.linalg.norm(ea - eb, axis=-1), 0.0)
     tol = sa.verify_atol + sa.verify_rtol * jnp.linalg.norm(jnp.where(both[:, None], ea, 0.0), axis=-1)
     parted = both & (diff > tol)
     # Where b stopped before a, a's remainder is unconfirmed: that is a parting too.
-    unconfirmed = a.valid & ~b.valid
+    unconfirmed = a.valid & ~b.valid & before
     first = parted | unconfirmed
     parted_at = jnp.where(jnp.any(first), a.ts[jnp.argmax(first)], jnp.nan)
     answered = (a.outcome == CONVERGED) | (a.outcome == NOT_CONVERGED)

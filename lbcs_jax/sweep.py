@@ -34,6 +34,7 @@ from .simulate import (
     MAX_STEPS,
     NOT_CONVERGED,
     OUTCOMES,
+    UNRESOLVED,
     Settings,
     simulate_batchable,
     verification_partner,
@@ -63,7 +64,8 @@ class SweepResult(NamedTuple):
         parted_at: with verification, where the two integrations part (n,); NaN otherwise.
         trusted_until: the integration is trusted on [0, trusted_until] (s, n): t_end for
             ``converged``/``not_converged``/``max_steps`` (a stall is a step cap, not an accuracy
-            failure), cut at ``parted_at`` where verification parted; 0 for every other label.
+            failure), cut at ``parted_at`` where verification parted and at ``modelled_from`` where the
+            mirror model took over (also for the model's own ``unresolved``); 0 for every other label.
         trapped_time: first saved time ≤ ``trusted_until`` at which L ≤ the trap level of r_τ
             (:func:`~lbcs_jax.certify.trap_level`; L inflated by the ``lyap_*`` tolerances), so the
             vehicle stays within r_τ for all later time; 0 when L(x0) already is; NaN if never (n,).
@@ -72,6 +74,8 @@ class SweepResult(NamedTuple):
             (L deflated by the ``lyap_*`` tolerances), or from x0 alone.
         settle_bound_x0: the same from L(x0) alone (no integration involved), s (n,).
         reach_bound: no trajectory is within r_τ before this time, from the velocity bounds, s (n,).
+        modelled_from: with ``lateral="mirror"``, where the mirror model first replaced the lateral
+            motion (s, n); NaN: never. ``trusted_until`` ends there: what follows rests on the model.
         closest_bound: a lower bound on the distance to the target over [0, ``trusted_until``], m (n,):
             between trusted saved times the centre moves at most |(vmax, wmax, umax)|·Δt; NaN if nothing
             is trusted.
@@ -101,6 +105,7 @@ class SweepResult(NamedTuple):
     settle_bound: jax.Array
     settle_bound_x0: jax.Array
     reach_bound: jax.Array
+    modelled_from: jax.Array
 
     @property
     def label(self):
@@ -164,8 +169,13 @@ def _certified_rows(traj, params, settings: Settings, L, v, dist):
     s = settings
     ts = traj.ts
     trusted_label = (traj.outcome == CONVERGED) | (traj.outcome == NOT_CONVERGED) | (traj.outcome == MAX_STEPS)
+    # the mirror model's own "unresolved" (not a verification's): the run is trusted up to the model
+    modelled = jnp.isfinite(traj.modelled_from)
+    unverified = jnp.isnan(traj.verify_max_diff)
+    trusted_label = trusted_label | ((traj.outcome == UNRESOLVED) & modelled & unverified)
     until = jnp.where(jnp.isnan(traj.parted_at), traj.t_end, jnp.minimum(traj.t_end, traj.parted_at))
     until = jnp.where(trusted_label, until, 0.0)
+    until = jnp.where(modelled, jnp.minimum(until, traj.modelled_from), until)
     ok = v & jnp.isfinite(L) & (ts <= until)
     # The saved L is accurate to the integration's tolerance, not to rounding: widen it by the
     # same tolerance that the L-non-increase check uses, in the direction that weakens the claim.
@@ -196,6 +206,7 @@ def _certified_rows(traj, params, settings: Settings, L, v, dist):
         settle_bound=jnp.maximum(bound0, jnp.max(restart)),
         settle_bound_x0=bound0,
         reach_bound=reach_time_bound(traj.xs[0], params),
+        modelled_from=traj.modelled_from,
     )
 
 
@@ -566,12 +577,13 @@ def _chunk_path(chunk_dir: Path, c: int) -> Path:
     return chunk_dir / f"chunk_{c:05d}.npz"
 
 
-ROW_SCHEMA = 4
+ROW_SCHEMA = 5
 """Revision of how a :class:`SweepResult` row is computed; part of every sweep folder's fingerprint, so
 chunks written by code that computed rows differently are recomputed instead of mixed in (3: the
 certificate columns, with settle restarts only above the settled level and ``misses_target``; 4: the
 ``None`` step-control fields mean each solver's measured default, :func:`~lbcs_jax.simulate.step_control`,
-where ``newton_*`` = None meant the step's own tolerances before)."""
+where ``newton_*`` = None meant the step's own tolerances before; 5: ``modelled_from``, the mirror model's
+start, which also ends ``trusted_until``)."""
 
 
 def _inputs_meta(job: _Job) -> dict:
@@ -665,22 +677,10 @@ def wilson_interval(k: int, n: int, *, z: float = 1.959963984540054) -> tuple[fl
 RESOLVED = (CONVERGED, NOT_CONVERGED)
 
 
-def roa_summary(res: SweepResult, *, t1: float | None = None) -> dict:
-    """Attracted fraction with a Wilson 95 % interval over the *resolved* samples.
-
-    A sample is attracted when its outcome is ``converged`` (all integrity checks passed);
-    ``not_converged`` is a trusted "not attracted". Every other label is untrustworthy or
-    unfinished and is counted separately in ``n_unresolved``, never as either; the bounds
-    ``fraction_if_unresolved_fail``/``..._succeed`` say how far they could move the answer.
-    With the horizon ``t1`` (s) the summary also has ``questions`` (:func:`question_summary`).
-    """
-    o = np.asarray(res.outcome)
-    n = int(o.size)
-    k = int(np.sum(o == CONVERGED))
-    m = int(np.sum(np.isin(o, RESOLVED)))
+def _attracted(o, resolved) -> dict:
+    k, m, n = int(np.sum(resolved & (o == CONVERGED))), int(np.sum(resolved)), int(o.size)
     lo, hi = wilson_interval(k, m)
     return {
-        "n": n,
         "n_resolved": m,
         "n_unresolved": n - m,
         "n_attracted": k,
@@ -689,9 +689,33 @@ def roa_summary(res: SweepResult, *, t1: float | None = None) -> dict:
         "ci_high": hi,
         "fraction_if_unresolved_fail": k / n if n else None,
         "fraction_if_unresolved_succeed": (k + n - m) / n if n else None,
-        "counts": {name: int(np.sum(o == i)) for i, name in enumerate(OUTCOMES)},
-        **({} if t1 is None else {"questions": question_summary(res, t1)}),
     }
+
+
+def roa_summary(res: SweepResult, *, t1: float | None = None) -> dict:
+    """Attracted fraction with a Wilson 95 % interval over the *resolved* samples.
+
+    A sample is attracted when its outcome is ``converged`` (all integrity checks passed);
+    ``not_converged`` is a trusted "not attracted". Every other label is untrustworthy or
+    unfinished and is counted separately in ``n_unresolved``, never as either; the bounds
+    ``fraction_if_unresolved_fail``/``..._succeed`` say how far they could move the answer.
+    A sample whose lateral motion the mirror model replaced somewhere (``lateral="mirror"``) is
+    unresolved here too; where there are any, ``n_modelled`` counts them and ``if_mirror_law`` holds the
+    same numbers with the model's labels counted. With the horizon ``t1`` (s) the summary also has
+    ``questions`` (:func:`question_summary`).
+    """
+    o = np.asarray(res.outcome)
+    modelled = getattr(res, "modelled_from", None)
+    modelled = np.zeros(o.shape, bool) if modelled is None else np.isfinite(np.asarray(modelled, float))
+    finished = np.isin(o, RESOLVED)
+    out = {"n": int(o.size), **_attracted(o, finished & ~modelled)}
+    out["counts"] = {name: int(np.sum(o == i)) for i, name in enumerate(OUTCOMES)}
+    if np.any(modelled):
+        out["n_modelled"] = int(np.sum(modelled))
+        out["if_mirror_law"] = _attracted(o, finished)
+    if t1 is not None:
+        out["questions"] = question_summary(res, t1)
+    return out
 
 
 def _answer(yes, no, name: str) -> dict:
@@ -739,12 +763,17 @@ def question_answers(res: SweepResult, t1: float) -> dict:
     trapped = (trapped_t == 0) | (np.isfinite(trapped_t) & (trapped_t <= np.minimum(until, t1)))
     cannot_settle = np.asarray(res.settle_bound) > t1
     settled = o == CONVERGED
-    return {
+    modelled = np.isfinite(np.asarray(res.modelled_from, float))
+    not_settled = ~settled & ((o == NOT_CONVERGED) | cannot_settle)
+    out = {
         "reaches": (reached, (full & np.asarray(res.misses_target, bool)) | (np.asarray(res.reach_bound) > t1)),
         "certified_trapped": (trapped, ~trapped & full),
-        "settled": (settled, ~settled & ((o == NOT_CONVERGED) | cannot_settle)),
-        "cannot_settle": (cannot_settle, settled),
+        "settled": (settled & ~modelled, not_settled & (~modelled | cannot_settle)),
+        "cannot_settle": (cannot_settle, settled & ~modelled),
     }
+    if np.any(modelled):  # the label's answer where it rests on the mirror model too
+        out["settled_if_mirror_law"] = (settled, not_settled)
+    return out
 
 
 def question_summary(res: SweepResult, t1: float) -> dict:
@@ -760,7 +789,10 @@ def question_summary(res: SweepResult, t1: float) -> dict:
     - ``settled``: ``converged`` at t1 (yes); ``not_converged``, or the band proves it cannot be in
       the settled set by t1 (no);
     - ``cannot_settle``: the band decides "not settled at t1" (yes; ``n_from_x0`` of them from L(x0)
-      alone, without integration); "no" are the settled samples.
+      alone, without integration); "no" are the settled samples;
+    - ``settled_if_mirror_law`` (only where some sample's lateral motion was modelled,
+      ``lateral="mirror"``): ``settled`` with the model's answers counted; ``settled`` itself leaves a
+      modelled sample unresolved unless the band decides it.
 
     ``t1`` must be the sweep's horizon (``ValueError`` otherwise). A sample answered both yes and no (a
     trusted integration against a certificate: it was not accurate enough) is counted as unresolved,

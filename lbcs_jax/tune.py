@@ -154,9 +154,10 @@ def trajectory_loss_terms(
         floor2: subtracted from |e|² in the position integrand (m²; r_τ² up to the entry).
 
     Returns:
-        (5,) array; entries are finite for a trusted trajectory. Unreached saved entries
-        (an early stop) are zeroed, so an untrusted trajectory's terms are finite but
-        meaningless — mask them with :func:`trusted`.
+        (5,) array; entries are finite for a trusted trajectory with a saved time in ``window``
+        (an empty window makes the margin term −inf; :func:`batch_loss` masks such a sample).
+        Unreached saved entries (an early stop) are zeroed, so an untrusted trajectory's terms are
+        finite but meaningless — mask them with :func:`trusted`.
     """
     form = FORMULATIONS[settings.formulation]
     ok = traj.valid if window is None else traj.valid & window
@@ -211,7 +212,8 @@ class BatchLoss(NamedTuple):
         entry_time: first saved time with |e| ≤ r_τ (n,), s, the paper's t_τ; NaN if never or
             untrusted.
         max_tilt: max over the saved times of max(|φ|, |θ|) (n,), rad; NaN if untrusted.
-        final_distance: |e| at T (n,), m.
+        final_distance: |e| where the solve stopped (n,), m (T, or earlier for an early stop; not
+            masked).
         num_steps: solver steps (n,).
     """
 
@@ -371,7 +373,9 @@ def evaluate(params: Params, x0s, t1, *, settings=TUNE_SETTINGS, weights=DEFAULT
     Returns:
         dict with ``loss`` (masked mean), ``n``, ``n_trusted``, ``n_masked``, ``counts``
         (per label), ``attracted`` (converged) with ``attracted_fraction`` and its Wilson
-        95 % ``attracted_ci`` over the trusted samples, ``reach_time_median`` (s, over the
+        95 % ``attracted_ci`` over the samples labelled ``converged`` or ``not_converged`` (with
+        ``to_entry`` a run that stalls after its entry is trusted but not counted there),
+        ``reach_time_median`` (s, over the
         samples that reached ``reach_tol``; None if none), ``n_reached``,
         ``max_tilt_max``/``max_tilt_median`` (rad; includes the initial attitude),
         ``tilt_rms_median`` (median of sqrt((1/T)∫(φ²+θ²)dt), rad), ``terms`` (masked means) and the

@@ -74,7 +74,7 @@ def mirrored_run(
     def run(y, t_a, t_b, inside):
         nonlocal steps
         ts = jnp.linspace(t_a, t_b, n_chunk)
-        ts_s, ys_s, t_end, y_end, code, st = _segment(y, params, ts, frozen=inside, **kw)
+        ts_s, ys_s, t_end, y_end, code, st, _ = _segment(y, params, ts, frozen=inside, **kw)
         steps += int(st[0])
         if int(code) != 0:
             raise RuntimeError(f"segment [{t_a:.6g}, {t_b:.6g}] s stopped at {float(t_end):.9g} s (code {int(code)})")

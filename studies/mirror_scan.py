@@ -18,16 +18,16 @@ import lbcs_jax as lb
 from lbcs_jax.mirror import lateral_energies, mirror_check
 
 
-def one_metre_start(eps):
+def one_metre_start(eps, offset=(1e-3, -2e-3)):
     p = lb.scenario(1, eps=eps).params
     x0 = np.zeros(12)
-    x0[0:3] = np.asarray(p.target.tau) + np.array([1e-3, -2e-3, -1.0])
+    x0[0:3] = np.asarray(p.target.tau) + np.array([*offset, -1.0])
     x0[8] = 1.0 - 1e-13
     return p, x0
 
 
-def run(eps, solver, rtol, *, max_steps=60_000_000) -> dict:
-    p, x0 = one_metre_start(eps)
+def run(eps, solver, rtol, *, offset=(1e-3, -2e-3), max_steps=60_000_000) -> dict:
+    p, x0 = one_metre_start(eps, offset)
     tr = lb.simulate(x0, p, 2.0, solver=solver, rtol=rtol, atol=rtol, n_save=21, max_steps=max_steps)
     ys = np.asarray(tr.ys)
     e_before, e_after = (np.asarray(lateral_energies(jnp.asarray(ys[k]), p)) for k in (5, 15))
@@ -38,6 +38,8 @@ def run(eps, solver, rtol, *, max_steps=60_000_000) -> dict:
         "rtol": rtol,
         "label": tr.label,
         "steps": int(tr.num_steps),
+        "energy_x": float(e_before[0]),
+        "energy_y": float(e_before[1]),
         "ratio_x": float(e_after[0] / e_before[0]),
         "ratio_y": float(e_after[1] / e_before[1]),
         "kept": checks[0].kept if checks else None,
@@ -49,12 +51,19 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--eps", type=float, nargs="+", default=[1e-3, 1e-4, 1e-6, 1e-9, 1e-12])
     ap.add_argument("--rtol", type=float, nargs="+", default=[1e-8, 1e-10], help="rtol = atol")
     ap.add_argument("--solver", nargs="+", default=["sundman_dp8", "sundman_dp5"])
+    ap.add_argument(
+        "--offset",
+        type=float,
+        nargs=2,
+        default=[1e-3, -2e-3],
+        help="lateral offsets of the start, m (default 1e-3 -2e-3; 8e-3 8e-3 gives scenario 1's energy, ≈ 160)",
+    )
     args = ap.parse_args(argv)
     rows = []
     for eps in args.eps:
         for rtol in args.rtol:
             for solver in args.solver:
-                r = run(eps, solver, rtol)
+                r = run(eps, solver, rtol, offset=tuple(args.offset))
                 rows.append(r)
                 print(
                     "  ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()), flush=True

@@ -46,7 +46,8 @@ def main(argv=None):
             jnp.asarray(run.xs), jnp.asarray(acc), jnp.asarray(run.U), run.scenario.params
         )
         sc = run.scenario
-        phys = lb.simulate(sc.x0, sc.params, args.t1, settings=settings._replace(formulation="physical"))
+        physical = settings._replace(formulation="physical", lateral="full")  # the mirror law is the paper model's
+        phys = lb.simulate(sc.x0, sc.params, args.t1, settings=physical)
         pv = np.asarray(phys.valid)
         report[f"scenario{n}"] = {
             "paper_model": {"outcome": run.traj.label, "t_end": float(run.traj.t_end), **summary},

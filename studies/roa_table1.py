@@ -28,7 +28,7 @@ T1_GAMMA = make_params().gains.gamma
 T1_DELTA = make_params().gains.delta
 
 
-def study_configs(n: int, t1: float, max_steps: int, box: float, seed: int = 1):
+def study_configs(n: int, t1: float, max_steps: int, box: float, seed: int = 1, lateral: str = "mirror"):
     """(name, config) for every row of the study."""
     rows = []
     for vel_name, vel in (("at rest", 0.0), ("0.5 m/s", 0.5)):
@@ -46,18 +46,22 @@ def study_configs(n: int, t1: float, max_steps: int, box: float, seed: int = 1):
                     "state": {"v": vel, "w": vel, "u": vel},
                     "sampler": {"kind": "uniform", "coords": ["x", "y", "z"], "low": [-box] * 3, "high": [box] * 3},
                     "params": params,
-                    "settings": {"max_steps": max_steps},
+                    "settings": {"max_steps": max_steps, "lateral": lateral},
                 }
                 label = "Table 1" if gain == "none" else f"{gain} × {s:g}"
                 rows.append((f"{label}, {vel_name}", validate_config(cfg)))
     return rows
 
 
-QUESTIONS = ("reaches", "certified_trapped", "settled", "cannot_settle")
+QUESTIONS = ("reaches", "certified_trapped", "settled", "cannot_settle", "settled_if_mirror_law")
+OTHER = ("left_domain", "lyapunov_increase", "nonfinite", "solver_failed")  # labels, besides unresolved
+_NONE = {"n_yes": 0, "n_no": 0, "n_unresolved": 0, "fraction": None}  # a question a row does not have
 
 
 def _q(a: dict) -> str:
     """'yes / no / unresolved; yes/(yes+no) [Wilson 95 %]; of all: lo–hi' for one question."""
+    if a is _NONE:
+        return "—"
     k, m, u = a["n_yes"], a["n_no"], a["n_unresolved"]
     n = k + m + u
     if a["fraction"] is None:
@@ -72,6 +76,11 @@ def _frac(s: dict) -> str:
     return f"{s['roa_fraction']:.2f} [{s['ci_low']:.2f}, {s['ci_high']:.2f}]"
 
 
+def _frac_model(s: dict) -> str:
+    """The attracted fraction with the mirror model's labels counted ('—' where nothing was modelled)."""
+    return _frac(s["if_mirror_law"]) if "if_mirror_law" in s else "—"
+
+
 def _rate(s: dict) -> str:
     r = s.get("samples_per_s")
     return "n/a (loaded)" if r is None else f"{r:.2f}"
@@ -81,27 +90,28 @@ def render(results, header: str) -> str:
     """The study's markdown tables from ``[(row name, summary)]``."""
     lines = [
         header,
-        "| row | attracted / resolved (Wilson 95 %) | converged | not_converged | max_steps "
-        "| other unresolved | samples/s |",
-        "|---|---|---|---|---|---|---|",
+        "| row | attracted / resolved (Wilson 95 %) | the same if the mirror law holds | converged | not_converged "
+        "| max_steps | other unresolved | modelled | samples/s |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in results:
         c = s["counts"]
         lines.append(
-            f"| {name} | {_frac(s)} | {c['converged']} | {c['not_converged']} | {c['max_steps']} | "
-            f"{s['n_unresolved'] - c['max_steps']} | {_rate(s)} |"
+            f"| {name} | {_frac(s)} | {_frac_model(s)} | {c['converged']} | {c['not_converged']} | {c['max_steps']} | "
+            f"{c['unresolved'] + sum(c[k] for k in OTHER)} | {s.get('n_modelled', 0)} | {_rate(s)} |"
         )
     lines += [
         "",
         "Questions (yes / no / unresolved; the fraction yes/(yes + no) with its Wilson 95 % interval; the range the "
         "fraction of all samples can take whatever the unresolved ones are):",
         "",
-        "| row | reaches r_τ by t1 | certified trapped in r_τ by t1 | settled at t1 | cannot settle by t1 |",
-        "|---|---|---|---|---|",
+        "| row | reaches r_τ by t1 | certified trapped in r_τ by t1 | settled at t1 | cannot settle by t1 "
+        "| settled at t1 if the mirror law holds |",
+        "|---|---|---|---|---|---|",
     ]
     for name, s in results:
         q = s["questions"]
-        lines.append(f"| {name} | " + " | ".join(_q(q[k]) for k in QUESTIONS) + " |")
+        lines.append(f"| {name} | " + " | ".join(_q(q.get(k, _NONE)) for k in QUESTIONS) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -112,19 +122,28 @@ def main(argv=None):
     ap.add_argument("--t1", type=float, default=60.0)
     ap.add_argument("--max-steps", type=int, default=5_000_000, help="per sample (default %(default)d)")
     ap.add_argument("--box", type=float, default=2.0, help="half-width of the offset box (m)")
+    ap.add_argument(
+        "--lateral",
+        choices=("mirror", "full"),
+        default="mirror",
+        help="lateral motion in the target crossings (default %(default)s: the mirror model, "
+        "docs/numerics.md section 5)",
+    )
     ap.add_argument("--doc", default=None, help="write the markdown tables to DOC's .table.md sibling")
     args = ap.parse_args(argv)
     out = Path(args.out)
     results = []
     t0 = time.perf_counter()
-    for i, (name, cfg) in enumerate(study_configs(args.n, args.t1, args.max_steps, args.box)):
+    for i, (name, cfg) in enumerate(study_configs(args.n, args.t1, args.max_steps, args.box, lateral=args.lateral)):
         s = run_config(cfg, out / f"row{i:02d}", progress=False)
         results.append((name, s))
         c = s["counts"]
         print(
-            f"{name:24s} attracted/resolved {_frac(s):20s} converged {c['converged']:3d} not_conv "
-            f"{c['not_converged']:3d} max_steps {c['max_steps']:3d} other {s['n_unresolved'] - c['max_steps']:3d}  "
-            f"{_rate(s)}/s; " + "; ".join(f"{k} {_q(s['questions'][k])}" for k in QUESTIONS),
+            f"{name:24s} attracted/resolved {_frac(s):20s} if the law holds {_frac_model(s):20s} converged "
+            f"{c['converged']:3d} not_conv {c['not_converged']:3d} max_steps {c['max_steps']:3d} other "
+            f"{c['unresolved'] + sum(c[k] for k in OTHER):3d}  "
+            f"modelled {s.get('n_modelled', 0):3d}  {_rate(s)}/s; "
+            + "; ".join(f"{k} {_q(s['questions'].get(k, _NONE))}" for k in QUESTIONS),
             flush=True,
         )
     wall = time.perf_counter() - t0
@@ -134,7 +153,8 @@ def main(argv=None):
         doc.parent.mkdir(parents=True, exist_ok=True)
         header = (
             f"<!-- generated by: python studies/roa_table1.py --out {args.out} --n {args.n} --t1 {args.t1:g} "
-            f"--max-steps {args.max_steps} --box {args.box:g} --doc {args.doc}; total wall {wall:.0f} s -->"
+            f"--max-steps {args.max_steps} --box {args.box:g} --lateral {args.lateral} --doc {args.doc}; "
+            f"total wall {wall:.0f} s -->"
         )
         doc.with_suffix(".table.md").write_text(render(results, header))  # pasted into the doc
         for fig, name in (("outcome_map", "outcomes"), ("questions_map", "questions_map")):  # Table 1, at rest

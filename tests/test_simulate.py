@@ -205,7 +205,7 @@ def test_cli_simulate_writes_three_files(tmp_path, capsys):
     assert summary["final_distance_m"] > 70
     assert (tmp_path / "trajectory.png").stat().st_size > 10_000
     out = capsys.readouterr().out
-    assert "outcome: not_converged" in out and "integrated faithfully to t1 = 3 s" in out
+    assert "outcome: not_converged" in out and "integrated to t1 = 3 s" in out
     rc = main(["simulate", "--scenario", "1", "--t1", "3", "--solver", "tsit5", "--out", str(tmp_path)])
     assert rc == 0 and json.loads((tmp_path / "summary.json").read_text())["settings"]["solver"] == "tsit5"
 

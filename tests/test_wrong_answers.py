@@ -71,6 +71,9 @@ def make_traj(params, ts, xs, *, valid=None, outcome=CONVERGED, formulation="bar
         solver_result=np.int32(SUCCESSFUL),
         parted_at=nan,
         verify_max_diff=nan,
+        modelled=np.zeros(n, bool),
+        modelled_from=nan,
+        n_modelled=np.int32(0),
     )
 
 
