@@ -725,6 +725,8 @@ def _cert_traj(ts, outcome, parted_at=np.nan, t_end=None, x0=None):
         parted_at=jnp.float64(parted_at),
         t_end=jnp.float64(ts[-1] if t_end is None else t_end),
         xs=jnp.asarray(xs),
+        modelled_from=jnp.float64(np.nan),  # no mirror model (tests/test_mirror_mode.py has it)
+        verify_max_diff=jnp.float64(np.nan),
     )
 
 
