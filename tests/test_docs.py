@@ -35,8 +35,8 @@ def test_readme_documents_every_outcome_and_the_test_command():
     for label in lb.OUTCOMES:
         assert f"| `{label}` |" in text
     ci = (ROOT / ".ci" / "run").read_text()
-    cmd = "python -m pytest -q"
-    assert cmd in text and cmd in ci
+    cmd = "python -m pytest -q -n 2 --dist loadfile"
+    assert f"```bash\n{cmd}\n```" in text and "python -m pytest -q -n 2 --dist loadfile\n" in ci
 
 
 def test_guide_defines_every_outcome():
