@@ -363,7 +363,10 @@ def _stepper(field, params, form, ts, tableau, rtol, atol, model):
 
 class _BallState(NamedTuple):
     inside: jax.Array  # bool: the lateral part is set aside
-    axis: jax.Array  # the approach axis of the current (or last) ball
+    # the approach axis of the current (or last) ball: always mirror.MODELLED_AXIS, but kept traced — with
+    # the constant XLA compiles the field differently, and a run that enters no ball would no longer be
+    # bitwise the lateral="full" run (measured; tests/test_mirror_mode.py)
+    axis: jax.Array
     lateral: jax.Array  # (12,) the entry's lateral part (zero elsewhere)
     r_in: jax.Array  # entry distance with the lateral part set aside, m
     aside: jax.Array  # the part of L set aside

@@ -60,7 +60,9 @@ def test_L_is_nonincreasing_with_the_part_set_aside(modelled):
     assert float(tr.max_L_rise) == 0.0 and np.all(np.diff(L) <= 0), np.diff(L)
     raw = np.asarray(jax.vmap(barrier_lyapunov, (0, None))(ys, p))
     aside = L - raw
-    assert np.all(np.abs(aside[[0, 9, 12, 20]]) < 1e-6) and aside[10] == aside[11] > 1.0
+    assert np.all(np.abs(aside[[0, 9, 12, 20]]) < 1e-6) and aside[10] > 1.0
+    # one part at both times inside: L − raw recovers it to the rounding of L (≈ 1e4 here)
+    assert abs(aside[10] - aside[11]) < 1e-13 * np.max(np.abs(L)), (aside[10], aside[11], np.max(np.abs(L)))
     at_entry = float(np.sum(lateral_energies(ys[9], p)))  # 3e-7 s before the entry
     assert aside[10] == pytest.approx(at_entry, rel=0.02), (aside[10], at_entry)
 
