@@ -154,14 +154,16 @@ def _settings_from(args, defaults: Settings = _DEF) -> Settings:
         s = s._replace(lateral=lateral)
     except ValueError as exc:
         raise ValueError(f"numerics options: {exc}") from None
-    s = _apply_set(s, args.set, formulation=hasattr(args, "formulation"))
+    s = _apply_set(s, args.set, formulation=hasattr(args, "formulation"), auto_lateral=args.lateral is None)
     if s.n_save != args.n_save:  # --n-save itself was checked with the other flags
         check_memory(s.n_save * 12 * 8 * 4, "the saved trajectory", ["--set n_save"], label="option")
     return s
 
 
-def _apply_set(s: Settings, pairs: list, *, formulation: bool = True) -> Settings:
-    """``--set KEY=VALUE`` pairs on top of ``s``; VALUE is read as a TOML value (a bare word as a string)."""
+def _apply_set(s: Settings, pairs: list, *, formulation: bool = True, auto_lateral: bool = False) -> Settings:
+    """``--set KEY=VALUE`` pairs on top of ``s``; VALUE is read as a TOML value (a bare word as a string).
+    With ``auto_lateral`` (no --lateral given) a solver or formulation the mirror model does not fit sets
+    lateral full, as --solver does."""
     import tomllib
 
     for pair in pairs:  # in order: the last --set of a key wins
@@ -181,6 +183,9 @@ def _apply_set(s: Settings, pairs: list, *, formulation: bool = True) -> Setting
             value = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw
+        fits = {"solver": lambda v: v in CROSSING_SOLVERS, "formulation": lambda v: v == "barrier"}
+        if auto_lateral and key in fits and not fits[key](value):
+            s = s._replace(lateral="full")
         s = check_settings_table({key: value}, s, key="--set", label="option", sep=" ")
     return s
 

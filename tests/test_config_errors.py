@@ -531,3 +531,23 @@ def test_simulate_with_no_valid_saved_point_writes_files_and_a_figure(tmp_path, 
     assert s["outcome"] == "max_steps" and s["t1"] == 2.0
     assert (tmp_path / "trajectory.png").stat().st_size > 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json", "trajectory.npz", "trajectory.png"]
+
+
+def test_set_solver_or_formulation_without_lateral_falls_back_to_full_as_the_flags_do():
+    """The CLI's default is the mirror model (crossing solver, barrier coordinates): a diffrax solver or
+    another formulation by --set gets lateral full, as --solver/--formulation do; with --lateral mirror
+    the combination is refused in one line."""
+    from lbcs_jax.cli import _settings_from, build_parser
+    from lbcs_jax.reproduce import REPRODUCE_SETTINGS
+
+    def settings(*extra):
+        return _settings_from(
+            build_parser().parse_args(["simulate", "--scenario", "1", "--out", "x", *extra]), REPRODUCE_SETTINGS
+        )
+
+    assert settings().lateral == "mirror"
+    for flags in (["--solver", "tsit5"], ["--set", "solver=tsit5"], ["--set", "formulation=physical"]):
+        assert settings(*flags).lateral == "full", flags
+    assert settings("--set", "solver=sundman_dp8").lateral == "mirror"
+    with pytest.raises(ValueError, match="needs a crossing solver"):
+        settings("--lateral", "mirror", "--set", "solver=tsit5")
