@@ -153,3 +153,24 @@ def test_numba_dop853_is_scipys_dop853():
         y, steps, _, ok = dop853(y0.copy(), numba_baseline.param_vector(params), t1, 1e-8, 1e-10, 10**6, *tab)
         assert ok and abs(steps - (sol.t.size - 1)) <= 2  # the same method; summation order differs
         np.testing.assert_allclose(y, sol.y[:, -1], rtol=1e-6, atol=1e-8)
+
+
+def test_rhs_layouts_field_is_the_tools_and_shows_the_copied_sines(monkeypatch, tmp_path):
+    """benchmarks/rhs_layouts.py: its struct-of-arrays field (with and without fusion boundaries) is the
+    tool's barrier field to rounding, the boundaries leave XLA fewer sines and cosines than the
+    plain copy, and a tiny run writes every field of its report."""
+    monkeypatch.setenv("XLA_FLAGS", "")  # rhs_layouts appends its one-thread flags: undone after the test
+    import rhs_layouts
+
+    import lbcs_jax as lb
+
+    p = lb.scenario(1).params
+    assert rhs_layouts.max_relative_difference(p, n=64) < 1e-13
+    counts = rhs_layouts.op_counts(p, lanes=8)
+    trig = {k: v["sine"] + v["cosine"] for k, v in counts.items()}
+    assert 9 <= trig["soa_boundaries"] < trig["soa"], trig
+    out = tmp_path / "r.json"
+    rhs_layouts.main(["--widths", "2", "--rounds", "1", "--evals", "200", "--json", str(out)])
+    report = json.loads(out.read_text())
+    assert set(report["ns_per_lane"]["2"]) == {"lanes", "shared_params", "transposed", "soa", "soa_boundaries"}
+    assert all(v > 0 for v in report["ns_per_lane"]["2"].values()) and report["arithmetic_floor_ns"] > 0
