@@ -284,7 +284,7 @@ def solve(
     code = jnp.where(reached, 0, jnp.where(code == 2, 2, 1))
     t_end = jnp.where(reached, ts[-1], t)
     y_end = jnp.where(reached, ys_saved[-1], y)
-    mirrored = None if model is None else model.result(m, rec, reached)
+    mirrored = None if model is None else model.result(m, rec)
     return ts_saved, ys_saved, t_end, y_end, code, (acc + rej, acc, rej), mirrored
 
 
@@ -448,8 +448,8 @@ class _MirrorModel:
         go = (m.event != 0) & (i_next < n_save)
         return jax.lax.cond(go, apply, lambda: (y, f, k, m._replace(event=jnp.asarray(0)), rec))
 
-    def result(self, m, rec, reached):
+    def result(self, m, rec):
         (aside, inside), count, first, asym = rec
-        # where t1 was reached, the last saved state (y_end) is the one to ask
-        inside_end = jnp.where(reached, inside[-1], m.inside)
-        return aside, inside, mirror.Passages(count, first, asym, inside_end)
+        # nothing is switched after the last save (switch), so m.inside is also the status of the last saved
+        # state where t1 was reached; inside[-1] is not: it also marks a ball passed between the last saves
+        return aside, inside, mirror.Passages(count, first, asym, m.inside)
