@@ -275,3 +275,34 @@ def test_roa_summary_keeps_modelled_samples_apart():
     assert (m["n_resolved"], m["n_attracted"], m["roa_fraction"]) == (4, 2, 0.5)
     plain = roa_summary(SimpleNamespace(outcome=np.array([C, C, N, N]), modelled_from=np.full(4, np.nan)))
     assert "if_mirror_law" not in plain and plain["n_resolved"] == 4
+
+
+def test_scenario_1_over_300_s_agrees_across_solver_families_to_the_stated_spread(sc1):
+    """Issue 19's verification on the full scenario: DP5 at the default rtol 1e-8 and DP8 at 1e-10 (another
+    tableau and order, another step sequence, each with the model) agree on the vertical position to
+    2e-12 m through the first crossing and the turn-around (to 150 s), and within 1e-2 m after it, where
+    the spread is set by the lateral state put back, not by the tolerance (docs/numerics.md section 5:
+    1.2e-4 m between these two, 5.4e-3 m to DP8 at 1e-11). It checks the integration of the modelled
+    system, not the model, which both share."""
+    runs = [
+        lb.simulate(
+            sc1.x0,
+            sc1.params,
+            300.0,
+            n_save=301,
+            solver=solver,
+            rtol=rtol,
+            atol=rtol / 100,
+            lateral="mirror",
+            max_steps=10**6,
+        )
+        for solver, rtol in (("sundman_dp5", 1e-8), ("sundman_dp8", 1e-10))
+    ]
+    for tr in runs:
+        assert tr.label == "not_converged" and int(tr.n_modelled) == 2, tr
+        assert float(tr.modelled_from) == pytest.approx(84.9, abs=1e-3)
+    ts = np.asarray(runs[0].ts)
+    dz = np.abs(np.asarray(runs[0].xs)[:, 2] - np.asarray(runs[1].xs)[:, 2])
+    assert np.max(dz[ts <= 150.0]) < 1e-10, np.max(dz[ts <= 150.0])
+    assert np.max(dz) < 1e-2, np.max(dz)
+    assert abs(float(runs[0].xs[-1, 2]) - 34.0304) < 0.01  # 50.97 m below the target at 300 s
