@@ -12,7 +12,7 @@ in each round so that machine drift affects all alike):
 - ``shared_params``: the same with one parameter set (closed over: constants to XLA);
 - ``transposed``: states (12, lanes), the lane axis minor;
 - ``soa``: :func:`soa_field`, the field written out component by component on a tuple of 12 (lanes,)
-  arrays (no slicing, no concatenation; equal to the tool's field to 1e-15, checked here);
+  arrays (no slicing, no concatenation; equal to the tool's field to 2e-14, checked here);
 - ``soa_boundaries``: the same with its shared terms (sines and cosines, tanh and exp of η, then the
   arms, G, B and the margins) each computed once behind a fusion boundary (:func:`materialize`).
 
@@ -75,7 +75,7 @@ _CHARGED = {
 }
 
 
-def soa_field(y, p, boundary=lambda xs: xs):
+def soa_field(y, p, *, boundary=lambda xs: xs):
     """ẏ of the barrier formulation (``formulation.barrier_vector_field``) on a tuple of 12 (lanes,)
     arrays, one parameter set ``p``; returns a tuple of 12. ``boundary`` (identity by default, or
     :func:`materialize`) is applied to the shared terms."""
@@ -117,7 +117,7 @@ def soa_field(y, p, boundary=lambda xs: xs):
     return tuple(vel) + tuple(eta_dot)
 
 
-def states(params, n, seed=0):
+def states(params, n, *, seed=0):
     """n barrier states inside D(L) around scenario 1's target: offsets ±3 m, half the angle bounds, 0.9 vmax."""
     rng = np.random.default_rng(seed)
     x = np.zeros((n, 12))
@@ -145,11 +145,11 @@ def variants(params, lanes, reps):
         "shared_params": (loop(lambda y: jax.vmap(vf, (0, None))(y, params)), y),
         "transposed": (loop(lambda y: jax.vmap(vf, (1, 0), 1)(y, pb)), y.T),
         "soa": (loop(lambda y: soa_field(y, params)), soa_y),
-        "soa_boundaries": (loop(lambda y: soa_field(y, params, materialize)), soa_y),
+        "soa_boundaries": (loop(lambda y: soa_field(y, params, boundary=materialize)), soa_y),
     }
 
 
-def op_counts(params, lanes=64) -> dict:
+def op_counts(params, *, lanes=64) -> dict:
     """variant -> {HLO opcode: count} of :data:`_CHARGED`'s opcodes in its compiled HLO (one evaluation).
     A count is of instructions, not of evaluations: one inside a fusion with a (lanes, 12) output runs
     once per output element that needs it."""
@@ -160,7 +160,7 @@ def op_counts(params, lanes=64) -> dict:
     return out
 
 
-def element_costs(rounds, n=1024, reps=2000):
+def element_costs(rounds, *, n=1024, reps=2000):
     """ns per element of XLA:CPU's element-wise functions on n float64 values (best of ``rounds``)."""
     x = jnp.linspace(0.1, 0.9, n)
     fns = {
@@ -194,18 +194,22 @@ def _best(f, arg, rounds):
     return best
 
 
-def max_relative_difference(params, n=256) -> float:
+def max_relative_difference(params, *, n=256) -> float:
     """Largest |soa − tool| / |tool| over n random states (an independent check of :func:`soa_field`)."""
     y = states(params, n, seed=1)
     ref = jax.vmap(FORMULATIONS["barrier"].vector_field, (0, None))(y, params)
     diff = 0.0
     for boundary in (lambda xs: xs, materialize):
-        got = jnp.stack(jax.jit(lambda y, b=boundary: soa_field(y, params, b))(tuple(y[:, k] for k in range(12))), 1)
+        got = jnp.stack(
+            jax.jit(lambda y, b=boundary: soa_field(y, params, boundary=b))(tuple(y[:, k] for k in range(12))), 1
+        )
         diff = max(diff, float(jnp.max(jnp.abs(got - ref) / jnp.maximum(jnp.abs(ref), 1e-300))))
     return diff
 
 
-def run(widths, rounds, *, evals=64_000):
+def run(widths, rounds, *, evals=64_000) -> dict:
+    """The report: ns per lane of every variant at each width in ``widths`` (best of ``rounds``, about
+    ``evals`` evaluations per lane count and variant), op counts, element costs, the floor, numba's field."""
     params = lb.scenario(1).params
     report = {"widths": list(widths), "rounds": rounds, "ns_per_lane": {}}
     report["soa_max_rel_diff"] = max_relative_difference(params)

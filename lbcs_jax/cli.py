@@ -137,10 +137,7 @@ def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, fo
 def _settings_from(args, defaults: Settings = _DEF) -> Settings:
     _check_settings_flags(args)
     formulation = getattr(args, "formulation", defaults.formulation)
-    # the mirror model is the paper model's with a crossing solver: other choices without --lateral get full
-    model_fits = formulation == "barrier" and (args.solver is None or args.solver in CROSSING_SOLVERS)
-    lateral = args.lateral or (defaults.lateral if model_fits else "full")
-    try:  # a Settings checks itself
+    try:  # a Settings checks itself; the lateral mode is decided after every --set (_apply_set)
         s = defaults._replace(
             formulation=formulation,
             rtol=args.rtol,
@@ -151,21 +148,39 @@ def _settings_from(args, defaults: Settings = _DEF) -> Settings:
         )
         if args.solver is not None:  # otherwise the formulation's default solver
             s = s._replace(solver=args.solver)
-        s = s._replace(lateral=lateral)
     except ValueError as exc:
         raise ValueError(f"numerics options: {exc}") from None
-    s = _apply_set(s, args.set, formulation=hasattr(args, "formulation"), auto_lateral=args.lateral is None)
+    s = _apply_set(
+        s, args.set, formulation=hasattr(args, "formulation"), lateral=args.lateral, default_lateral=defaults.lateral
+    )
     if s.n_save != args.n_save:  # --n-save itself was checked with the other flags
         check_memory(s.n_save * 12 * 8 * 4, "the saved trajectory", ["--set n_save"], label="option")
     return s
 
 
-def _apply_set(s: Settings, pairs: list, *, formulation: bool = True, auto_lateral: bool = False) -> Settings:
+_MIRROR_FITS = {"solver": lambda v: v in CROSSING_SOLVERS, "formulation": lambda v: v == "barrier"}
+
+
+def _apply_set(
+    s: Settings,
+    pairs: list,
+    *,
+    formulation: bool = True,
+    lateral: str | None = None,
+    default_lateral: str | None = None,
+) -> Settings:
     """``--set KEY=VALUE`` pairs on top of ``s``; VALUE is read as a TOML value (a bare word as a string).
-    With ``auto_lateral`` (no --lateral given) a solver or formulation the mirror model does not fit sets
-    lateral full, as --solver does."""
+
+    The lateral mode is decided once, after every pair, so the order of the pairs does not matter: the
+    last ``--set lateral=``, else ``lateral`` (the --lateral flag), else ``default_lateral`` where the
+    mirror model fits the final solver and formulation (crossing solver, barrier coordinates) and
+    ``"full"`` where it does not, else ``s.lateral``. An explicit choice that does not fit is a one-line
+    error.
+    """
     import tomllib
 
+    original, chosen, by_set = s.lateral, lateral, False
+    s = s._replace(lateral="full")  # fits every solver while the pairs are applied
     for pair in pairs:  # in order: the last --set of a key wins
         key, eq, raw = pair.partition("=")
         key, raw = key.strip(), raw.strip()
@@ -173,6 +188,9 @@ def _apply_set(s: Settings, pairs: list, *, formulation: bool = True, auto_later
             raise ValueError(f"option '--set': expected KEY=VALUE, got {pair!r}")
         if key not in Settings._fields or (key == "formulation" and not formulation):
             raise ValueError(f"option '--set': unknown setting {key!r}; valid: {', '.join(Settings._fields)}")
+        if key == "lateral":
+            chosen, by_set = (None if raw.lower() == "none" else raw), True
+            continue
         if raw.lower() == "none":
             try:
                 s = s._replace(**{key: None})
@@ -183,11 +201,14 @@ def _apply_set(s: Settings, pairs: list, *, formulation: bool = True, auto_later
             value = tomllib.loads(f"v = {raw}")["v"]
         except tomllib.TOMLDecodeError:
             value = raw
-        fits = {"solver": lambda v: v in CROSSING_SOLVERS, "formulation": lambda v: v == "barrier"}
-        if auto_lateral and key in fits and not fits[key](value):
-            s = s._replace(lateral="full")
         s = check_settings_table({key: value}, s, key="--set", label="option", sep=" ")
-    return s
+    if chosen is None and not by_set:
+        fits = all(f(getattr(s, k)) for k, f in _MIRROR_FITS.items())
+        chosen = original if default_lateral is None else (default_lateral if fits else "full")
+    try:
+        return s._replace(lateral=chosen)
+    except ValueError as exc:
+        raise ValueError(f"option '{'--set lateral' if by_set else '--lateral'}': {exc}") from None
 
 
 def explain_outcome(traj, params) -> str:

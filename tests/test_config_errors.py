@@ -549,5 +549,18 @@ def test_set_solver_or_formulation_without_lateral_falls_back_to_full_as_the_fla
     for flags in (["--solver", "tsit5"], ["--set", "solver=tsit5"], ["--set", "formulation=physical"]):
         assert settings(*flags).lateral == "full", flags
     assert settings("--set", "solver=sundman_dp8").lateral == "mirror"
-    with pytest.raises(ValueError, match="needs a crossing solver"):
-        settings("--lateral", "mirror", "--set", "solver=tsit5")
+    # decided after every pair: the last --set of a key wins, whatever came before
+    for flags in (
+        ["--set", "solver=tsit5", "--set", "solver=sundman_dp8"],
+        ["--solver", "tsit5", "--set", "solver=sundman_dp5"],
+    ):
+        assert settings(*flags).lateral == "mirror", flags
+    assert settings("--set", "formulation=physical", "--set", "formulation=barrier").lateral == "mirror"
+    assert settings("--set", "lateral=full").lateral == "full"
+    for flags in (
+        ["--lateral", "mirror", "--set", "solver=tsit5"],
+        ["--set", "lateral=mirror", "--set", "solver=tsit5"],
+        ["--set", "solver=tsit5", "--set", "lateral=mirror"],
+    ):
+        with pytest.raises(ValueError, match="needs a crossing solver"):
+            settings(*flags)

@@ -36,7 +36,7 @@ def test_readme_documents_every_outcome_and_the_test_command():
         assert f"| `{label}` |" in text
     ci = (ROOT / ".ci" / "run").read_text()
     cmd = "python -m pytest -q -n 2 --dist loadfile"
-    assert f"```bash\n{cmd}\n```" in text and "python -m pytest -q -n 2 --dist loadfile\n" in ci
+    assert f"```bash\n{cmd}\n```" in text and f"{cmd}\n" in ci
 
 
 def test_guide_defines_every_outcome():

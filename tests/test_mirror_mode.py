@@ -280,10 +280,10 @@ def test_roa_summary_keeps_modelled_samples_apart():
 def test_scenario_1_over_300_s_agrees_across_solver_families_to_the_stated_spread(sc1):
     """Issue 19's verification on the full scenario: DP5 at the default rtol 1e-8 and DP8 at 1e-10 (another
     tableau and order, another step sequence, each with the model) agree on the vertical position to
-    2e-12 m through the first crossing and the turn-around (to 150 s), and within 1e-2 m after it, where
-    the spread is set by the lateral state put back, not by the tolerance (docs/numerics.md section 5:
-    1.2e-4 m between these two, 5.4e-3 m to DP8 at 1e-11). It checks the integration of the modelled
-    system, not the model, which both share."""
+    4e-12 m through the first crossing, up to the turn-around (≈ 167 s), and within 1e-2 m after it,
+    where the spread is set by the lateral state put back, not by the tolerance (docs/numerics.md section
+    5: 1.2e-4 m between these two, 5.4e-3 m to DP8 at 1e-11, so the bound is the measured spread's). It
+    checks the integration of the modelled system, not the model, which both share."""
     runs = [
         lb.simulate(
             sc1.x0,
@@ -303,6 +303,6 @@ def test_scenario_1_over_300_s_agrees_across_solver_families_to_the_stated_sprea
         assert float(tr.modelled_from) == pytest.approx(84.9, abs=1e-3)
     ts = np.asarray(runs[0].ts)
     dz = np.abs(np.asarray(runs[0].xs)[:, 2] - np.asarray(runs[1].xs)[:, 2])
-    assert np.max(dz[ts <= 150.0]) < 1e-10, np.max(dz[ts <= 150.0])
+    assert np.max(dz[ts < 166.0]) < 1e-11, np.max(dz[ts < 166.0])
     assert np.max(dz) < 1e-2, np.max(dz)
     assert abs(float(runs[0].xs[-1, 2]) - 34.0304) < 0.01  # 50.97 m below the target at 300 s

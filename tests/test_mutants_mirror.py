@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import lbcs_jax as lb
-from lbcs_jax import mirror
+from lbcs_jax import crossing, mirror
 from lbcs_jax.crossing import _MirrorModel
 from lbcs_jax.formulation import FORMULATIONS, barrier_lyapunov
 from lbcs_jax.mirror import (
@@ -49,7 +49,7 @@ R = 0.125  # a ball radius that is a binary fraction: distances along one axis a
 def _eager(request):
     """Op by op: lax.cond / fori_loop run their Python branches and nothing is compiled per call (several
     times faster here); label_solution's vmaps are faster traced, and the last test runs the traced path."""
-    if "label_solution" in request.node.name or "short_run" in request.node.name:
+    if any(k in request.node.name for k in ("label_solution", "short_run", "through_the_solver")):
         yield
         return
     with jax.disable_jit():
@@ -624,3 +624,28 @@ def test_a_short_run_through_the_ball():
     before = float(np.sum(mirror.lateral_energies(jnp.asarray(ys[9]), p)))
     assert aside[10] == pytest.approx(before, rel=0.02) and aside[11] == pytest.approx(aside[10], rel=1e-6)
     assert np.all(np.abs(aside[[0, 9, 12]]) < 1e-6)
+
+
+def test_a_ball_between_the_only_two_saves_through_the_solver():
+    """The traced path of the fix above: the 1 m start saved at t0 and t1 = 1.2 s only; the ball
+    (0.9–1.1 s) lies between them, so the last save is marked as the first after a ball, and the run
+    did not end inside one."""
+    p = lb.scenario(1).params
+    x0 = np.zeros(12)
+    x0[0:3] = np.asarray(p.target.tau) + np.array([1e-5, -2e-5, -1.0])
+    x0[8] = 1.0 - 1e-13
+    form = FORMULATIONS["barrier"]
+    out = crossing.solve(
+        form.to_internal(jnp.asarray(x0), p),
+        p,
+        form,
+        jnp.array([0.0, 1.2]),
+        rtol=1e-8,
+        atol=1e-10,
+        max_steps=400_000,
+        mirror_radius=0.1,
+    )
+    code, (_, inside, passages) = out[4], out[6]
+    assert int(code) == 0 and int(passages.count) == 1
+    assert np.asarray(inside).tolist() == [False, True]
+    assert not bool(passages.inside_end)
