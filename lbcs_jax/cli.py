@@ -33,7 +33,7 @@ import numpy as np
 from .formulation import FORMULATIONS
 from .params import STATE_NAMES, scenario
 from .reproduce import REPRODUCE_SETTINGS
-from .simulate import CROSSING_SOLVERS, LATERAL_MODES, OUTCOMES, SOLVER_NAMES, Settings, simulate
+from .simulate import LATERAL_MODES, OUTCOMES, SOLVER_NAMES, Settings, simulate
 from .store import atomic_savez, provenance
 from .sweep_config import (
     MAX_STEPS_MAX,
@@ -158,9 +158,6 @@ def _settings_from(args, defaults: Settings = _DEF) -> Settings:
     return s
 
 
-_MIRROR_FITS = {"solver": lambda v: v in CROSSING_SOLVERS, "formulation": lambda v: v == "barrier"}
-
-
 def _apply_set(
     s: Settings,
     pairs: list,
@@ -203,8 +200,13 @@ def _apply_set(
             value = raw
         s = check_settings_table({key: value}, s, key="--set", label="option", sep=" ")
     if chosen is None and not by_set:
-        fits = all(f(getattr(s, k)) for k, f in _MIRROR_FITS.items())
-        chosen = original if default_lateral is None else (default_lateral if fits else "full")
+        if default_lateral is None:
+            chosen = original
+        else:  # the default where the final settings allow it (Settings checks which solvers fit the model)
+            try:
+                return s._replace(lateral=default_lateral)
+            except ValueError:
+                chosen = "full"
     try:
         return s._replace(lateral=chosen)
     except ValueError as exc:

@@ -692,6 +692,13 @@ def _attracted(o, resolved) -> dict:
     }
 
 
+def _modelled(res) -> np.ndarray:
+    """(n,) bool: the samples whose lateral motion the mirror model replaced somewhere (False where ``res``
+    has no ``modelled_from``, e.g. tune's ``BatchLoss``)."""
+    m = getattr(res, "modelled_from", None)
+    return np.zeros(np.shape(res.outcome), bool) if m is None else np.isfinite(np.asarray(m, float))
+
+
 def roa_summary(res: SweepResult, *, t1: float | None = None) -> dict:
     """Attracted fraction with a Wilson 95 % interval over the *resolved* samples.
 
@@ -705,8 +712,7 @@ def roa_summary(res: SweepResult, *, t1: float | None = None) -> dict:
     ``questions`` (:func:`question_summary`).
     """
     o = np.asarray(res.outcome)
-    modelled = getattr(res, "modelled_from", None)
-    modelled = np.zeros(o.shape, bool) if modelled is None else np.isfinite(np.asarray(modelled, float))
+    modelled = _modelled(res)
     finished = np.isin(o, RESOLVED)
     out = {"n": int(o.size), **_attracted(o, finished & ~modelled)}
     out["counts"] = {name: int(np.sum(o == i)) for i, name in enumerate(OUTCOMES)}
@@ -763,7 +769,7 @@ def question_answers(res: SweepResult, t1: float) -> dict:
     trapped = (trapped_t == 0) | (np.isfinite(trapped_t) & (trapped_t <= np.minimum(until, t1)))
     cannot_settle = np.asarray(res.settle_bound) > t1
     settled = o == CONVERGED
-    modelled = np.isfinite(np.asarray(res.modelled_from, float))
+    modelled = _modelled(res)
     not_settled = ~settled & ((o == NOT_CONVERGED) | cannot_settle)
     out = {
         "reaches": (reached, (full & np.asarray(res.misses_target, bool)) | (np.asarray(res.reach_bound) > t1)),
