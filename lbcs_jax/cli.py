@@ -336,7 +336,7 @@ def cmd_reproduce(args) -> int:
     _out_dir(args)
     sets = ANGLE_SETS if args.angle_sets == "all" else {"default": ANGLE_SETS["default"]}
     t = time.perf_counter()
-    payload = reproduce(args.out, t1=args.t1, settings=settings, angle_sets=sets)
+    payload = reproduce(args.out, t1=args.t1, settings=settings, angle_sets=sets, verify=not args.no_verify)
     print(f"done in {time.perf_counter() - t:.1f} s")
     for n, rows in payload["claims"].items():
         print(f"scenario {n}: " + ", ".join(f"{r['key']}={r['verdict']}" for r in rows))
@@ -502,13 +502,21 @@ def _add_reproduce(sub) -> None:
             "against the measurements. Writes DIR/scenario1.npz, DIR/scenario2.npz (ts, xs, L, outcome), "
             "DIR/claims.md, DIR/claims.json and figures DIR/scenario{1,2}_{path,states,inputs}.png. With "
             "--angle-sets all (default) the verdicts are repeated for three choices of (phi_max, theta_max, "
-            "psi_max). Takes a few minutes on 2 cores."
+            "psi_max). Every run is checked by a second integration at 10x tighter tolerances (--no-verify skips it): "
+            "where the two part the run is unresolved and the claims use the part before. Takes 20-40 minutes on "
+            "2 cores (scenario 2 crosses the target in a lateral relay: 3e7-6e7 steps a run)."
         ),
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
     p.add_argument("--t1", type=float, default=300.0, help="horizon in s (default %(default)g)")
     p.add_argument(
         "--angle-sets", choices=("all", "default"), default="all", help="angle-limit choices to run (default all)"
+    )
+    p.add_argument(
+        "--no-verify",
+        action="store_true",
+        help="skip the second integration at 10x tighter tolerances that checks every run (about halves the cost; "
+        "without it a run is not labelled unresolved where it is not converged)",
     )
     _add_settings_args(p, REPRODUCE_SETTINGS, formulation=False)
     p.set_defaults(func=cmd_reproduce)

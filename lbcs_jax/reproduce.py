@@ -25,7 +25,7 @@ from .mirror import mirror_check
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
 from .realizability import summarize_realizability
-from .simulate import Settings, Trajectory, simulate
+from .simulate import Settings, Trajectory, axis_parted_at, simulate, verification_partner, verify_trajectories
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 
 REPRODUCE_SETTINGS = Settings(
@@ -36,6 +36,7 @@ REPRODUCE_SETTINGS = Settings(
     max_steps=60_000_000,
     n_save=3001,
     lateral="mirror",
+    verify_atol=1e-3,
 )
 """Settings of ``lbcs reproduce`` (and ``lbcs simulate``): barrier coordinates with the crossing solver
 (:mod:`lbcs_jax.crossing`) and the mirror model inside 0.1 m of the target on vertical passages at the
@@ -43,7 +44,10 @@ speed bound (docs/numerics.md, section 2): scenario 1 over 300 s in ≈ 2.5e5 st
 within 2e-13 m of an independent implementation of the model and of the full integration to the first
 turn-around (the full lateral relay costs ≈ 1e7 steps a crossing and, at ε = 1e-12, breaks the mirror law).
 Scenario 2 approaches along y (a lateral passage, across a relay): the model declines it and the full
-integration gets through (≈ 3.1e7 steps under this step cap)."""
+integration gets through (≈ 3.1e7 steps under this step cap). Runs are verified (``reproduce(verify=True)``)
+to 1 mm + 1e-6·|e| (``verify_atol``, ``verify_rtol``): the claims are decided at the metre scale (r_τ = 1 m),
+and scenario 2's verification partner parts from it by millimetres to metres after its crossing
+(docs/numerics.md, section 5)."""
 
 PAPER_REACH_TIME = {1: 90.0, 2: 70.0}
 """t_τ claimed in the paper (Fig. 5 caption: hovering from t = 90; section VI-B: t_τ = 70)."""
@@ -74,6 +78,12 @@ class Run(NamedTuple):
     acc: np.ndarray  # (n, 6) closed-loop accelerations, from the internal state
     U: np.ndarray  # (n, 6) virtual inputs, NaN where undefined
     U_ok: np.ndarray  # (n, 6) bool
+    partner: dict | None = None  # with verification: the second integration (settings, label, steps, wall)
+    axis_trusted_until: np.ndarray | None = None  # (3,) with verification: where the runs part per axis, s
+
+
+_verify = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
+_axis_parted = jax.jit(axis_parted_at, static_argnames=("sa", "sb"))
 
 
 def _one_minus_abs_tanh(eta):
@@ -81,14 +91,45 @@ def _one_minus_abs_tanh(eta):
     return 2 * m / (1 + m)
 
 
-def run_scenario(n: int, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_max=None) -> Run:
-    """Simulate scenario ``n`` and derive what the claims need."""
+def _verified(sc: Scenario, settings: Settings, traj: Trajectory):
+    """``traj`` checked by its verification partner: (labelled trajectory, the partner's summary,
+    the per-axis confirmed spans (3,), s)."""
+    sb = verification_partner(settings)
+    t = time.perf_counter()
+    other = simulate(sc.x0, sc.params, sc.t1, settings=sb)
+    jax.block_until_ready(other)
+    partner = {
+        "solver": sb.solver,
+        "rtol": sb.rtol,
+        "atol": sb.atol,
+        "outcome": other.label,
+        "t_end": float(other.t_end),
+        "num_steps": int(other.num_steps),
+        "wall_s": time.perf_counter() - t,
+    }
+    axis_until = np.asarray(_axis_parted(traj, other, sc.params, sa=settings, sb=sb))
+    return _verify(traj, other, sc.params, sa=settings, sb=sb), partner, axis_until
+
+
+def run_scenario(
+    n: int, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_max=None, verify: bool = False
+) -> Run:
+    """Simulate scenario ``n`` and derive what the claims need.
+
+    With ``verify`` a second integration (:func:`~lbcs_jax.simulate.verification_partner`: the crossing
+    solver at 10× tighter tolerances) checks the run: where the two part, the label becomes
+    ``unresolved`` with ``parted_at`` (:func:`~lbcs_jax.simulate.verify_trajectories`), and
+    ``axis_trusted_until`` says how long each position axis alone stays confirmed
+    (:func:`~lbcs_jax.simulate.axis_parted_at`)."""
     kw = {} if angle_max is None else {"angle_max": tuple(angle_max)}
     sc = scenario(n, t1=t1, **kw)
     t = time.perf_counter()
     traj = simulate(sc.x0, sc.params, sc.t1, settings=settings)
     jax.block_until_ready(traj)
     wall = time.perf_counter() - t
+    partner = axis_until = None
+    if verify:
+        traj, partner, axis_until = _verified(sc, settings, traj)
     v = np.asarray(traj.valid)
     form = FORMULATIONS[settings.formulation]
     ys = jnp.asarray(np.asarray(traj.ys)[v])
@@ -111,6 +152,8 @@ def run_scenario(n: int, *, t1: float = 300.0, settings: Settings = REPRODUCE_SE
         acc=np.asarray(acc),
         U=np.asarray(U),
         U_ok=np.asarray(ok),
+        partner=partner,
+        axis_trusted_until=axis_until,
     )
 
 
@@ -119,14 +162,19 @@ def _claim(key, claim, where, measured, verdict, evidence):
 
 
 def evaluate_claims(n: int, run: Run) -> list:
-    """One row per claim of the paper for scenario ``n``, each with a number and a verdict."""
+    """One row per claim of the paper for scenario ``n``, each with a number and a verdict.
+
+    A run whose verification partner parted from it (``unresolved`` with ``parted_at``) is measured
+    on the part before the parting only (:func:`claims_before_parting`)."""
     tr, sc = run.traj, run.scenario
+    r_tau = float(sc.params.target.radius)
+    if tr.label == "unresolved" and np.isfinite(float(tr.parted_at)) and run.axis_trusted_until is not None:
+        return claims_before_parting(n, run, r_tau) + certificate_claims(sc)
     t_end = float(tr.t_end)
     finished = tr.label in ("converged", "not_converged")
     span = f"over [0, {t_end:.6g}] s" + ("" if finished else f" (the integration stopped there: {tr.label})")
     if int(tr.n_modelled):
         span += f" (the lateral motion inside the crossings from {float(tr.modelled_from):.5g} s: the mirror model)"
-    r_tau = float(sc.params.target.radius)
     rows = evaluate_claims_unchecked(n, run, finished, span, r_tau)
     if tr.label not in ("converged", "not_converged", "max_steps"):
         # The integration itself is untrustworthy (L rose, left D(L), ...): no verdict stands.
@@ -134,6 +182,62 @@ def evaluate_claims(n: int, run: Run) -> list:
             row["verdict"] = "unresolved"
             row["evidence"] = f"the run is labelled {tr.label}, so no measurement of it is trusted; " + row["evidence"]
     return rows + certificate_claims(sc)
+
+
+def trusted_part(run: Run, t_parted: float) -> Run:
+    """``run`` cut to its saved times before ``t_parted`` (s), as if the integration had stopped at
+    the last of them."""
+    keep = run.ts < t_parted
+    tr = run.traj
+    last = int(np.sum(keep)) - 1
+    cut = tr._replace(
+        valid=jnp.asarray(np.asarray(tr.valid) & (np.asarray(tr.ts) < t_parted)),
+        t_end=jnp.asarray(run.ts[last]),
+        final_distance=jnp.asarray(run.dist[last]),
+    )
+    arrays = {k: getattr(run, k)[keep] for k in ("ts", "xs", "dist", "vel_margin", "acc", "U", "U_ok")}
+    return run._replace(traj=cut, **arrays)
+
+
+def claims_before_parting(n: int, run: Run, r_tau: float) -> list:
+    """The claim rows of a run whose verification partner parts from it at ``parted_at``: measured on
+    the part before it (:func:`trusted_part`), as for a run that stopped there, except that
+    ``hovering`` also reads each position axis up to where the two runs part on that axis alone
+    (:func:`hovering_on_confirmed_axes`)."""
+    t_p = float(run.traj.parted_at)
+    part = trusted_part(run, t_p)
+    span = (
+        f"over [0, {float(part.ts[-1]):.6g}] s (a second integration at 10× tighter tolerances parts from this one "
+        f"at t = {t_p:.6g} s: nothing later is a result)"
+    )
+    rows = evaluate_claims_unchecked(n, part, False, span, r_tau)
+    return [hovering_on_confirmed_axes(row, run, part, r_tau) if row["key"] == "hovering" else row for row in rows]
+
+
+def hovering_on_confirmed_axes(row: dict, run: Run, part: Run, r_tau: float) -> dict:
+    """The ``hovering`` row of a parted run, decided by one position axis where the whole position is not.
+
+    |e| ≥ |e_k|: if after the arrival (within ``part``) some axis k is farther than r_τ from the
+    target's at a saved time where the two integrations still agree on that axis
+    (``run.axis_trusted_until[k]``), the vehicle has left r_τ: ``contradicted``. Otherwise ``row``."""
+    t_reach = _entry_time(part, r_tau)
+    if row["verdict"] != "unresolved" or t_reach is None:
+        return row
+    e = run.xs[:, 0:3] - np.asarray(run.scenario.params.target.tau)
+    until = np.asarray(run.axis_trusted_until, float)
+    out = (run.ts[:, None] >= t_reach) & (run.ts[:, None] < until[None, :]) & (np.abs(e) > r_tau)
+    if not np.any(out):
+        return row
+    i, k = np.unravel_index(np.argmax(np.where(out, np.abs(e), -np.inf)), e.shape)
+    axis = "xyz"[k]
+    row = dict(row, verdict="contradicted")
+    row["measured"] = dict(row["measured"], confirmed_axis=axis, confirmed_axis_offset_m=float(abs(e[i, k])))
+    row["evidence"] = (
+        f"the vehicle enters r_τ at t = {t_reach} s; its {axis} coordinate, on which both integrations agree "
+        f"until t = {until[k]:.6g} s, is {abs(e[i, k]):.3g} m from the target's at t = {run.ts[i]:.6g} s, so it is "
+        f"more than r_τ away after the arrival (|e| ≥ |e_{axis}|; the other axes part at the crossing)."
+    )
+    return row
 
 
 def certificate_claims(sc: Scenario) -> list:
@@ -517,6 +621,27 @@ def evaluate_claims_unchecked(n, run, finished, span, r_tau):
     return [claim(n, run, finished=finished, span=span, r_tau=r_tau) for claim in RUN_CLAIMS]
 
 
+def _finite_or_none(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def _partner_sentence(run: Run) -> str:
+    """One line on the verification partner and where it parts from the run."""
+    p, tr = run.partner, run.traj
+    head = f"verified by {p['solver']} at rtol {p['rtol']:g}, atol {p['atol']:g}: {p['outcome']}, "
+    head += f"{p['num_steps']} steps, {p['wall_s']:.1f} s wall; "
+    if not np.isfinite(float(tr.parted_at)):
+        if np.isfinite(float(tr.modelled_from)):
+            return head + (
+                f"the two agree on the position up to the mirror model (from t = {float(tr.modelled_from):.6g} s; "
+                "positions are not compared after it, the labels are)"
+            )
+        return head + "the two agree on the position over the whole run"
+    axes = ", ".join(f"{a} {v:.6g} s" for a, v in zip("xyz", run.axis_trusted_until, strict=True))
+    return head + f"they part at t = {float(tr.parted_at):.6g} s (per axis: {axes}); the claims use the part before"
+
+
 def lateral_mirror(run: Run, *, formulation: str = "barrier") -> list[dict]:
     """The mirror law (:func:`lbcs_jax.mirror.mirror_check`) at each target crossing of ``run``: the
     lateral energy after / before at equal G, per axis, per crossing (JSON-ready)."""
@@ -581,7 +706,15 @@ def _claims_markdown(claims: dict, sensitivity: dict, mirror: dict | None = None
     return "\n".join(lines)
 
 
-def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETTINGS, angle_sets=ANGLE_SETS, log=print):
+def reproduce(
+    out_dir,
+    *,
+    t1: float = 300.0,
+    settings: Settings = REPRODUCE_SETTINGS,
+    angle_sets=ANGLE_SETS,
+    verify: bool = True,
+    log=print,
+):
     """Run scenarios 1 and 2, write npz/figures/claims to ``out_dir``; return the claims dict.
 
     Args:
@@ -589,6 +722,9 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
         t1: horizon, s.
         settings: numerical settings (default :data:`REPRODUCE_SETTINGS`).
         angle_sets: mapping name → (φmax, θmax, ψmax); the first is the main run.
+        verify: check every run by a second integration at 10× tighter tolerances (default; about
+            doubles the cost): where they part the run is ``unresolved`` and the claims are measured
+            on the part before (:func:`evaluate_claims`).
         log: progress printer (``None`` for silence).
     """
     from .plotting import plot_controls, plot_path, plot_states
@@ -601,7 +737,7 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
         sensitivity[name] = {}
         for n in (1, 2):
             log(f"scenario {n}, angle limits {name} {tuple(round(a, 3) for a in amax)} ...", flush=True)
-            run = run_scenario(n, t1=t1, settings=settings, angle_max=amax)
+            run = run_scenario(n, t1=t1, settings=settings, angle_max=amax, verify=verify)
             rows = evaluate_claims(n, run)
             sensitivity[name][n] = rows
             tr = run.traj
@@ -610,6 +746,8 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
                 f"(incl. compilation on the first run)",
                 flush=True,
             )
+            if run.partner is not None:
+                log(f"  {_partner_sentence(run)}", flush=True)
             if k == 0:
                 claims[n] = rows
                 mirror = lateral_mirror(run, formulation=settings.formulation)
@@ -630,6 +768,11 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
                     "wall_s": run.wall_s,
                     "final_distance_m": float(tr.final_distance),
                     "lateral_mirror": mirror,
+                    "parted_at": _finite_or_none(tr.parted_at),
+                    "axis_trusted_until": None
+                    if run.axis_trusted_until is None
+                    else [_finite_or_none(v) for v in run.axis_trusted_until],
+                    "partner": run.partner,
                 }
                 atomic_savez(
                     out / f"scenario{n}.npz",
@@ -640,8 +783,12 @@ def reproduce(out_dir, *, t1: float = 300.0, settings: Settings = REPRODUCE_SETT
                     valid=np.asarray(tr.valid),
                     ys_internal=np.asarray(tr.ys),
                     modelled=np.asarray(tr.modelled),
+                    parted_at=np.asarray(tr.parted_at),
+                    axis_trusted_until=np.full(3, np.nan) if run.axis_trusted_until is None else run.axis_trusted_until,
                 )
                 title = f"Scenario {n} ({tr.label} at t = {float(tr.t_end):.6g} s)"
+                if np.isfinite(float(tr.parted_at)):
+                    title = f"Scenario {n} (unresolved from t = {float(tr.parted_at):.6g} s: two integrations part)"
                 plot_path(run, PAPER_SNAPSHOTS[n], title=title).savefig(out / f"scenario{n}_path.png", dpi=110)
                 plot_states(run, title=title).savefig(out / f"scenario{n}_states.png", dpi=110)
                 plot_controls(run, title=title).savefig(out / f"scenario{n}_inputs.png", dpi=110)

@@ -589,6 +589,19 @@ def verification_partner(settings: Settings) -> Settings:
     return settings._replace(solver=other, rtol=settings.rtol / 10, atol=settings.atol / 10, **tighter)
 
 
+def _compared(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings):
+    """Position errors of both runs (n_save, 3), where both are compared (n_save,) and where ``a``
+    has a saved state that ``b`` does not confirm (n_save,)."""
+    if sa.n_save != sb.n_save:
+        raise ValueError("verification needs the same n_save for both runs")
+    ea = jax.vmap(FORMULATIONS[sa.formulation].position_error, (0, None))(a.ys, params)
+    eb = jax.vmap(FORMULATIONS[sb.formulation].position_error, (0, None))(b.ys, params)
+    # the mirror model's lateral phase is *a* phase, different at each tolerance: compare up to it
+    cut = jnp.fmin(a.modelled_from, b.modelled_from)
+    before = jnp.isnan(cut) | (a.ts < cut)
+    return ea, eb, a.valid & b.valid & before, a.valid & ~b.valid & before
+
+
 def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> Trajectory:
     """Compare two integrations of the same problem on the same grid; return ``a`` with
     ``parted_at``, ``verify_max_diff`` set and the outcome ``unresolved`` where a
@@ -597,19 +610,11 @@ def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settin
 
     Pure (jit/vmap-able); ``sa``, ``sb`` are the settings used for ``a`` and ``b``.
     """
-    if sa.n_save != sb.n_save:
-        raise ValueError("verification needs the same n_save for both runs")
-    ea = jax.vmap(FORMULATIONS[sa.formulation].position_error, (0, None))(a.ys, params)
-    eb = jax.vmap(FORMULATIONS[sb.formulation].position_error, (0, None))(b.ys, params)
-    # the mirror model's lateral phase is *a* phase, different at each tolerance: compare up to it
-    cut = jnp.fmin(a.modelled_from, b.modelled_from)
-    before = jnp.isnan(cut) | (a.ts < cut)
-    both = a.valid & b.valid & before
+    ea, eb, both, unconfirmed = _compared(a, b, params, sa, sb)
     diff = jnp.where(both, jnp.linalg.norm(ea - eb, axis=-1), 0.0)
     tol = sa.verify_atol + sa.verify_rtol * jnp.linalg.norm(jnp.where(both[:, None], ea, 0.0), axis=-1)
     parted = both & (diff > tol)
     # Where b stopped before a, a's remainder is unconfirmed: that is a parting too.
-    unconfirmed = a.valid & ~b.valid & before
     first = parted | unconfirmed
     parted_at = jnp.where(jnp.any(first), a.ts[jnp.argmax(first)], jnp.nan)
     answered = (a.outcome == CONVERGED) | (a.outcome == NOT_CONVERGED)
@@ -619,8 +624,24 @@ def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settin
     return a._replace(outcome=outcome, event_time=event_time, parted_at=parted_at, verify_max_diff=jnp.max(diff))
 
 
+def axis_parted_at(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> jax.Array:
+    """Per position axis, the first saved time from which two integrations no longer confirm that axis
+    alone: |Δe_k| > ``verify_atol + verify_rtol·|e_k|``, ``a`` saved a state ``b`` did not reach, or the
+    mirror model took over (positions are not compared after it), s; shape (3,), ``inf`` where the whole
+    run is confirmed. After :func:`verify_trajectories`' ``parted_at`` (the whole position) one axis can
+    stay confirmed: in scenario 2 the approach axis y for 30 s after x and z part at the crossing
+    (docs/numerics.md, section 5). Pure (jit/vmap-able)."""
+    ea, eb, both, unconfirmed = _compared(a, b, params, sa, sb)
+    tol = sa.verify_atol + sa.verify_rtol * jnp.abs(ea)
+    first = (both[:, None] & (jnp.abs(ea - eb) > tol)) | unconfirmed[:, None]
+    parted = jnp.where(jnp.any(first, axis=0), a.ts[jnp.argmax(first, axis=0)], jnp.inf)
+    cut = jnp.fmin(a.modelled_from, b.modelled_from)
+    return jnp.minimum(parted, jnp.where(jnp.isnan(cut), jnp.inf, cut))
+
+
 _simulate_jit = jax.jit(simulate_batchable, static_argnames=("settings",))
 _verify_jit = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
+_axis_parted_jit = jax.jit(axis_parted_at, static_argnames=("sa", "sb"))
 
 
 def simulate(

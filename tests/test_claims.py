@@ -7,7 +7,7 @@ vmax = 1, amax = (π/4, π/4, π/2), t_τ = 90 s in the paper; scenario 2: x0 = 
 
 import numpy as np
 import pytest
-from test_wrong_answers import MAX_STEPS, NOT_CONVERGED, RUN_KEYS, _approach, make_run
+from test_wrong_answers import MAX_STEPS, NOT_CONVERGED, RUN_KEYS, _approach, make_run, make_traj, state
 
 import lbcs_jax as lb
 from lbcs_jax.certify import trap_level
@@ -24,8 +24,10 @@ from lbcs_jax.reproduce import (
     claim_physical_realizability,
     claim_reach_time,
     claim_reaches_target,
+    evaluate_claims,
     evaluate_claims_unchecked,
 )
+from lbcs_jax.simulate import axis_parted_at, verify_trajectories
 
 R_TAU = 1.0
 TS3 = np.array([0.0, 1.0, 2.0])
@@ -192,3 +194,89 @@ def test_physical_realizability(p1):
     assert verdict(claim_physical_realizability, make_run(1, TS3, xs, acc=sideways)) == "contradicted"
     heavy = np.tile([0.0, 0.0, 15.0, 0.0, 0.0, 0.0], (3, 1))  # 2·(15 + 9.8) = 49.6 N > thrust_max = 39.2 N
     assert verdict(claim_physical_realizability, make_run(1, TS3, xs, acc=heavy)) == "contradicted"
+
+
+# ---- runs checked by a second integration (reproduce(verify=True)) ----------------------------------
+
+
+def _parted(p1, xs, *, parted_at, axis_until, ts=None):
+    """A run labelled unresolved by its verification partner at ``parted_at``, its axes confirmed until
+    ``axis_until`` (3,)."""
+    ts = np.arange(len(xs), dtype=float) if ts is None else ts
+    L = np.linspace(1e4, 9e3, len(ts))  # far above the trap level (≈ 334): no certificate keeps it inside
+    run = make_run(1, ts, xs, outcome=lb.OUTCOMES.index("unresolved"), t1=float(ts[-1]), L=L)
+    tr = run.traj._replace(parted_at=np.float64(parted_at))
+    return run._replace(traj=tr, axis_trusted_until=np.asarray(axis_until, float))
+
+
+def _offsets(p1, es):
+    return np.array([state(p1, e=e, vel=(0.5, 0.0, 0.0, 0.0, 0.0, 0.0)) for e in es])
+
+
+def test_axis_parted_at_finds_each_axis_and_the_unconfirmed_rest(p1):
+    s = lb.Settings(formulation="natural", solver="tsit5", n_save=5)
+    ts = np.arange(5.0)
+    base = [(3.0, 2.0, 1.0), (2.0, 1.0, 0.5), (1.0, 0.5, 0.2), (0.5, 0.2, 0.1), (0.2, 0.1, 0.0)]
+    moved = [list(e) for e in base]
+    moved[2][0] += 1e-3  # x parts at t = 2
+    moved[3][2] -= 1e-3  # z parts at t = 3
+    a = make_traj(p1, ts, _offsets(p1, base), formulation="natural")
+    b = make_traj(p1, ts, _offsets(p1, moved), formulation="natural")
+    assert list(np.asarray(axis_parted_at(a, b, p1, s, s))) == [2.0, np.inf, 3.0]
+    assert float(verify_trajectories(a, b, p1, s, s).parted_at) == 2.0  # the whole position: the first axis
+    # positions are not compared once the mirror model takes over: no axis is confirmed after it
+    modelled = a._replace(modelled_from=np.float64(2.5))
+    assert list(np.asarray(axis_parted_at(modelled, b, p1, s, s))) == [2.0, 2.5, 2.5]
+    # b stops after t = 1: every axis of a is unconfirmed from t = 2 on
+    short = make_traj(p1, ts, _offsets(p1, base), formulation="natural", valid=[1, 1, 0, 0, 0])
+    assert list(np.asarray(axis_parted_at(a, short, p1, s, s))) == [2.0, 2.0, 2.0]
+
+
+def test_claims_of_a_parted_run_use_the_part_before_the_parting(p1):
+    # arrives at t = 2; tilts past the near-horizontal threshold at t = 4, after the parting at t = 3
+    xs = _approach(p1, [5.0, 2.0, 0.5, 0.4, 0.3])
+    xs[4, 3] = 0.5
+    run = _parted(p1, xs, parted_at=3.0, axis_until=[3.0, 3.0, 3.0])
+    rows = {r["key"]: r for r in evaluate_claims(1, run)}
+    assert rows["near_horizontal"]["verdict"] == "reproduced"  # the tilt at t = 4 is not a result
+    assert "parts from this one at t = 3" in rows["near_horizontal"]["evidence"]
+    assert rows["hovering"]["verdict"] == "unresolved"  # inside since t = 2 up to the parting, L above the trap
+    # the same run unchecked: the tilt counts
+    plain = {r["key"]: r["verdict"] for r in evaluate_claims(1, make_run(1, np.arange(5.0), xs))}
+    assert plain["near_horizontal"] == "contradicted"
+
+
+def test_hovering_of_a_parted_run_is_decided_by_a_confirmed_axis(p1):
+    # x and z part at t = 3 (just after the arrival at t = 2); y, the approach axis, is confirmed until t = 6
+    es = [(0.0, -5.0, 0.0), (0.0, -2.0, 0.0), (0.0, -0.5, 0.0), (0.3, 0.5, 0.2), (0.9, 1.5, 0.1), (2.0, 2.5, 3.0)]
+    es += [(4.0, 3.5, 5.0), (6.0, 4.5, 7.0)]
+    xs = _offsets(p1, es)
+    row = {r["key"]: r for r in evaluate_claims(1, _parted(p1, xs, parted_at=3.0, axis_until=[3.0, 6.0, 3.0]))}
+    hov = row["hovering"]
+    assert hov["verdict"] == "contradicted"
+    assert hov["measured"]["confirmed_axis"] == "y" and hov["measured"]["confirmed_axis_offset_m"] == 2.5  # t = 5
+    # y confirmed only until t = 4 (where it is 0.5 m out, inside r_τ): the far x and z are not results
+    unsure = {r["key"]: r for r in evaluate_claims(1, _parted(p1, xs, parted_at=3.0, axis_until=[3.0, 4.0, 3.0]))}
+    assert unsure["hovering"]["verdict"] == "unresolved"
+    # an axis beyond r_τ before the arrival does not count
+    early = [(0.0, -5.0, 3.0), (0.0, -2.0, 0.0), (0.0, -0.5, 0.0), (0.3, 0.5, 0.2), (0.2, 0.4, 0.1)]
+    rows = evaluate_claims(1, _parted(p1, _offsets(p1, early), parted_at=3.0, axis_until=[np.inf, 4.0, np.inf]))
+    assert {r["key"]: r["verdict"] for r in rows}["hovering"] == "unresolved"
+
+
+def test_run_scenario_with_verification_labels_a_parting_and_measures_before_it():
+    from lbcs_jax.reproduce import REPRODUCE_SETTINGS, run_scenario
+
+    # a verification tolerance far below the integration error: the two runs part at once
+    s = REPRODUCE_SETTINGS._replace(n_save=21, max_steps=20_000, verify_atol=1e-15, verify_rtol=1e-15)
+    run = run_scenario(2, t1=2.0, settings=s, verify=True)
+    t_p = float(run.traj.parted_at)
+    assert run.traj.label == "unresolved" and 0.0 < t_p <= 2.0
+    assert run.partner["solver"] == "sundman_dp5" and run.partner["rtol"] == s.rtol / 10
+    assert np.all(run.axis_trusted_until >= t_p) and np.min(run.axis_trusted_until) == t_p
+    rows = {r["key"]: r for r in evaluate_claims(2, run)}
+    for key in ("lyapunov_nonincreasing", "reaches_target", "near_horizontal", "constraints_respected"):
+        assert f"parts from this one at t = {t_p:.6g} s" in rows[key]["evidence"]
+    # the same run unchecked keeps its label and is measured over the whole horizon
+    plain = run_scenario(2, t1=2.0, settings=s)
+    assert plain.partner is None and plain.traj.label == "not_converged"

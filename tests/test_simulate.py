@@ -231,6 +231,16 @@ def test_verify_confirms_a_good_run_and_flags_a_disputed_one(sc1):
     assert 0 < float(tr.parted_at) <= 20.0 and float(tr.verify_max_diff) > 1e-6
 
 
+def test_cli_reproduce_no_verify(tmp_path):
+    rc = main(
+        ["reproduce", "--out", str(tmp_path), "--t1", "2", "--n-save", "21", "--angle-sets", "default", "--no-verify"]
+    )
+    assert rc == 0
+    runs = json.loads((tmp_path / "claims.json").read_text())["runs"]
+    assert runs["1"]["partner"] is None and runs["2"]["axis_trusted_until"] is None
+    assert np.all(np.isnan(np.load(tmp_path / "scenario2.npz")["axis_trusted_until"]))
+
+
 def test_cli_reproduce_short_run(tmp_path):
     rc = main(
         ["reproduce", "--out", str(tmp_path), "--t1", "4", "--max-steps", "20000", "--n-save", "41"]
@@ -246,9 +256,12 @@ def test_cli_reproduce_short_run(tmp_path):
     assert verdicts["reach_time"] == "unresolved"  # a 4 s horizon cannot reach the target
     assert verdicts["inputs_bounded"] == "contradicted"  # U1x, U1y undefined at the level start
     assert set(claims["sensitivity"]) == {"default", "tight", "loose"}
-    for n in (1, 2):
+    for n in (1, 2):  # every run checked by the default partner, its result in the metadata and the npz
+        partner = claims["runs"][str(n)]["partner"]
+        assert partner["solver"] == "sundman_dp5" and partner["rtol"] == pytest.approx(1e-9)
+        assert len(claims["runs"][str(n)]["axis_trusted_until"]) == 3
         d = np.load(tmp_path / f"scenario{n}.npz")
-        assert set(d.files) >= {"ts", "xs", "L", "outcome"}
+        assert set(d.files) >= {"ts", "xs", "L", "outcome", "parted_at", "axis_trusted_until"}
         for kind in ("path", "states", "inputs"):
             assert (tmp_path / f"scenario{n}_{kind}.png").stat().st_size > 10_000
     md = (tmp_path / "claims.md").read_text()

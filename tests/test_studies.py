@@ -3,6 +3,7 @@
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
@@ -118,3 +119,36 @@ def test_mirror_scan_one_row():
     (row,) = mirror_scan.main(["--eps", "1e-2", "--rtol", "1e-8", "--solver", "sundman_dp8"])
     assert row["label"] == "not_converged" and row["kept"] is True
     assert abs(row["ratio_x"] - 1) < 0.05 and abs(row["ratio_y"] - 1) < 0.05, row
+
+
+def test_scenario2_agreement_smoke(tmp_path):
+    """studies/scenario2_agreement.py at a 3 s horizon: two pairs agree long before the crossing, and the
+    windows split at a crossing."""
+    import scenario2_agreement as s2
+
+    out = s2.main(
+        ["--out", str(tmp_path), "--t1", "3", "--n-save", "31", "--runs", "sundman_dp5:1e-7", "sundman_dp8:1e-7"]
+    )
+    assert [r["label"] for r in out["runs"]] == ["not_converged"] * 2 and out["runs"][0]["crossings"] == []
+    (pair,) = out["pairs"]
+    assert pair["windows"][0]["from"] == 0.0 and pair["windows"][0]["max_dpos"] < 1e-5
+    assert (tmp_path / "agreement.json").exists() and (tmp_path / "run_sundman_dp5_1e-7.npz").exists()
+    assert s2.windows([90.7], 300.0) == [(0.0, 89.7), (91.7, 300.0)]
+    run = {
+        "ts": np.arange(5.0),
+        "valid": np.ones(5, bool),
+        "e": np.array([[3.0, 0, 0], [1, 0, 0], [0.05, 0, 0]] * 2)[:5],
+    }
+    assert s2.crossings(run) == [2.0]  # the local minimum below 0.1 m
+
+
+def test_roa_verification_smoke(capsys):
+    """studies/roa_verification.py on two samples of the Table 1 config over 0.3 s (before any arrival):
+    each run and its partner agree there."""
+    import roa_verification
+
+    cfg = str(Path(__file__).resolve().parents[1] / "studies" / "configs" / "roa_table1.toml")
+    rows = roa_verification.main([cfg, "--n", "2", "--t1", "0.3"])
+    assert len(rows) == 2 and all(r["partner_label"] == r["label"] == "not_converged" for r in rows)
+    assert all(np.isnan(t) for r in rows for t in r["parted_at"].values())
+    assert "parted at" in capsys.readouterr().out
