@@ -130,6 +130,14 @@ def plot_path(run, snapshots, *, title: str = "", arm_scale: float = 10.0) -> Fi
     return fig
 
 
+def _shade_unconfirmed(axes, run) -> None:
+    """Grey the times after a verification partner parted from the run (``traj.parted_at``): not a result."""
+    t_p = float(getattr(run.traj, "parted_at", np.nan))
+    if np.isfinite(t_p) and len(run.ts) and t_p < run.ts[-1]:
+        for ax in axes:
+            ax.axvspan(t_p, run.ts[-1], color="0.88", zorder=0, label="not confirmed (runs part)")
+
+
 def plot_states(run, *, title: str = "") -> Figure:
     """Displacements, distance, attitudes, velocities and their margins, rates (cf. Figs. 6–9, 13–16)."""
     sc = run.scenario
@@ -157,6 +165,7 @@ def plot_states(run, *, title: str = "") -> Figure:
     for k, n in enumerate("qpr"):
         axs[1, 2].plot(ts, xs[:, 9 + k], label=n)
     axs[1, 2].set(xlabel="t (s)", ylabel="rate (rad/s)", title="rotational velocities")
+    _shade_unconfirmed(axs.flat, run)
     for ax in axs.flat:
         ax.legend(fontsize=8)
     return fig
@@ -188,6 +197,7 @@ def plot_controls(run, *, title: str = "") -> Figure:
     for k, n in enumerate(("U2", "U3", "U4")):
         b.semilogy(ts, np.maximum(np.abs(U[:, 3 + k]), 1e-20), label=f"|{n}|")
     b.set(xlabel="t (s)", ylabel="|U2|, |U3| (N), |U4| (N m)", title="torque inputs (log, floored at 1e-20)")
+    _shade_unconfirmed((a, b), run)
     a.legend(fontsize=8)
     b.legend(fontsize=8)
     return fig

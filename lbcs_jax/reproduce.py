@@ -46,7 +46,7 @@ turn-around (the full lateral relay costs ≈ 1e7 steps a crossing and, at ε = 
 Scenario 2 approaches along y (a lateral passage, across a relay): the model declines it and the full
 integration gets through (≈ 3.1e7 steps under this step cap). Runs are verified (``reproduce(verify=True)``)
 to 1 mm + 1e-6·|e| (``verify_atol``, ``verify_rtol``): the claims are decided at the metre scale (r_τ = 1 m),
-and scenario 2's verification partner parts from it by millimetres to metres after its crossing
+and scenario 2's verification partner parts from it after its crossing (by up to 100 m later)
 (docs/numerics.md, section 5)."""
 
 PAPER_REACH_TIME = {1: 90.0, 2: 70.0}
@@ -106,6 +106,8 @@ def _verified(sc: Scenario, settings: Settings, traj: Trajectory):
         "t_end": float(other.t_end),
         "num_steps": int(other.num_steps),
         "wall_s": time.perf_counter() - t,
+        "verify_atol": settings.verify_atol,
+        "verify_rtol": settings.verify_rtol,
     }
     axis_until = np.asarray(_axis_parted(traj, other, sc.params, sa=settings, sb=sb))
     return _verify(traj, other, sc.params, sa=settings, sb=sb), partner, axis_until
@@ -161,22 +163,31 @@ def _claim(key, claim, where, measured, verdict, evidence):
     return {"key": key, "claim": claim, "where": where, "measured": measured, "verdict": verdict, "evidence": evidence}
 
 
+_TRUSTED_LABELS = ("converged", "not_converged", "max_steps")
+
+
 def evaluate_claims(n: int, run: Run) -> list:
     """One row per claim of the paper for scenario ``n``, each with a number and a verdict.
 
-    A run whose verification partner parted from it (``unresolved`` with ``parted_at``) is measured
-    on the part before the parting only (:func:`claims_before_parting`)."""
+    A run whose verification partner parted from it (finite ``parted_at``; labelled ``unresolved``,
+    or ``max_steps`` as the partner does not relabel that) is measured on the part before the parting
+    only (:func:`claims_before_parting`)."""
     tr, sc = run.traj, run.scenario
     r_tau = float(sc.params.target.radius)
-    if tr.label == "unresolved" and np.isfinite(float(tr.parted_at)) and run.axis_trusted_until is not None:
+    parted = np.isfinite(float(tr.parted_at)) and run.axis_trusted_until is not None
+    if parted and tr.label in (*_TRUSTED_LABELS, "unresolved"):
         return claims_before_parting(n, run, r_tau) + certificate_claims(sc)
     t_end = float(tr.t_end)
     finished = tr.label in ("converged", "not_converged")
-    span = f"over [0, {t_end:.6g}] s" + ("" if finished else f" (the integration stopped there: {tr.label})")
+    span = f"over [0, {t_end:.6g}] s"
+    if tr.label == "unresolved":
+        span += " (labelled unresolved: a check of the run failed)"
+    elif not finished:
+        span += f" (the integration stopped there: {tr.label})"
     if int(tr.n_modelled):
         span += f" (the lateral motion inside the crossings from {float(tr.modelled_from):.5g} s: the mirror model)"
     rows = evaluate_claims_unchecked(n, run, finished, span, r_tau)
-    if tr.label not in ("converged", "not_converged", "max_steps"):
+    if tr.label not in _TRUSTED_LABELS:
         # The integration itself is untrustworthy (L rose, left D(L), ...): no verdict stands.
         for row in rows:
             row["verdict"] = "unresolved"
@@ -185,8 +196,16 @@ def evaluate_claims(n: int, run: Run) -> list:
 
 
 def trusted_part(run: Run, t_parted: float) -> Run:
-    """``run`` cut to its saved times before ``t_parted`` (s), as if the integration had stopped at
-    the last of them."""
+    """``run`` cut to its saved times before ``t_parted``, as if the integration had stopped at the last.
+
+    Args:
+        run: a :class:`Run` with at least one saved time before ``t_parted``.
+        t_parted: where its verification partner parts from it, s.
+
+    Returns:
+        The :class:`Run` of the saved times t < ``t_parted`` (the trajectory's ``valid``, ``t_end`` and
+        ``final_distance`` cut alike).
+    """
     keep = run.ts < t_parted
     tr = run.traj
     last = int(np.sum(keep)) - 1
@@ -200,16 +219,29 @@ def trusted_part(run: Run, t_parted: float) -> Run:
 
 
 def claims_before_parting(n: int, run: Run, r_tau: float) -> list:
-    """The claim rows of a run whose verification partner parts from it at ``parted_at``: measured on
-    the part before it (:func:`trusted_part`), as for a run that stopped there, except that
+    """The claim rows of a run whose verification partner parts from it at ``traj.parted_at``.
+
+    Measured on the part before it (:func:`trusted_part`), as for a run that stopped there, except that
     ``hovering`` also reads each position axis up to where the two runs part on that axis alone
-    (:func:`hovering_on_confirmed_axes`)."""
+    (:func:`hovering_on_confirmed_axes`). With fewer than two saved times before the parting nothing is
+    measured: every row is ``unresolved``.
+
+    Args:
+        n: scenario number; run: the verified :class:`Run`; r_tau: target radius, m.
+
+    Returns:
+        One row per claim of :data:`RUN_CLAIMS`.
+    """
     t_p = float(run.traj.parted_at)
+    note = f"a second integration at 10× tighter tolerances parts from this one at t = {t_p:.6g} s"
+    if np.sum(run.ts < t_p) < 2:
+        rows = evaluate_claims_unchecked(n, run, False, f"over [0, {float(run.ts[-1]):.6g}] s", r_tau)
+        for row in rows:
+            row["verdict"] = "unresolved"
+            row["evidence"] = f"{note}, before its second saved time: nothing is confirmed; " + row["evidence"]
+        return rows
     part = trusted_part(run, t_p)
-    span = (
-        f"over [0, {float(part.ts[-1]):.6g}] s (a second integration at 10× tighter tolerances parts from this one "
-        f"at t = {t_p:.6g} s: nothing later is a result)"
-    )
+    span = f"over [0, {float(part.ts[-1]):.6g}] s ({note}: nothing later is a result)"
     rows = evaluate_claims_unchecked(n, part, False, span, r_tau)
     return [hovering_on_confirmed_axes(row, run, part, r_tau) if row["key"] == "hovering" else row for row in rows]
 
@@ -217,25 +249,35 @@ def claims_before_parting(n: int, run: Run, r_tau: float) -> list:
 def hovering_on_confirmed_axes(row: dict, run: Run, part: Run, r_tau: float) -> dict:
     """The ``hovering`` row of a parted run, decided by one position axis where the whole position is not.
 
-    |e| ≥ |e_k|: if after the arrival (within ``part``) some axis k is farther than r_τ from the
-    target's at a saved time where the two integrations still agree on that axis
-    (``run.axis_trusted_until[k]``), the vehicle has left r_τ: ``contradicted``. Otherwise ``row``."""
+    |e| ≥ |e_k|: if after the arrival (which must lie in ``part``, before the parting) some axis k is
+    farther than r_τ plus the verification tolerance from the target's at a saved time where the two
+    integrations still agree on that axis (before ``run.axis_trusted_until[k]``), the vehicle has left
+    r_τ: ``contradicted``. Otherwise the row of the part before the parting, its evidence worded for
+    the parting.
+    """
+    t_p = float(run.traj.parted_at)
     t_reach = _entry_time(part, r_tau)
-    if row["verdict"] != "unresolved" or t_reach is None:
+    if row["verdict"] != "unresolved":
         return row
     e = run.xs[:, 0:3] - np.asarray(run.scenario.params.target.tau)
     until = np.asarray(run.axis_trusted_until, float)
-    out = (run.ts[:, None] >= t_reach) & (run.ts[:, None] < until[None, :]) & (np.abs(e) > r_tau)
+    tol = run.partner["verify_atol"] + run.partner["verify_rtol"] * np.abs(e)
+    out = (run.ts[:, None] >= (np.inf if t_reach is None else t_reach)) & (run.ts[:, None] < until[None, :])
+    out &= np.abs(e) > r_tau + tol
     if not np.any(out):
-        return row
+        where = "never enters r_τ" if t_reach is None else f"is inside r_τ from t = {t_reach} s"
+        ev = f"up to where a second integration at 10× tighter tolerances parts from this one (t = {t_p:.6g} s) "
+        ev += f"the vehicle {where}, and no position axis confirmed beyond that shows it leaving r_τ after an arrival."
+        return dict(row, evidence=ev)
     i, k = np.unravel_index(np.argmax(np.where(out, np.abs(e), -np.inf)), e.shape)
     axis = "xyz"[k]
     row = dict(row, verdict="contradicted")
     row["measured"] = dict(row["measured"], confirmed_axis=axis, confirmed_axis_offset_m=float(abs(e[i, k])))
     row["evidence"] = (
-        f"the vehicle enters r_τ at t = {t_reach} s; its {axis} coordinate, on which both integrations agree "
-        f"until t = {until[k]:.6g} s, is {abs(e[i, k]):.3g} m from the target's at t = {run.ts[i]:.6g} s, so it is "
-        f"more than r_τ away after the arrival (|e| ≥ |e_{axis}|; the other axes part at the crossing)."
+        f"the vehicle enters r_τ at t = {t_reach} s; the two integrations part on the whole position at "
+        f"t = {t_p:.6g} s but agree on its {axis} coordinate until t = {until[k]:.6g} s, and that is "
+        f"{abs(e[i, k]):.3g} m from the target's at t = {run.ts[i]:.6g} s: more than r_τ away after the arrival "
+        f"(|e| ≥ |e_{axis}|)."
     )
     return row
 
@@ -606,7 +648,7 @@ RUN_CLAIMS = (
 
 
 def evaluate_claims_unchecked(n, run, finished, span, r_tau):
-    """The claim rows from the reached part of a run whose label is max_steps or better.
+    """The claim rows from the reached (or confirmed) part of a run whose label is max_steps or better.
 
     Args:
         n: scenario number (1 or 2; picks the paper's reach time).
@@ -652,6 +694,8 @@ def lateral_mirror(run: Run, *, formulation: str = "barrier") -> list[dict]:
         # the mirror model's own crossing: its energies hold by construction, so this is no check
         row["modelled"] = bool(np.any(modelled & (np.abs(ts - c.t_cross) <= _MODELLED_WINDOW_S)))
         row["n_samples"] = int(c.g.size)
+        # the samples after a crossing (≤ 1 m out) are past a verification partner's parting there
+        row["after_parting"] = bool(c.t_cross + 1.0 > float(run.traj.parted_at))
         if c.applicable:
             for k, axis in enumerate("xy"):
                 row[f"ratio_{axis}"] = [float(np.min(c.ratio[:, k])), float(np.max(c.ratio[:, k]))]
@@ -664,6 +708,8 @@ _MODELLED_WINDOW_S = 0.5  # a crossing is the model's where a saved time this cl
 
 def _mirror_sentence(row: dict) -> str:
     head = f"crossing at {row['t_cross_s']:.5g} s: "
+    if row.get("after_parting"):
+        head += "(its after-side is past where the verification partner parts from the run: not a result) "
     if row.get("modelled"):
         return head + (
             "the lateral motion through it is the mirror model's (the energy at equal G by construction, the "

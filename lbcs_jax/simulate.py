@@ -613,7 +613,7 @@ def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settin
     ea, eb, both, unconfirmed = _compared(a, b, params, sa, sb)
     diff = jnp.where(both, jnp.linalg.norm(ea - eb, axis=-1), 0.0)
     tol = sa.verify_atol + sa.verify_rtol * jnp.linalg.norm(jnp.where(both[:, None], ea, 0.0), axis=-1)
-    parted = both & (diff > tol)
+    parted = both & ~(diff <= tol)  # a NaN is no agreement
     # Where b stopped before a, a's remainder is unconfirmed: that is a parting too.
     first = parted | unconfirmed
     parted_at = jnp.where(jnp.any(first), a.ts[jnp.argmax(first)], jnp.nan)
@@ -633,7 +633,7 @@ def axis_parted_at(a: Trajectory, b: Trajectory, params: Params, sa: Settings, s
     (docs/numerics.md, section 5). Pure (jit/vmap-able)."""
     ea, eb, both, unconfirmed = _compared(a, b, params, sa, sb)
     tol = sa.verify_atol + sa.verify_rtol * jnp.abs(ea)
-    first = (both[:, None] & (jnp.abs(ea - eb) > tol)) | unconfirmed[:, None]
+    first = (both[:, None] & ~(jnp.abs(ea - eb) <= tol)) | unconfirmed[:, None]  # a NaN is no agreement
     parted = jnp.where(jnp.any(first, axis=0), a.ts[jnp.argmax(first, axis=0)], jnp.inf)
     cut = jnp.fmin(a.modelled_from, b.modelled_from)
     return jnp.minimum(parted, jnp.where(jnp.isnan(cut), jnp.inf, cut))
@@ -641,7 +641,6 @@ def axis_parted_at(a: Trajectory, b: Trajectory, params: Params, sa: Settings, s
 
 _simulate_jit = jax.jit(simulate_batchable, static_argnames=("settings",))
 _verify_jit = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
-_axis_parted_jit = jax.jit(axis_parted_at, static_argnames=("sa", "sb"))
 
 
 def simulate(

@@ -6,6 +6,7 @@ so each row can be rerun alone with `lbcs sweep`.
 
     python studies/roa_table1.py --out out_roa --doc docs/studies/roa.md      # n = 32 per row
     python studies/roa_table1.py --out /tmp/r --n 2 --max-steps 300 --t1 1   # smoke size
+    python studies/roa_table1.py --out out_roa --verify                       # each sample checked (≈ 3×)
 
 Each row answers the questions of `lbcs_jax.sweep.question_summary` (reaches, certified trapped,
 settled, cannot settle; docs/certificates.md) next to the attracted fraction. `--doc` writes the
@@ -28,8 +29,11 @@ T1_GAMMA = make_params().gains.gamma
 T1_DELTA = make_params().gains.delta
 
 
-def study_configs(n: int, t1: float, max_steps: int, box: float, seed: int = 1, lateral: str = "mirror"):
-    """(name, config) for every row of the study."""
+def study_configs(
+    n: int, t1: float, max_steps: int, box: float, seed: int = 1, lateral: str = "mirror", verify: bool = False
+):
+    """(name, config) for every row of the study; ``verify`` checks each sample by a second integration
+    (docs/studies/roa.md, "Verification": unverified, the settled answers are one tolerance's)."""
     rows = []
     for vel_name, vel in (("at rest", 0.0), ("0.5 m/s", 0.5)):
         for gain, base in (("none", None), ("xi", T1_XI), ("gamma", T1_GAMMA), ("delta", T1_DELTA)):
@@ -47,6 +51,7 @@ def study_configs(n: int, t1: float, max_steps: int, box: float, seed: int = 1, 
                     "sampler": {"kind": "uniform", "coords": ["x", "y", "z"], "low": [-box] * 3, "high": [box] * 3},
                     "params": params,
                     "settings": {"max_steps": max_steps, "lateral": lateral},
+                    "verify": verify,
                 }
                 label = "Table 1" if gain == "none" else f"{gain} × {s:g}"
                 rows.append((f"{label}, {vel_name}", validate_config(cfg)))
@@ -129,12 +134,20 @@ def main(argv=None):
         help="lateral motion in the target crossings (default %(default)s: the mirror model, "
         "docs/numerics.md section 5)",
     )
+    ap.add_argument(
+        "--verify",
+        action="store_true",
+        help="check every sample by a second integration at 10x tighter tolerances (about 3x the cost): "
+        "where the two part the sample is unresolved (docs/studies/roa.md, Verification)",
+    )
     ap.add_argument("--doc", default=None, help="write the markdown tables to DOC's .table.md sibling")
     args = ap.parse_args(argv)
     out = Path(args.out)
     results = []
     t0 = time.perf_counter()
-    for i, (name, cfg) in enumerate(study_configs(args.n, args.t1, args.max_steps, args.box, lateral=args.lateral)):
+    for i, (name, cfg) in enumerate(
+        study_configs(args.n, args.t1, args.max_steps, args.box, lateral=args.lateral, verify=args.verify)
+    ):
         s = run_config(cfg, out / f"row{i:02d}", progress=False)
         results.append((name, s))
         c = s["counts"]

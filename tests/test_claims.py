@@ -199,14 +199,15 @@ def test_physical_realizability(p1):
 # ---- runs checked by a second integration (reproduce(verify=True)) ----------------------------------
 
 
-def _parted(p1, xs, *, parted_at, axis_until, ts=None):
-    """A run labelled unresolved by its verification partner at ``parted_at``, its axes confirmed until
-    ``axis_until`` (3,)."""
+def _parted(p1, xs, *, parted_at, axis_until, ts=None, outcome="unresolved"):
+    """A run whose verification partner (to 1 mm + 1e-6·|e|) parts from it at ``parted_at``, its axes
+    confirmed until ``axis_until`` (3,)."""
     ts = np.arange(len(xs), dtype=float) if ts is None else ts
     L = np.linspace(1e4, 9e3, len(ts))  # far above the trap level (≈ 334): no certificate keeps it inside
-    run = make_run(1, ts, xs, outcome=lb.OUTCOMES.index("unresolved"), t1=float(ts[-1]), L=L)
+    run = make_run(1, ts, xs, outcome=lb.OUTCOMES.index(outcome), t1=float(ts[-1]), L=L)
     tr = run.traj._replace(parted_at=np.float64(parted_at))
-    return run._replace(traj=tr, axis_trusted_until=np.asarray(axis_until, float))
+    partner = {"verify_atol": 1e-3, "verify_rtol": 1e-6}
+    return run._replace(traj=tr, axis_trusted_until=np.asarray(axis_until, float), partner=partner)
 
 
 def _offsets(p1, es):
@@ -244,6 +245,16 @@ def test_claims_of_a_parted_run_use_the_part_before_the_parting(p1):
     # the same run unchecked: the tilt counts
     plain = {r["key"]: r["verdict"] for r in evaluate_claims(1, make_run(1, np.arange(5.0), xs))}
     assert plain["near_horizontal"] == "contradicted"
+    # a saved time at the parting itself is not confirmed
+    at = {r["key"]: r["verdict"] for r in evaluate_claims(1, _parted(p1, xs, parted_at=4.0, axis_until=[4.0] * 3))}
+    assert at["near_horizontal"] == "reproduced"
+    # max_steps is not relabelled by the partner, but its parting counts all the same
+    ms = _parted(p1, xs, parted_at=3.0, axis_until=[3.0] * 3, outcome="max_steps")
+    assert {r["key"]: r["verdict"] for r in evaluate_claims(1, ms)}["near_horizontal"] == "reproduced"
+    # parted before the second saved time: nothing is confirmed, nothing is measured
+    early = {r["key"]: r for r in evaluate_claims(1, _parted(p1, xs, parted_at=1.0, axis_until=[1.0] * 3))}
+    assert all(early[k]["verdict"] == "unresolved" for k in RUN_KEYS)
+    assert "before its second saved time" in early["near_horizontal"]["evidence"]
 
 
 def test_hovering_of_a_parted_run_is_decided_by_a_confirmed_axis(p1):
@@ -258,6 +269,18 @@ def test_hovering_of_a_parted_run_is_decided_by_a_confirmed_axis(p1):
     # y confirmed only until t = 4 (where it is 0.5 m out, inside r_τ): the far x and z are not results
     unsure = {r["key"]: r for r in evaluate_claims(1, _parted(p1, xs, parted_at=3.0, axis_until=[3.0, 4.0, 3.0]))}
     assert unsure["hovering"]["verdict"] == "unresolved"
+    # the arrival itself must be confirmed: here it comes after the parting at t = 2
+    late = {r["key"]: r for r in evaluate_claims(1, _parted(p1, xs, parted_at=2.0, axis_until=[2.0, 6.0, 2.0]))}
+    assert late["hovering"]["verdict"] == "unresolved"
+    # an axis out by less than r_τ + the verification tolerance (1 mm) does not count
+    near = [list(e) for e in es]
+    near[4] = (0.0, 1.0005, 0.0)
+    near[5] = near[6] = near[7] = (0.0, 0.9, 0.0)
+    row = {
+        r["key"]: r
+        for r in evaluate_claims(1, _parted(p1, _offsets(p1, near), parted_at=3.0, axis_until=[3.0, 8.0, 3.0]))
+    }
+    assert row["hovering"]["verdict"] == "unresolved"
     # an axis beyond r_τ before the arrival does not count
     early = [(0.0, -5.0, 3.0), (0.0, -2.0, 0.0), (0.0, -0.5, 0.0), (0.3, 0.5, 0.2), (0.2, 0.4, 0.1)]
     rows = evaluate_claims(1, _parted(p1, _offsets(p1, early), parted_at=3.0, axis_until=[np.inf, 4.0, np.inf]))
