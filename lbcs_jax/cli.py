@@ -503,8 +503,8 @@ def _add_reproduce(sub) -> None:
             "DIR/claims.md, DIR/claims.json and figures DIR/scenario{1,2}_{path,states,inputs}.png. With "
             "--angle-sets all (default) the verdicts are repeated for three choices of (phi_max, theta_max, "
             "psi_max). Every run is checked by a second integration at 10x tighter tolerances (--no-verify skips it): "
-            "where the two part the run is unresolved and the claims use the part before. Takes 20-40 minutes on "
-            "2 cores (scenario 2 crosses the target in a lateral relay: 3e7-6e7 steps a run)."
+            "where the two part the run is unresolved and the claims use the part before. Takes about 23 minutes "
+            "on 2 cores (scenario 2 crosses the target in a lateral relay: 3e7-6e7 steps a run)."
         ),
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
@@ -515,7 +515,7 @@ def _add_reproduce(sub) -> None:
     p.add_argument(
         "--no-verify",
         action="store_true",
-        help="skip the second integration at 10x tighter tolerances that checks every run (about halves the cost; "
+        help="skip the second integration at 10x tighter tolerances that checks every run (about 2.5x faster; "
         "without it a run is not labelled unresolved where it is not converged)",
     )
     _add_settings_args(p, REPRODUCE_SETTINGS, formulation=False)

@@ -768,8 +768,8 @@ def reproduce(
         t1: horizon, s.
         settings: numerical settings (default :data:`REPRODUCE_SETTINGS`).
         angle_sets: mapping name → (φmax, θmax, ψmax); the first is the main run.
-        verify: check every run by a second integration at 10× tighter tolerances (default; about
-            doubles the cost): where they part the run is ``unresolved`` and the claims are measured
+        verify: check every run by a second integration at 10× tighter tolerances (default; ≈ 2.5×
+            the cost): where they part the run is ``unresolved`` and the claims are measured
             on the part before (:func:`evaluate_claims`).
         log: progress printer (``None`` for silence).
     """
