@@ -168,11 +168,11 @@ def _certified_rows(traj, params, settings: Settings, L, v, dist):
     """The certificate columns of a row (:mod:`lbcs_jax.certify`) from the saved L and distances; pure."""
     s = settings
     ts = traj.ts
-    trusted_label = (traj.outcome == CONVERGED) | (traj.outcome == NOT_CONVERGED) | (traj.outcome == MAX_STEPS)
-    # the mirror model's own "unresolved" (not a verification's): the run is trusted up to the model
+    # "unresolved" passed the run's own checks too (the mirror model's, or a verification's: it relabels
+    # only converged / not_converged): trusted up to the model and up to where the partner parts
+    ok_labels = (CONVERGED, NOT_CONVERGED, MAX_STEPS, UNRESOLVED)
+    trusted_label = jnp.any(jnp.asarray([traj.outcome == o for o in ok_labels]), axis=0)
     modelled = jnp.isfinite(traj.modelled_from)
-    unverified = jnp.isnan(traj.verify_max_diff)
-    trusted_label = trusted_label | ((traj.outcome == UNRESOLVED) & modelled & unverified)
     until = jnp.where(jnp.isnan(traj.parted_at), traj.t_end, jnp.minimum(traj.t_end, traj.parted_at))
     until = jnp.where(trusted_label, until, 0.0)
     until = jnp.where(modelled, jnp.minimum(until, traj.modelled_from), until)
@@ -577,13 +577,14 @@ def _chunk_path(chunk_dir: Path, c: int) -> Path:
     return chunk_dir / f"chunk_{c:05d}.npz"
 
 
-ROW_SCHEMA = 5
+ROW_SCHEMA = 6
 """Revision of how a :class:`SweepResult` row is computed; part of every sweep folder's fingerprint, so
 chunks written by code that computed rows differently are recomputed instead of mixed in (3: the
 certificate columns, with settle restarts only above the settled level and ``misses_target``; 4: the
 ``None`` step-control fields mean each solver's measured default, :func:`~lbcs_jax.simulate.step_control`,
 where ``newton_*`` = None meant the step's own tolerances before; 5: ``modelled_from``, the mirror model's
-start, which also ends ``trusted_until``)."""
+start, which also ends ``trusted_until``; 6: a sample a verification labelled ``unresolved`` is trusted up
+to its ``parted_at``, was nowhere)."""
 
 
 def _inputs_meta(job: _Job) -> dict:

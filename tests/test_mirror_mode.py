@@ -207,14 +207,14 @@ def test_trusted_until_ends_where_the_model_takes_over(modelled):
     s = lb.Settings(lateral="mirror", n_save=21)
     row = _reduce(tr, p, s)
     assert float(row.trusted_until) == pytest.approx(float(tr.modelled_from)) and float(row.modelled_from) < 1.0
-    # the model's own "unresolved" (a run that ends inside a ball) is trusted up to the model too; a
-    # verification's is not (it was verified: verify_max_diff is a number)
+    # the model's own "unresolved" (a run that ends inside a ball) is trusted up to the model too, and a
+    # verification's up to where the partner parts (before the model here)
     mine = _reduce(tr._replace(outcome=jnp.asarray(UNRESOLVED, jnp.int32)), p, s)
     assert float(mine.trusted_until) == float(row.trusted_until) and float(mine.reach_time) < 0.9
     parted = tr._replace(
         outcome=jnp.asarray(UNRESOLVED, jnp.int32), parted_at=jnp.asarray(0.5), verify_max_diff=jnp.asarray(1e-3)
     )
-    assert float(_reduce(parted, p, s).trusted_until) == 0.0
+    assert 0.5 < float(tr.modelled_from) and float(_reduce(parted, p, s).trusted_until) == 0.5
 
 
 def test_put_back_carries_exactly_the_part_set_aside(modelled):

@@ -841,14 +841,14 @@ def test_certified_rows_at_exactly_the_slack():
 
 @pytest.mark.parametrize("label", ["max_steps", "lyapunov_increase", "unresolved", "nonfinite"])
 def test_certified_rows_trust_only_the_integrity_labels(label):
-    """max_steps is trusted to t_end; any other failure label is trusted nowhere: trusted_until 0,
-    only x0 (t = 0) is trusted, nothing when L(x0) is not finite (mutants _certified_rows:
-    trusted_label)."""
+    """max_steps and unresolved (a verification's or the mirror model's: the run's own checks passed)
+    are trusted to t_end; any other failure label is trusted nowhere: trusted_until 0, only x0 (t = 0)
+    is trusted, nothing when L(x0) is not finite (mutants _certified_rows: trusted_label)."""
     T = float(trap_level(P1.target.radius, P1))
     tr = _cert_traj(np.arange(3.0), lb.OUTCOMES.index(label))
     L = [T + 1.0, T - 1.0, T - 2.0]
     out = _cert(tr, L, [3.0, 2.0, 0.5])
-    if label == "max_steps":
+    if label in ("max_steps", "unresolved"):
         assert float(out["trusted_until"]) == 2.0 and float(out["trapped_time"]) == 1.0
         assert float(out["closest_bound"]) == pytest.approx(0.5 * (2.0 + 0.5 - math.sqrt(3.0)), rel=1e-12)
     else:
@@ -858,3 +858,15 @@ def test_certified_rows_trust_only_the_integrity_labels(label):
         assert np.isnan(float(nothing["closest_bound"])) and not bool(nothing["misses_target"])
         invalid = _cert(tr, L, [3.0, 2.0, 0.5], valid=[False, True, True])
         assert np.isnan(float(invalid["closest_bound"]))
+
+
+def test_certified_rows_of_a_verification_unresolved_run_end_at_the_parting():
+    """A run a verification labelled unresolved is trusted up to its parted_at (row schema 6), so a
+    trap (or an arrival) before the parting is an answer and one after it is not."""
+    T = float(trap_level(P1.target.radius, P1))
+    L = [T + 3.0, T + 2.0, T - 1.0, T - 2.0, T - 3.0, T - 4.0]
+    dist = [3.0, 2.0, 0.5, 0.4, 0.3, 0.2]
+    before = _cert(_cert_traj(np.arange(6.0), lb.OUTCOMES.index("unresolved"), parted_at=4.0), L, dist)
+    assert float(before["trusted_until"]) == 4.0 and float(before["trapped_time"]) == 2.0
+    after = _cert(_cert_traj(np.arange(6.0), lb.OUTCOMES.index("unresolved"), parted_at=1.0), L, dist)
+    assert float(after["trusted_until"]) == 1.0 and np.isnan(float(after["trapped_time"]))

@@ -541,7 +541,9 @@ def hand_built_rows(draw, consistent=False):
         row = dict(
             outcome=o,
             t_end=t_end,
-            trusted_until=until if o in (C, N, lb.OUTCOMES.index("max_steps")) else 0.0,
+            trusted_until=until
+            if o in (C, N, lb.OUTCOMES.index("max_steps"), lb.OUTCOMES.index("unresolved"))
+            else 0.0,
             reach_time=time_or(np.nan, 0.0, t1),
             trapped_time=time_or(np.nan, 0.0, t1),
             settle_bound=time_or(0.0, t1),
