@@ -25,7 +25,7 @@ from .mirror import mirror_check
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
 from .realizability import summarize_realizability
-from .simulate import Settings, Trajectory, axis_parted_at, simulate, verification_partner, verify_trajectories
+from .simulate import Settings, Trajectory, _verify_jit, axis_parted_at, simulate, verification_partner
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 
 REPRODUCE_SETTINGS = Settings(
@@ -82,7 +82,6 @@ class Run(NamedTuple):
     axis_trusted_until: np.ndarray | None = None  # (3,) with verification: where the runs part per axis, s
 
 
-_verify = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
 _axis_parted = jax.jit(axis_parted_at, static_argnames=("sa", "sb"))
 
 
@@ -110,7 +109,7 @@ def _verified(sc: Scenario, settings: Settings, traj: Trajectory):
         "verify_rtol": settings.verify_rtol,
     }
     axis_until = np.asarray(_axis_parted(traj, other, sc.params, sa=settings, sb=sb))
-    return _verify(traj, other, sc.params, sa=settings, sb=sb), partner, axis_until
+    return _verify_jit(traj, other, sc.params, sa=settings, sb=sb), partner, axis_until
 
 
 def run_scenario(
@@ -218,6 +217,10 @@ def trusted_part(run: Run, t_parted: float) -> Run:
     return run._replace(traj=cut, **arrays)
 
 
+def _parting_note(t_p: float) -> str:
+    return f"a second integration at 10× tighter tolerances parts from this one at t = {t_p:.6g} s"
+
+
 def claims_before_parting(n: int, run: Run, r_tau: float) -> list:
     """The claim rows of a run whose verification partner parts from it at ``traj.parted_at``.
 
@@ -233,7 +236,7 @@ def claims_before_parting(n: int, run: Run, r_tau: float) -> list:
         One row per claim of :data:`RUN_CLAIMS`.
     """
     t_p = float(run.traj.parted_at)
-    note = f"a second integration at 10× tighter tolerances parts from this one at t = {t_p:.6g} s"
+    note = _parting_note(t_p)
     if np.sum(run.ts < t_p) < 2:
         rows = evaluate_claims_unchecked(n, run, False, f"over [0, {float(run.ts[-1]):.6g}] s", r_tau)
         for row in rows:
@@ -266,8 +269,8 @@ def hovering_on_confirmed_axes(row: dict, run: Run, part: Run, r_tau: float) -> 
     out &= np.abs(e) > r_tau + tol
     if not np.any(out):
         where = "never enters r_τ" if t_reach is None else f"is inside r_τ from t = {t_reach} s"
-        ev = f"up to where a second integration at 10× tighter tolerances parts from this one (t = {t_p:.6g} s) "
-        ev += f"the vehicle {where}, and no position axis confirmed beyond that shows it leaving r_τ after an arrival."
+        ev = f"until {_parting_note(t_p)} the vehicle {where}, and no position axis confirmed beyond that "
+        ev += "shows it leaving r_τ after an arrival."
         return dict(row, evidence=ev)
     i, k = np.unravel_index(np.argmax(np.where(out, np.abs(e), -np.inf)), e.shape)
     axis = "xyz"[k]

@@ -590,8 +590,8 @@ def verification_partner(settings: Settings) -> Settings:
 
 
 def _compared(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings):
-    """Position errors of both runs (n_save, 3), where both are compared (n_save,) and where ``a``
-    has a saved state that ``b`` does not confirm (n_save,)."""
+    """Position errors of both runs (n_save, 3), where both are compared (n_save,), where ``a`` has a
+    saved state that ``b`` does not confirm (n_save,), and where the mirror model took over (NaN: never)."""
     if sa.n_save != sb.n_save:
         raise ValueError("verification needs the same n_save for both runs")
     ea = jax.vmap(FORMULATIONS[sa.formulation].position_error, (0, None))(a.ys, params)
@@ -599,7 +599,7 @@ def _compared(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Se
     # the mirror model's lateral phase is *a* phase, different at each tolerance: compare up to it
     cut = jnp.fmin(a.modelled_from, b.modelled_from)
     before = jnp.isnan(cut) | (a.ts < cut)
-    return ea, eb, a.valid & b.valid & before, a.valid & ~b.valid & before
+    return ea, eb, a.valid & b.valid & before, a.valid & ~b.valid & before, cut
 
 
 def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> Trajectory:
@@ -610,7 +610,7 @@ def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settin
 
     Pure (jit/vmap-able); ``sa``, ``sb`` are the settings used for ``a`` and ``b``.
     """
-    ea, eb, both, unconfirmed = _compared(a, b, params, sa, sb)
+    ea, eb, both, unconfirmed, _ = _compared(a, b, params, sa, sb)
     diff = jnp.where(both, jnp.linalg.norm(ea - eb, axis=-1), 0.0)
     tol = sa.verify_atol + sa.verify_rtol * jnp.linalg.norm(jnp.where(both[:, None], ea, 0.0), axis=-1)
     parted = both & ~(diff <= tol)  # a NaN is no agreement
@@ -631,11 +631,10 @@ def axis_parted_at(a: Trajectory, b: Trajectory, params: Params, sa: Settings, s
     run is confirmed. After :func:`verify_trajectories`' ``parted_at`` (the whole position) one axis can
     stay confirmed: in scenario 2 the approach axis y for 30 s after x and z part at the crossing
     (docs/numerics.md, section 5). Pure (jit/vmap-able)."""
-    ea, eb, both, unconfirmed = _compared(a, b, params, sa, sb)
+    ea, eb, both, unconfirmed, cut = _compared(a, b, params, sa, sb)
     tol = sa.verify_atol + sa.verify_rtol * jnp.abs(ea)
     first = (both[:, None] & ~(jnp.abs(ea - eb) <= tol)) | unconfirmed[:, None]  # a NaN is no agreement
     parted = jnp.where(jnp.any(first, axis=0), a.ts[jnp.argmax(first, axis=0)], jnp.inf)
-    cut = jnp.fmin(a.modelled_from, b.modelled_from)
     return jnp.minimum(parted, jnp.where(jnp.isnan(cut), jnp.inf, cut))
 
 

@@ -170,8 +170,7 @@ def _certified_rows(traj, params, settings: Settings, L, v, dist):
     ts = traj.ts
     # "unresolved" passed the run's own checks too (the mirror model's, or a verification's: it relabels
     # only converged / not_converged): trusted up to the model and up to where the partner parts
-    ok_labels = (CONVERGED, NOT_CONVERGED, MAX_STEPS, UNRESOLVED)
-    trusted_label = jnp.any(jnp.asarray([traj.outcome == o for o in ok_labels]), axis=0)
+    trusted_label = jnp.isin(traj.outcome, jnp.asarray([CONVERGED, NOT_CONVERGED, MAX_STEPS, UNRESOLVED]))
     modelled = jnp.isfinite(traj.modelled_from)
     until = jnp.where(jnp.isnan(traj.parted_at), traj.t_end, jnp.minimum(traj.t_end, traj.parted_at))
     until = jnp.where(trusted_label, until, 0.0)
