@@ -160,9 +160,14 @@ def rest_level(params: Params, *, radius=None, speed_tol=0.05, rate_tol=0.05, an
 def rest_pieces(params: Params, *, radius=None, speed_tol=0.05, rate_tol=0.05, angle_tol_frac=0.5) -> jax.Array:
     """The lower bounds of L on the ten pieces of the complement of the settled set that
     :func:`rest_level` takes the smallest of (unrounded), shape (10,): |e| > r; |v|, |w|, |u| > speed_tol;
-    |q|, |p|, |r| > rate_tol; |φ|, |θ|, |ψ| > angle_tol_frac·amax."""
+    |q|, |p|, |r| > rate_tol; |φ|, |θ|, |ψ| > angle_tol_frac·amax. A tolerance below 0 or NaN counts as
+    0: its piece is then all of D(L), bounded by the floor ε²B_min that L exceeds everywhere (jit-able,
+    so no error is raised; :func:`certify` and ``Settings`` reject such values)."""
     lim, gn, l = params.limits, params.gains, params.physical.l
     r = params.target.radius if radius is None else jnp.asarray(radius)
+    r, speed_tol, rate_tol, angle_tol_frac = (
+        jnp.where(v > 0, v, 0.0) for v in map(jnp.asarray, (r, speed_tol, rate_tol, angle_tol_frac))
+    )  # NaN > 0 is False
     b = barrier_floor(params)
     floor, k = gn.eps**2 * b, 1.0 + b
     a0 = angle_tol_frac * lim.angle_max

@@ -175,7 +175,7 @@ def evaluate_claims(n: int, run: Run) -> list:
     r_tau = float(sc.params.target.radius)
     parted = np.isfinite(float(tr.parted_at)) and run.axis_trusted_until is not None
     if parted and tr.label in (*_TRUSTED_LABELS, "unresolved"):
-        return claims_before_parting(n, run, r_tau) + certificate_claims(sc)
+        return _with_confirmed_L(claims_before_parting(n, run, r_tau), n, run, r_tau) + certificate_claims(sc)
     t_end = float(tr.t_end)
     finished = tr.label in ("converged", "not_converged")
     span = f"over [0, {t_end:.6g}] s"
@@ -186,7 +186,9 @@ def evaluate_claims(n: int, run: Run) -> list:
     if int(tr.n_modelled):
         span += f" (the lateral motion inside the crossings from {float(tr.modelled_from):.5g} s: the mirror model)"
     rows = evaluate_claims_unchecked(n, run, finished, span, r_tau)
-    if tr.label not in _TRUSTED_LABELS:
+    if tr.label in _TRUSTED_LABELS:
+        rows = _with_confirmed_L(rows, n, run, r_tau)
+    else:
         # The integration itself is untrustworthy (L rose, left D(L), ...): no verdict stands.
         for row in rows:
             row["verdict"] = "unresolved"
@@ -247,6 +249,38 @@ def claims_before_parting(n: int, run: Run, r_tau: float) -> list:
     span = f"over [0, {float(part.ts[-1]):.6g}] s ({note}: nothing later is a result)"
     rows = evaluate_claims_unchecked(n, part, False, span, r_tau)
     return [hovering_on_confirmed_axes(row, run, part, r_tau) if row["key"] == "hovering" else row for row in rows]
+
+
+def _with_confirmed_L(rows: list, n: int, run: Run, r_tau: float) -> list:
+    """``rows`` with the ``lyapunov_nonincreasing`` row measured where a second integration confirms L.
+
+    L is verified on its own (``traj.L_parted_at``, :func:`~lbcs_jax.simulate.verify_trajectories`): it
+    is often confirmed long after the positions part, and never past a mirror model's take-over (L there
+    rests on the model). The row reads L before ``L_parted_at``, or over the whole run where L is
+    confirmed to its end (a parting of the positions notwithstanding); with fewer than two saved times
+    before ``L_parted_at`` it is ``unresolved``. Unverified runs, and verified ones confirmed everywhere,
+    keep their row.
+    """
+    t_L = float(run.traj.L_parted_at)
+    if run.axis_trusted_until is None or not (np.isfinite(t_L) or np.isfinite(float(run.traj.parted_at))):
+        return rows
+    note = "L confirmed by a second integration at 10× tighter tolerances {}"
+    if np.isnan(t_L):
+        part, span = run, f"over [0, {float(run.traj.t_end):.6g}] s ({note.format('to the end')})"
+    elif np.sum(run.ts < t_L) >= 2:
+        part = trusted_part(run, t_L)
+        span = f"over [0, {float(part.ts[-1]):.6g}] s ({note.format(f'before t = {t_L:.6g} s, not from there')})"
+    else:
+        part, span = None, None
+    key = "lyapunov_nonincreasing"
+    if part is None:
+        row = next(r for r in rows if r["key"] == key)
+        ev = f"{note.format(f'only before t = {t_L:.6g} s')}, before its second saved time: nothing is confirmed"
+        new = dict(row, verdict="unresolved", evidence=ev)
+    else:
+        new = claim_lyapunov_nonincreasing(n, part, finished=False, span=span, r_tau=r_tau)
+        new["measured"] = dict(new["measured"], L_confirmed_until=float(part.ts[-1]))
+    return [new if r["key"] == key else r for r in rows]
 
 
 def hovering_on_confirmed_axes(row: dict, run: Run, part: Run, r_tau: float) -> dict:

@@ -624,7 +624,11 @@ def verification_partner(settings: Settings) -> Settings:
 
 def _compared(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings):
     """Position errors of both runs (n_save, 3), where both are compared (n_save,), where ``a`` has a
-    saved state that ``b`` does not confirm (n_save,), and where the mirror model took over (NaN: never)."""
+    saved state that ``b`` does not confirm (n_save,), and where the mirror model took over (NaN: never).
+
+    ``b`` confirms nothing where it stopped before ``a`` or where its model took over while ``a`` was
+    still integrating (``b.modelled_from`` < ``a.modelled_from``, or ``a`` never modelled): there
+    ``b``'s positions are a model's, not an integration's."""
     if sa.n_save != sb.n_save:
         raise ValueError("verification needs the same n_save for both runs")
     ea = jax.vmap(FORMULATIONS[sa.formulation].position_error, (0, None))(a.ys, params)
@@ -632,14 +636,16 @@ def _compared(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Se
     # the mirror model's lateral phase is *a* phase, different at each tolerance: compare up to it
     cut = jnp.fmin(a.modelled_from, b.modelled_from)
     before = jnp.isnan(cut) | (a.ts < cut)
-    return ea, eb, a.valid & b.valid & before, a.valid & ~b.valid & before, cut
+    b_modelled = a.valid & (a.ts >= cut) & ~(a.ts >= a.modelled_from)  # NaN compares False: never modelled
+    return ea, eb, a.valid & b.valid & before, (a.valid & ~b.valid & before) | b_modelled, cut
 
 
 def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> Trajectory:
     """Compare two integrations of the same problem on the same grid; return ``a`` with
     ``parted_at``, ``verify_max_diff``, ``L_parted_at`` set and the outcome ``unresolved`` where a
     ``converged``/``not_converged`` answer is not confirmed by ``b`` up to ``a.t_end`` (with the mirror
-    model, positions are compared up to where either run's model took over; the labels still).
+    model, positions are compared up to where either run's model took over, the labels still; where
+    ``b``'s model took over first, ``a``'s positions from there are unconfirmed: a parting).
 
     Pure (jit/vmap-able); ``sa``, ``sb`` are the settings used for ``a`` and ``b``.
     """

@@ -245,6 +245,18 @@ def test_rest_level_is_below_L_outside_the_settled_set(sc1):
     assert float(lb.paper.lyapunov(jnp.asarray(x), p)) > float(rest_level(p))
 
 
+def test_rest_level_counts_a_negative_or_nan_tolerance_as_zero(sc1):
+    """A piece {|v| > s} with s < 0 is all of D(L): its bound must fall to the floor ε²B_min (L ≥ it
+    everywhere), not rise with s² (a planted ½s² would claim L > ½s² + floor for every state)."""
+    p = sc1.params
+    zero = np.asarray(rest_pieces(p, speed_tol=0.0, rate_tol=0.0, angle_tol_frac=0.0, radius=0.0))
+    assert np.allclose(zero, zero[0], rtol=1e-15) and zero[0] > 0  # every piece: the floor alone
+    for bad in (-0.3, np.nan):
+        got = np.asarray(rest_pieces(p, speed_tol=bad, rate_tol=bad, angle_tol_frac=bad, radius=bad))
+        assert np.array_equal(got, zero), bad
+        assert float(rest_level(p, speed_tol=bad)) == float(rest_level(p, speed_tol=0.0))
+
+
 def test_settle_time_bound_is_below_the_observed_settle_time(sc1):
     rng = np.random.default_rng(3)
     p = sc1.params

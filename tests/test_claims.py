@@ -199,13 +199,14 @@ def test_physical_realizability(p1):
 # ---- runs checked by a second integration (reproduce(verify=True)) ----------------------------------
 
 
-def _parted(p1, xs, *, parted_at, axis_until, ts=None, outcome="unresolved"):
+def _parted(p1, xs, *, parted_at, axis_until, ts=None, outcome="unresolved", L_parted_at=None):
     """A run whose verification partner (to 1 mm + 1e-6·|e|) parts from it at ``parted_at``, its axes
-    confirmed until ``axis_until`` (3,)."""
+    confirmed until ``axis_until`` (3,), its L until ``L_parted_at`` (default: ``parted_at``)."""
     ts = np.arange(len(xs), dtype=float) if ts is None else ts
     L = np.linspace(1e4, 9e3, len(ts))  # far above the trap level (≈ 334): no certificate keeps it inside
     run = make_run(1, ts, xs, outcome=lb.OUTCOMES.index(outcome), t1=float(ts[-1]), L=L)
-    tr = run.traj._replace(parted_at=np.float64(parted_at))
+    L_at = parted_at if L_parted_at is None else L_parted_at
+    tr = run.traj._replace(parted_at=np.float64(parted_at), L_parted_at=np.float64(L_at))
     partner = {"verify_atol": 1e-3, "verify_rtol": 1e-6}
     return run._replace(traj=tr, axis_trusted_until=np.asarray(axis_until, float), partner=partner)
 
@@ -257,6 +258,31 @@ def test_claims_of_a_parted_run_use_the_part_before_the_parting(p1):
     assert "before its second saved time" in early["near_horizontal"]["evidence"]
 
 
+def test_the_L_claim_is_measured_where_L_is_confirmed(p1):
+    """L is verified on its own: the L̇ ≤ 0 row reads L up to ``L_parted_at``, also past the positions'
+    parting, and not after it; a verified run whose L is confirmed to the end is measured over all of it."""
+    xs = _approach(p1, [5.0, 2.0, 0.5, 0.4, 0.3])
+    L = np.array([9.0, 8.0, 7.0, 9.5, 6.0])  # rises at t = 3 (after the positions part at t = 2)
+
+    def row(parted_at, L_parted_at, outcome="unresolved"):
+        run = _parted(p1, xs, parted_at=parted_at, axis_until=[parted_at] * 3, outcome=outcome, L_parted_at=L_parted_at)
+        run = run._replace(traj=run.traj._replace(L=L))
+        return {r["key"]: r for r in evaluate_claims(1, run)}["lyapunov_nonincreasing"]
+
+    assert row(2.0, 3.0)["verdict"] == "reproduced"  # L confirmed on t = 0..2 only: the rise is not a result
+    confirmed = row(2.0, np.nan)  # L confirmed to the end: the rise at t = 3 counts
+    assert confirmed["verdict"] == "contradicted" and "to the end" in confirmed["evidence"]
+    late = row(2.0, 4.0)
+    assert late["verdict"] == "contradicted" and late["measured"]["L_confirmed_until"] == 3.0
+    assert row(2.0, 1.0)["verdict"] == "unresolved"  # one saved time before the L parting
+    # a run whose positions are confirmed but whose L parts (e.g. at a mirror model's take-over)
+    whole = row(np.nan, 3.0, outcome="converged")
+    assert whole["verdict"] == "reproduced" and "before t = 3 s" in whole["evidence"]
+    # unverified: the whole run, as before
+    plain = {r["key"]: r for r in evaluate_claims(1, make_run(1, np.arange(5.0), xs, L=L))}
+    assert plain["lyapunov_nonincreasing"]["verdict"] == "contradicted"
+
+
 def test_hovering_of_a_parted_run_is_decided_by_a_confirmed_axis(p1):
     # x and z part at t = 3 (just after the arrival at t = 2); y, the approach axis, is confirmed until t = 6
     es = [(0.0, -5.0, 0.0), (0.0, -2.0, 0.0), (0.0, -0.5, 0.0), (0.3, 0.5, 0.2), (0.9, 1.5, 0.1), (2.0, 2.5, 3.0)]
@@ -298,8 +324,10 @@ def test_run_scenario_with_verification_labels_a_parting_and_measures_before_it(
     assert run.partner["solver"] == "sundman_dp5" and run.partner["rtol"] == s.rtol / 10
     assert np.all(run.axis_trusted_until >= t_p) and np.min(run.axis_trusted_until) == t_p
     rows = {r["key"]: r for r in evaluate_claims(2, run)}
-    for key in ("lyapunov_nonincreasing", "reaches_target", "near_horizontal", "constraints_respected"):
+    for key in ("reaches_target", "near_horizontal", "constraints_respected"):
         assert f"parts from this one at t = {t_p:.6g} s" in rows[key]["evidence"]
+    # L is verified on its own (to lyap_atol + verify_L_rtol·|L|): confirmed over the whole run here
+    assert np.isnan(float(run.traj.L_parted_at)) and "to the end" in rows["lyapunov_nonincreasing"]["evidence"]
     # the same run unchecked keeps its label and is measured over the whole horizon
     plain = run_scenario(2, t1=2.0, settings=s)
     assert plain.partner is None and plain.traj.label == "not_converged"

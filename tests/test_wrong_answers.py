@@ -20,7 +20,7 @@ import lbcs_jax as lb
 from lbcs_jax.formulation import FORMULATIONS
 from lbcs_jax.realizability import realizability, summarize_realizability
 from lbcs_jax.reproduce import NEAR_HORIZONTAL_RAD, PAPER_REACH_TIME, Run, evaluate_claims
-from lbcs_jax.simulate import SOLVERS, label_solution, verification_partner, verify_trajectories
+from lbcs_jax.simulate import SOLVERS, axis_parted_at, label_solution, verification_partner, verify_trajectories
 from lbcs_jax.sweep import roa_radius
 from lbcs_jax.tune import trajectory_loss_terms
 
@@ -167,6 +167,31 @@ def test_verify_flags_a_partner_that_stops_early_or_disagrees(p1):
     # Only converged/not_converged answers are overridden; a failure label stands.
     failed, ts = _pair(p1, shift_from=1, shift=1.0, a_outcome=MAX_STEPS)
     assert lb.OUTCOMES[int(failed.outcome)] == "max_steps" and float(failed.parted_at) == ts[1]
+
+
+def _modelled_pair(params, a_from, b_from):
+    """Identical runs on ts = 0..4 whose mirror models take over at ``a_from`` / ``b_from`` (NaN: never)."""
+    ts = np.linspace(0.0, 4.0, 5)
+    xs = np.array([state(params, e=(3.0 * (1 - k / 10), 0.0, 0.0)) for k in range(5)])
+    s = lb.Settings(n_save=5)
+    a = make_traj(params, ts, xs)._replace(modelled_from=np.float64(a_from))
+    b = make_traj(params, ts, xs)._replace(modelled_from=np.float64(b_from))
+    return verify_trajectories(a, b, params, s, verification_partner(s)), axis_parted_at(a, b, params, s, s)
+
+
+def test_verify_confirms_nothing_where_only_the_partner_is_modelled(p1):
+    """Where the partner's mirror model took over and ``a`` still integrates, the partner's positions are
+    the model's: ``a``'s from there are unconfirmed (a parting), not trusted up to ``a.modelled_from``."""
+    tr, axes = _modelled_pair(p1, a_from=3.5, b_from=1.5)
+    assert float(tr.parted_at) == 2.0 and tr.label == "unresolved"  # a integrated t = 2, 3; b modelled them
+    assert list(np.asarray(axes)) == [1.5, 1.5, 1.5]
+    assert float(tr.L_parted_at) == 2.0  # L after a model's take-over rests on the model
+    never, _ = _modelled_pair(p1, a_from=np.nan, b_from=2.5)  # a never modelled: unconfirmed to its end
+    assert float(never.parted_at) == 3.0 and never.label == "unresolved"
+    # the same start, or a's model first: positions compared up to it, nothing unconfirmed
+    for a_from, b_from in ((2.5, 2.5), (1.5, 3.5), (np.nan, np.nan)):
+        same, _ = _modelled_pair(p1, a_from, b_from)
+        assert np.isnan(float(same.parted_at)) and same.label == "converged", (a_from, b_from)
 
 
 def _L_pair(params, La, Lb, b_valid=None, shift=1e-3):
