@@ -23,7 +23,8 @@ solver's own Butcher tableau with its coefficients as constants and the stages u
 the same step as ``solver.step`` up to rounding (tests/test_lanes.py) and runs 1.2–1.5× (Dopri8)
 and 1.3× (Tsit5) faster per lane-step on CPU than diffrax's loop over the stages
 (benchmarks/lane_step.py: one thread, 300 benign benchmark starts, 16 lanes; the ratio moved with
-the machine's load between runs). ``unrolled=False`` uses ``solver.step`` itself.
+the machine's load between runs); Dopri8's stage states are computed once behind
+:func:`stage_boundary` (1.23–1.31× more). ``unrolled=False`` uses ``solver.step`` itself.
 """
 
 from typing import NamedTuple
@@ -111,9 +112,11 @@ def unrolled_erk_step(tableau: diffrax.ButcherTableau, vector_field):
         vector_field: ``(t, y, args) -> ẏ``.
 
     Returns:
-        ``step(t0, t1, y0, f0, args) -> (y1, y_error, ks, f1)``: ``f0`` = ẏ at (t0, y0); ``ks``
-        (stages, *y.shape) are the stage increments h·f_i that diffrax's dense interpolations take
-        (``dict(y0=y0, y1=y1, k=ks)``); ``f1`` = ẏ at (t1, y1), the next step's ``f0``.
+        ``step(t0, t1, y0, f0, args, zero=None) -> (y1, y_error, ks, f1)``: ``f0`` = ẏ at (t0, y0);
+        ``ks`` (stages, *y.shape) are the stage increments h·f_i that diffrax's dense interpolations
+        take (``dict(y0=y0, y1=y1, k=ks)``); ``f1`` = ẏ at (t1, y1), the next step's ``f0``. ``zero``:
+        a scalar 0.0 that XLA cannot fold and that is the same for every lane (under vmap, not
+        batched); with it each stage state is computed once (:func:`stage_boundary`), the same values.
     """
     if not (tableau.fsal and tableau.ssal) or tableau.a_diagonal is not None:
         raise ValueError("unrolled_erk_step needs an explicit FSAL, SSAL tableau")
@@ -125,17 +128,32 @@ def unrolled_erk_step(tableau: diffrax.ButcherTableau, vector_field):
         terms = [cf * k for cf, k in zip(coefs, ks, strict=True) if cf != 0.0]
         return sum(terms[1:], terms[0]) if terms else jnp.zeros_like(ks[0])
 
-    def step(t0, t1, y0, f0, args):
+    def step(t0, t1, y0, f0, args, zero=None):
         h = t1 - t0
         ks = [h * f0]
         for ci, ai in zip(c, a, strict=True):
             yi = y0 + combine(ai, ks)
+            if zero is not None:
+                yi = stage_boundary(yi, zero)
             fi = vector_field(t1 if ci == 1.0 else t0 + ci * h, yi, args)  # diffrax: c = 1 is t1 exactly
             ks.append(h * fi)
         # SSAL: the last stage is the solution, and its ẏ is the next step's first stage.
         return yi, combine(b_error, ks), jnp.stack(ks), fi
 
     return step
+
+
+def stage_boundary(y, zero):
+    """``y`` unchanged (bitwise: y + 0.0 for every y but −0.0, which becomes +0.0), computed once.
+
+    Why: XLA:CPU copies the stage combination y0 + Σ a_ij k_j into every kernel of the field that
+    reads it (Dopri8's later stages have up to 12 terms, and the field has 8 kernels per stage); a
+    reduction ends a kernel, so ``sum(stack([y, zero]))`` is written to memory once and read from
+    there: 6369 → 4544 instructions in the lane loop's kernels, 1.2–1.3× per lane-step, the same
+    steps and states (docs/performance.md). ``zero`` must be a 0.0 XLA cannot fold and the same for
+    all lanes: a zero that differs per lane is fused away again under vmap.
+    """
+    return jnp.sum(jnp.stack([y, jnp.broadcast_to(zero, y.shape)]), axis=0)
 
 
 def _where(mask, a, b):
@@ -148,7 +166,8 @@ def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
 
     Returns:
         ``(start, step, interpolate, ts)``: ``start(i)`` → a fresh :class:`_Lane` on sample i;
-        ``step(lane)`` → ``(lane, keep, dense)``, one attempted step with diffrax's book-keeping;
+        ``step(lane, zero)`` → ``(lane, keep, dense)``, one attempted step with diffrax's book-keeping
+        (``zero``: see :func:`unrolled_erk_step`; unused by diffrax's own steps);
         ``interpolate(ta, tb, dense, t)`` → the state at t inside an accepted step; ``ts`` the save
         grid (n_save,).
     """
@@ -163,6 +182,9 @@ def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
     erk = None
     if unrolled and isinstance(solver, diffrax.AbstractERK) and solver.tableau.fsal and solver.tableau.ssal:
         erk = unrolled_erk_step(solver.tableau, _vector_field)  # others: solver.step
+    # Stage boundaries pay where the stage combinations are long: Dopri8 (12 stages) 1.23-1.31x per
+    # lane-step, Tsit5 (6) 0.97x (docs/performance.md); Dopri5 (7) unmeasured, left without.
+    boundaries = erk is not None and len(solver.tableau.c) > 7
     t0 = jnp.zeros((), jnp.float64)
     ts = jnp.linspace(t0, t1, s.n_save)
     clip_floor = t1
@@ -183,10 +205,10 @@ def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
         res = jnp.where(_stop_condition(t0, y0, args), _EVENT_OCCURRED, _SUCCESSFUL).astype(jnp.int32)
         return _Lane(t0, tnext, y0, ss, cs, res, zero, zero, zero, zero, jnp.asarray(i), p)
 
-    def step(lane: _Lane):
+    def step(lane: _Lane, zero):
         args = (lane.params, form)
         if erk:
-            y1, err, ks, ss1 = erk(lane.t, lane.tnext, lane.y, lane.solver_state, args)
+            y1, err, ks, ss1 = erk(lane.t, lane.tnext, lane.y, lane.solver_state, args, zero if boundaries else None)
             dense, sres = dict(y0=lane.y, y1=y1, k=ks), diffrax.RESULTS.successful
         else:
             y1, err, dense, ss1, sres = solver.step(term, lane.t, lane.tnext, lane.y, args, lane.solver_state, False)
@@ -311,7 +333,7 @@ def lane_solve(
     n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)  # more than n would never end
     t1 = jnp.asarray(t1, jnp.float64)
     start, step, interpolate, ts = _lane_stepper(x0s, params_batch, t1, s, unrolled)
-    start_v, step_v, interp_v = jax.vmap(start), jax.vmap(step), jax.vmap(interpolate)
+    start_v, step_v, interp_v = jax.vmap(start), jax.vmap(step, (0, None)), jax.vmap(interpolate)
     idle = n  # buffer row that idle and padding lanes write to
 
     def body(c):
@@ -320,7 +342,8 @@ def lane_solve(
         # A lane stopped at its start (stop condition at t0) takes no step; idle lanes step as their
         # twin does (_mirror_idle).
         moving = (lane.t < t1) & (lane.result == _SUCCESSFUL)
-        new, keep, dense = step_v(lane)
+        # 0·ptr: a zero from the loop carry, shared by the lanes, that XLA cannot fold (stage_boundary)
+        new, keep, dense = step_v(lane, 0.0 * ptr)
         before, lane = lane, _where(moving, new, lane)
         lane, out = _save_grid(before, lane, keep & active & moving, dense, out, ts, interp_v, idle)
         out, done = _record_finished(lane, active, out, t1, s.max_steps, idle)

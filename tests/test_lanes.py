@@ -198,6 +198,26 @@ def test_unrolled_step_is_diffrax_step_up_to_rounding(sc1, solver):
         unrolled_erk_step(diffrax.Kvaerno5().tableau, _vector_field)
 
 
+def test_stage_boundaries_leave_the_step_bitwise_the_same(sc1):
+    """A stage state behind its boundary (``zero`` given, as lane_solve does for Dopri8) is the same
+    value: the step's solution, error, increments and next stage those without it up to rounding (XLA
+    contracts the fused combination differently; in lane_solve on the benign benchmark starts the
+    results were bitwise the same, docs/performance.md)."""
+    form = lb.formulation.FORMULATIONS["barrier"]
+    erk = unrolled_erk_step(SOLVERS["dopri8"]().tableau, _vector_field)
+    with_b = jax.jit(lambda h, y0, f0, p, z: erk(0.0, h, y0, f0, (p, form), z))
+    without = jax.jit(lambda h, y0, f0, p: erk(0.0, h, y0, f0, (p, form)))
+    x0s, _ = mixed_batch(sc1.params, sc1.x0)
+    for x0, h in zip(x0s[:4], (1e-4, 1e-6, 1e-4, 1e-4), strict=True):  # steps inside D(L), as above
+        y0 = form.to_internal(x0, sc1.params)
+        f0 = _vector_field(0.0, y0, (sc1.params, form))
+        a = with_b(h, y0, f0, sc1.params, 0.0)
+        b = without(h, y0, f0, sc1.params)
+        assert np.all(np.isfinite(a[2]))
+        for u, v in zip(a, b, strict=True):
+            np.testing.assert_allclose(u, v, rtol=1e-15, atol=1e-15 * float(np.max(np.abs(a[2]))))
+
+
 @pytest.mark.parametrize("solver", ["tsit5", "dopri8"])
 def test_unrolled_step_evaluates_at_diffrax_stage_times(solver):
     # The closed loop is autonomous, so only a time-dependent field checks the stage times.
