@@ -256,19 +256,30 @@ def _mirror_idle(lane: _Lane, n_valid) -> _Lane:
     return _where(active, lane, twin)._replace(sample=lane.sample)
 
 
+def _save_needed(gi, keep, tnext, ts):
+    """Lanes whose accepted step [t, tnext] holds their next save time ``ts[gi]``."""
+    n_save = ts.shape[0]
+    return keep & (gi < n_save) & (ts[jnp.minimum(gi, n_save - 1)] <= tnext)
+
+
+def _finished(lane: _Lane, active, t1, max_steps: int):
+    """``(running, done)``: lanes still integrating; active lanes whose sample just finished."""
+    running = (lane.t < t1) & (lane.result == _SUCCESSFUL)
+    return running, active & (~running | (lane.num_steps >= max_steps))
+
+
 def _save_grid(before: _Lane, lane: _Lane, keep, dense, out: dict, ts, interp_v, idle: int):
     """Write the save-grid times inside each accepted step [before.t, before.tnext] (diffrax's
     ``SaveAt(ts)`` loop) into ``out["ts"]``, ``out["ys"]``; returns ``(lane, out)`` with the lanes'
     ``grid_index`` advanced. Rows of lanes with nothing to save go to the scratch row ``idle``."""
-    n_save = ts.shape[0]
 
     def save_needed(gi):
-        return keep & (gi < n_save) & (ts[jnp.minimum(gi, n_save - 1)] <= before.tnext)
+        return _save_needed(gi, keep, before.tnext, ts)
 
     def save_body(sc):
         gi, ts_o, ys_o = sc
         need = save_needed(gi)
-        g = jnp.minimum(gi, n_save - 1)
+        g = jnp.minimum(gi, ts.shape[0] - 1)
         yg = interp_v(before.t, before.tnext, dense, ts[g])
         row = jnp.where(need, lane.sample, idle)
         return gi + need, ts_o.at[row, g].set(ts[g]), ys_o.at[row, g].set(yg)
@@ -282,8 +293,7 @@ def _save_grid(before: _Lane, lane: _Lane, keep, dense, out: dict, ts, interp_v,
 def _record_finished(lane: _Lane, active, out: dict, t1, max_steps: int, idle: int):
     """Write the end state, result and step counts of every lane whose sample just finished;
     returns ``(out, done)`` with ``done`` (lanes,) the lanes to refill."""
-    running = (lane.t < t1) & (lane.result == _SUCCESSFUL)
-    done = active & (~running | (lane.num_steps >= max_steps))
+    running, done = _finished(lane, active, t1, max_steps)
     result = jnp.where(running, _MAX_STEPS_REACHED, lane.result)  # only read where done
     row = jnp.where(done, lane.sample, idle)
     out = dict(
@@ -345,12 +355,23 @@ def lane_solve(
         # 0·ptr: a zero from the loop carry, shared by the lanes, that XLA cannot fold (stage_boundary)
         new, keep, dense = step_v(lane, 0.0 * ptr)
         before, lane = lane, _where(moving, new, lane)
-        lane, out = _save_grid(before, lane, keep & active & moving, dense, out, ts, interp_v, idle)
-        out, done = _record_finished(lane, active, out, t1, s.max_steps, idle)
-        lane, ptr = jax.lax.cond(
-            jnp.any(done), lambda a: _refill(*a, done, start_v, n_valid, idle), lambda a: a, (lane, ptr)
+        # Saving and finishing only on the steps that need them, behind conditionals: the buffers'
+        # scatters then cost nothing on the other steps (1.04-1.09x per lane-step, bitwise the same)
+        saving = keep & active & moving
+        lane, out = jax.lax.cond(
+            jnp.any(_save_needed(lane.grid_index, saving, before.tnext, ts)),
+            lambda a: _save_grid(before, a[0], saving, dense, a[1], ts, interp_v, idle),
+            lambda a: a,
+            (lane, out),
         )
-        return lane, ptr, out
+        _, done = _finished(lane, active, t1, s.max_steps)
+
+        def finish(a):
+            lane, ptr, out = a
+            out, _ = _record_finished(lane, active, out, t1, s.max_steps, idle)
+            return (*_refill(lane, ptr, done, start_v, n_valid, idle), out)
+
+        return jax.lax.cond(jnp.any(done), finish, lambda a: a, (lane, ptr, out))
 
     out = {
         "ts": jnp.full((n + 1, s.n_save), jnp.inf),
