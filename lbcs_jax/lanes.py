@@ -356,7 +356,7 @@ def lane_solve(
         new, keep, dense = step_v(lane, 0.0 * ptr)
         before, lane = lane, _where(moving, new, lane)
         # Saving and finishing only on the steps that need them, behind conditionals: the buffers'
-        # scatters then cost nothing on the other steps (1.04-1.09x per lane-step, bitwise the same)
+        # scatters then cost nothing on the other steps (1.03-1.09x per lane-step, bitwise the same)
         saving = keep & active & moving
         lane, out = jax.lax.cond(
             jnp.any(_save_needed(lane.grid_index, saving, before.tnext, ts)),
