@@ -262,10 +262,9 @@ def _save_needed(gi, keep, tnext, ts):
     return keep & (gi < n_save) & (ts[jnp.minimum(gi, n_save - 1)] <= tnext)
 
 
-def _finished(lane: _Lane, active, t1, max_steps: int):
-    """``(running, done)``: lanes still integrating; active lanes whose sample just finished."""
-    running = (lane.t < t1) & (lane.result == _SUCCESSFUL)
-    return running, active & (~running | (lane.num_steps >= max_steps))
+def _running(lane: _Lane, t1):
+    """Lanes still integrating: before t1 and without a stop, failure or event."""
+    return (lane.t < t1) & (lane.result == _SUCCESSFUL)
 
 
 def _save_grid(before: _Lane, lane: _Lane, keep, dense, out: dict, ts, interp_v, idle: int):
@@ -290,10 +289,9 @@ def _save_grid(before: _Lane, lane: _Lane, keep, dense, out: dict, ts, interp_v,
     return lane._replace(grid_index=gi), dict(out, ts=ts_o, ys=ys_o)
 
 
-def _record_finished(lane: _Lane, active, out: dict, t1, max_steps: int, idle: int):
-    """Write the end state, result and step counts of every lane whose sample just finished;
-    returns ``(out, done)`` with ``done`` (lanes,) the lanes to refill."""
-    running, done = _finished(lane, active, t1, max_steps)
+def _record_finished(lane: _Lane, running, done, out: dict, idle: int):
+    """Write the end state, result and step counts of the ``done`` lanes (their sample just
+    finished; ``running``: still integrating, i.e. stopped by max_steps); returns ``out``."""
     result = jnp.where(running, _MAX_STEPS_REACHED, lane.result)  # only read where done
     row = jnp.where(done, lane.sample, idle)
     out = dict(
@@ -303,7 +301,7 @@ def _record_finished(lane: _Lane, active, out: dict, t1, max_steps: int, idle: i
         result=out["result"].at[row].set(result),
         stats=out["stats"].at[row].set(jnp.stack([lane.num_steps, lane.num_accepted, lane.num_rejected], -1)),
     )
-    return out, done
+    return out
 
 
 def _refill(lane: _Lane, ptr, done, start_v, n_valid, idle: int):
@@ -351,7 +349,7 @@ def lane_solve(
         active = lane.sample < n_valid
         # A lane stopped at its start (stop condition at t0) takes no step; idle lanes step as their
         # twin does (_mirror_idle).
-        moving = (lane.t < t1) & (lane.result == _SUCCESSFUL)
+        moving = _running(lane, t1)
         # 0·ptr: a zero from the loop carry, shared by the lanes, that XLA cannot fold (stage_boundary)
         new, keep, dense = step_v(lane, 0.0 * ptr)
         before, lane = lane, _where(moving, new, lane)
@@ -364,11 +362,12 @@ def lane_solve(
             lambda a: a,
             (lane, out),
         )
-        _, done = _finished(lane, active, t1, s.max_steps)
+        running = _running(lane, t1)
+        done = active & (~running | (lane.num_steps >= s.max_steps))
 
         def finish(a):
             lane, ptr, out = a
-            out, _ = _record_finished(lane, active, out, t1, s.max_steps, idle)
+            out = _record_finished(lane, running, done, out, idle)
             return (*_refill(lane, ptr, done, start_v, n_valid, idle), out)
 
         return jax.lax.cond(jnp.any(done), finish, lambda a: a, (lane, ptr, out))

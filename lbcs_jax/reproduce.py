@@ -265,21 +265,18 @@ def _with_confirmed_L(rows: list, n: int, run: Run, r_tau: float) -> list:
     if run.axis_trusted_until is None or not (np.isfinite(t_L) or np.isfinite(float(run.traj.parted_at))):
         return rows
     note = "L confirmed by a second integration at 10× tighter tolerances {}"
-    if np.isnan(t_L):
-        part, span = run, f"over [0, {float(run.traj.t_end):.6g}] s ({note.format('to the end')})"
-    elif np.sum(run.ts < t_L) >= 2:
-        part = trusted_part(run, t_L)
-        span = f"over [0, {float(part.ts[-1]):.6g}] s ({note.format(f'before t = {t_L:.6g} s, not from there')})"
-    else:
-        part, span = None, None
     key = "lyapunov_nonincreasing"
-    if part is None:
+    if np.isnan(t_L) or np.sum(run.ts < t_L) >= 2:
+        part = run if np.isnan(t_L) else trusted_part(run, t_L)
+        where = "to the end" if np.isnan(t_L) else f"before t = {t_L:.6g} s, not from there"
+        end = float(run.traj.t_end) if np.isnan(t_L) else float(part.ts[-1])
+        span = f"over [0, {end:.6g}] s ({note.format(where)})"
+        new = claim_lyapunov_nonincreasing(n, part, finished=False, span=span, r_tau=r_tau)
+        new["measured"] = dict(new["measured"], L_confirmed_until=float(part.ts[-1]))
+    else:
         row = next(r for r in rows if r["key"] == key)
         ev = f"{note.format(f'only before t = {t_L:.6g} s')}, before its second saved time: nothing is confirmed"
         new = dict(row, verdict="unresolved", evidence=ev)
-    else:
-        new = claim_lyapunov_nonincreasing(n, part, finished=False, span=span, r_tau=r_tau)
-        new["measured"] = dict(new["measured"], L_confirmed_until=float(part.ts[-1]))
     return [new if r["key"] == key else r for r in rows]
 
 
