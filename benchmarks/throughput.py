@@ -263,9 +263,10 @@ def markdown_table(report) -> str:
 
 def numba_rows(params, x0s, t1, args, ref_x, ns, row) -> dict:
     """The numba DOP853 baseline on every start (benchmarks/numba_baseline.py), prange over samples, at
-    the base tolerance tightened ×1/10 (up to ×1/1000) until its error on the first ``ns`` starts
-    against the reference is no larger than the most accurate lbcs_jax solver's, and serial at that
-    tolerance. Each lbcs_jax solver's ratio at equal accuracy is its best rate over the fastest numba
+    the base tolerance tightened in half decades (×1/√10, up to ×1/1000) until its error on the first
+    ``ns`` starts against the reference is no larger than the most accurate lbcs_jax solver's, and
+    serial at that tolerance (whole decades forced numba up to 10× more accurate than the tool it
+    was compared with). Each lbcs_jax solver's ratio at equal accuracy is its best rate over the fastest numba
     prange run at least as accurate as it (measured one after the other, in the same run)."""
     import numba_baseline as nb
 
@@ -279,9 +280,9 @@ def numba_rows(params, x0s, t1, args, ref_x, ns, row) -> dict:
         fin = np.all(np.isfinite(X[:ns]), axis=1)
         err = float(np.max(np.abs(X[:ns][fin] - ref_x[fin]))) if fin.any() else float("inf")
         out[f"rtol {rtol:g}"] = {"traj_per_s": len(x0s) / wall, "max_err_vs_reference": err}
-        if err <= target or k >= 1000:
+        if err <= target or k >= 999:
             break
-        k *= 10
+        k *= 10**0.5
 
     def stats(X, wall, steps, comp):
         failed = int(np.sum(~np.all(np.isfinite(X), axis=1)))

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from .controller import closed_loop, commanded_accelerations, partials_from_parts
+from .elementary import tanh_from_exp
 from .lyapunov import domain_margins, lyapunov, lyapunov_from_parts, target_error
 from .params import Params
 
@@ -61,8 +62,17 @@ def _identity(x, params):
 
 def sech2(eta: jax.Array) -> jax.Array:
     """sech²η = 4m/(1 + m)², m = exp(−2|η|): full relative precision for every η."""
-    m = jnp.exp(-2.0 * jnp.abs(eta))
+    return _sech2_from_exp(jnp.exp(-2.0 * jnp.abs(eta)))
+
+
+def _sech2_from_exp(m):
     return 4.0 * m / (1.0 + m) ** 2
+
+
+def _velocities(eta, vmax):
+    """vel = vmax·tanh η and D = ½ vmax² sech²η (6,) from one exp(−2|η|) (elementary.py: why)."""
+    m = jnp.exp(-2.0 * jnp.abs(eta))
+    return vmax * tanh_from_exp(eta, m), 0.5 * vmax**2 * _sech2_from_exp(m)
 
 
 def to_barrier(x: jax.Array, params: Params) -> jax.Array:
@@ -74,15 +84,14 @@ def to_barrier(x: jax.Array, params: Params) -> jax.Array:
 
 def from_barrier(y: jax.Array, params: Params) -> jax.Array:
     """Barrier-formulation state (12,) → natural state (12,)."""
-    vel = params.limits.vel_max * jnp.tanh(y[6:12])
+    vel, _ = _velocities(y[6:12], params.limits.vel_max)
     return jnp.concatenate([y[0:3] + params.target.tau, y[3:6], vel])
 
 
 def _barrier_parts(y, params):
     vmax = params.limits.vel_max
     e, ang, eta = y[0:3], y[3:6], y[6:12]
-    vel = vmax * jnp.tanh(eta)
-    D = 0.5 * vmax**2 * sech2(eta)
+    vel, D = _velocities(eta, vmax)
     amax = params.limits.angle_max
     S = 0.5 * (amax - ang) * (amax + ang)
     return e, ang, vel, S, D

@@ -8,6 +8,7 @@ and return scalars (or the stated shape). Units: m² for V1, V2, G; (m/s)² mixe
 import jax
 import jax.numpy as jnp
 
+from .elementary import sincos
 from .params import Params
 
 
@@ -23,16 +24,18 @@ def target_attraction(x: jax.Array, params: Params) -> jax.Array:
 
 
 def angle_trig(angles: jax.Array):
-    """cos a, sin a and sin²(a/2) of the angles (φ, θ, ψ), computed once.
+    """cos a, sin a and sin²(a/2) of the angles (φ, θ, ψ).
 
-    Why the optimization barrier: XLA otherwise fuses these transcendentals into the vector
-    field's output kernel, which evaluates them again for each output element that uses them
-    (40 call sites there instead of 9; docs/performance.md). The values are unchanged.
+    Why polynomials (:func:`~lbcs_jax.elementary.sincos`): XLA:CPU copies these values into every
+    kernel of the vector field that reads them (``optimization_barrier`` does not stop it), and its
+    own float64 sine and cosine cost ≈ 4 ns per element (docs/performance.md). sin²(a/2) is
+    sin²a/(2(1 + cos a)) where cos a ≥ 0 and (1 − cos a)/2 elsewhere: neither cancels.
 
     Returns:
         (cos, sin, sin²(·/2)) of ``angles`` (3,), shape (3,) each.
     """
-    c, s, h = jnp.cos(angles), jnp.sin(angles), jnp.sin(angles / 2) ** 2
+    s, c = sincos(angles)
+    h = jnp.where(c >= 0, s * s / (2.0 * (1.0 + c)), 0.5 * (1.0 - c))
     return jax.lax.optimization_barrier((c, s, h))
 
 

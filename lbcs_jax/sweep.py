@@ -615,7 +615,7 @@ def _chunk_path(chunk_dir: Path, c: int) -> Path:
     return chunk_dir / f"chunk_{c:05d}.npz"
 
 
-ROW_SCHEMA = 8
+ROW_SCHEMA = 9
 """Revision of how a :class:`SweepResult` row is computed; part of every sweep folder's fingerprint, so
 chunks written by code that computed rows differently are recomputed instead of mixed in (3: the
 certificate columns, with settle restarts only above the settled level and ``misses_target``; 4: the
@@ -625,7 +625,8 @@ start, which also ends ``trusted_until``; 6: a sample a verification labelled ``
 to its ``parted_at``, was nowhere; 7: ``L_trusted_until``, the trap and the band read L up to where the
 two runs' L part, and a parted sample's ``trusted_until`` is the last saved time before the parting, was
 that time itself; 8: where the partner's mirror model took over while the sample still integrated, the
-sample's positions from there are unconfirmed, a parting, were trusted up to its own model's start)."""
+sample's positions from there are unconfirmed, a parting, were trusted up to its own model's start; 9: the
+vector field's sin, cos and tanh from :mod:`~lbcs_jax.elementary`, rows equal to rounding only)."""
 
 
 def _inputs_meta(job: _Job) -> dict:

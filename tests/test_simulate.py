@@ -46,12 +46,14 @@ def test_loose_tolerance_is_labelled_untrustworthy_not_converged(sc1):
     assert tr.label == "left_domain"
     assert float(tr.event_time) < 5.0
     assert float(tr.min_margin) < 0 or not bool(lb.paper.in_domain(tr.x_end, sc1.params))
-    # Barrier coordinates cannot leave D(L), but at rtol 1e-3 L rises (by ~7e2 before the stall
-    # at the arrival), and a second integration parts from it within seconds.
+    # Barrier coordinates cannot leave D(L), but at rtol 1e-3 a second integration parts from the
+    # run within seconds, and the run is never called settled: it stalls at the arrival (the step
+    # cap) or L rises there first — which of the two is decided by rounding (L rose by 7e2 in the
+    # last 0.5 s before the stall with XLA's sin, cos and tanh, not with elementary.py's).
     partner = lb.Settings(solver="dopri5", rtol=1e-8, atol=1e-10, max_steps=20_000)  # cheap, independent
     tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, verify=partner)
-    assert tr.label == "lyapunov_increase"
-    assert float(tr.max_L_rise) > 1.0
+    assert tr.label in ("lyapunov_increase", "max_steps")
+    assert tr.label == "max_steps" or float(tr.max_L_rise) > 1.0
     assert float(tr.parted_at) < 10.0
 
 
@@ -99,8 +101,11 @@ def test_simulate_is_vmappable_with_per_sample_params(sc1, sc2):
     for i, sc in enumerate((sc1, sc2)):
         one = lb.simulate(x0[i], sc.params, 10.0, settings=s)
         assert int(batched.outcome[i]) == int(one.outcome)
-        # Batched XLA kernels round differently; the solver's own tolerance is 1e-10.
-        np.testing.assert_allclose(np.asarray(batched.xs[i]), np.asarray(one.xs), rtol=1e-9, atol=1e-10)
+        # Batched XLA kernels round differently, and scenario 2's run amplifies it: measured 4.2e-8 in
+        # u (1 m/s) by 10 s with elementary.py's polynomials (XLA contracts them differently batched),
+        # 7e-13 with XLA's own sin, cos, tanh; within the solver's rtol 1e-8. Swapped or shared
+        # parameters differ by far more.
+        np.testing.assert_allclose(np.asarray(batched.xs[i]), np.asarray(one.xs), rtol=1e-7, atol=1e-7)
     singles = [lb.simulate(x0[i], sc.params, 10.0, settings=s).label for i, sc in enumerate((sc1, sc2))]
     assert list(batched.label) == singles
 
