@@ -6,6 +6,7 @@ State ``x`` (12,) in the order of eq. (5): ``(x, y, z, φ, θ, ψ, v, w, u, q, p
 import jax
 import jax.numpy as jnp
 
+from .elementary import sincos
 from .params import Params
 
 
@@ -63,10 +64,10 @@ def thrust_directions(angles: jax.Array) -> jax.Array:
     Returns:
         shape (3,), dimensionless.
     """
-    phi, theta, psi = angles[0], angles[1], angles[2]
-    cf, sf = jnp.cos(phi), jnp.sin(phi)
-    ct, st = jnp.cos(theta), jnp.sin(theta)
-    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    # polynomial sin and cos: this sits in the physical formulation's vector field (elementary.py: why)
+    s, c = sincos(angles)
+    cf, ct, cp = c[0], c[1], c[2]
+    sf, st, sp = s[0], s[1], s[2]
     return jnp.stack([cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct])
 
 
