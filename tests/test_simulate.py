@@ -102,9 +102,10 @@ def test_simulate_is_vmappable_with_per_sample_params(sc1, sc2):
         one = lb.simulate(x0[i], sc.params, 10.0, settings=s)
         assert int(batched.outcome[i]) == int(one.outcome)
         # Batched XLA kernels round differently, and scenario 2's run amplifies it: measured 4.2e-8 in
-        # u (1 m/s) by 10 s with elementary.py's polynomials (XLA contracts them differently batched),
-        # 7e-13 with XLA's own sin, cos, tanh; within the solver's rtol 1e-8. Swapped or shared
-        # parameters differ by far more.
+        # u (1 m/s) by 10 s with elementary.py's polynomials, 7e-13 with XLA's own sin, cos, tanh (both
+        # with 5 more steps batched); within the solver's rtol 1e-8. The field batched vs unbatched at
+        # 300 random states: 86 % of components bitwise equal, the rest 1 ulp (median) to 60 apart;
+        # sincos itself bitwise equal. Swapped or shared parameters differ by far more.
         np.testing.assert_allclose(np.asarray(batched.xs[i]), np.asarray(one.xs), rtol=1e-7, atol=1e-7)
     singles = [lb.simulate(x0[i], sc.params, 10.0, settings=s).label for i, sc in enumerate((sc1, sc2))]
     assert list(batched.label) == singles
