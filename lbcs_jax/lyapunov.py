@@ -37,7 +37,7 @@ def angle_trig(angles: jax.Array):
     s, c = sincos(angles)
     # max(c, 0): the branch not taken stays finite, or its gradient (0·inf) would be NaN at |a| = π
     h = jnp.where(c >= 0, s * s / (2.0 * (1.0 + jnp.maximum(c, 0.0))), 0.5 * (1.0 - c))
-    return jax.lax.optimization_barrier((c, s, h))  # XLA:CPU drops it; other backends may keep the values once
+    return jax.lax.optimization_barrier((c, s, h))  # kept as before; XLA:CPU drops it before fusion
 
 
 def arms_from_error(e: jax.Array, angles: jax.Array, l) -> jax.Array:
