@@ -248,8 +248,10 @@ def _certified_rows(traj, params, settings: Settings, L, v, dist):
     )
 
 
-def _reduce(traj, params, settings: Settings) -> SweepResult:
-    """Per-sample metrics from a (single) Trajectory; pure."""
+def trajectory_row(traj, params, settings: Settings) -> SweepResult:
+    """One :class:`SweepResult` row (the per-sample metrics and certificate columns a sweep stores) from a
+    single :class:`~lbcs_jax.Trajectory`, verified or not, integrated with ``settings``; pure (vmap it
+    over a batch)."""
     form = FORMULATIONS[settings.formulation]
     v = traj.valid
     e = jax.vmap(form.position_error, (0, None))(traj.ys, params)
@@ -319,14 +321,14 @@ def sweep_rows(
         if verify is not None:
             other = lane_solve(x0s, params_batch, t1, verify, lanes=lanes, n_valid=n_valid)
             tr = jax.vmap(verify_trajectories, (0, 0, 0, None, None))(tr, other, params_batch, settings, verify)
-        return jax.vmap(_reduce, (0, 0, None))(tr, params_batch, settings)
+        return jax.vmap(trajectory_row, (0, 0, None))(tr, params_batch, settings)
 
     def one(x0, p):
         tr = simulate_batchable(x0, p, 0.0, t1, settings)
         if verify is not None:
             other = simulate_batchable(x0, p, 0.0, t1, verify)
             tr = verify_trajectories(tr, other, p, settings, verify)
-        return _reduce(tr, p, settings)
+        return trajectory_row(tr, p, settings)
 
     if lanes is None or x0s.shape[0] <= lanes:
         return jax.vmap(one)(x0s, params_batch)

@@ -7,6 +7,7 @@ so each row can be rerun alone with `lbcs sweep`.
     python studies/roa_table1.py --out out_roa --doc docs/studies/roa.md      # n = 32 per row
     python studies/roa_table1.py --out /tmp/r --n 2 --max-steps 300 --t1 1   # smoke size
     python studies/roa_table1.py --out out_roa --verify                       # each sample checked (≈ 3×)
+    python studies/roa_table1.py --out out_roa --verify --rtol 1e-7 --lateral full  # as the Table 1 config
 
 Each row answers the questions of `lbcs_jax.sweep.question_summary` (reaches, certified trapped,
 settled, cannot settle; docs/certificates.md) next to the attracted fraction. `--doc` writes the
@@ -30,10 +31,19 @@ T1_DELTA = make_params().gains.delta
 
 
 def study_configs(
-    n: int, t1: float, max_steps: int, box: float, seed: int = 1, lateral: str = "mirror", verify: bool = False
+    n: int,
+    t1: float,
+    max_steps: int,
+    box: float,
+    seed: int = 1,
+    lateral: str = "mirror",
+    verify: bool = False,
+    rtol: float | None = None,
 ):
     """(name, config) for every row of the study; ``verify`` checks each sample by a second integration
-    (docs/studies/roa.md, "Verification": unverified, the settled answers are one tolerance's)."""
+    (docs/studies/roa.md, "Verification": unverified, the settled answers are one tolerance's); ``rtol``
+    (atol = rtol/100) replaces the crossing solver's default 1e-8."""
+    tol = {} if rtol is None else {"rtol": rtol, "atol": float(f"{rtol / 100:.12g}")}  # 1e-7 -> 1e-9 exactly
     rows = []
     for vel_name, vel in (("at rest", 0.0), ("0.5 m/s", 0.5)):
         for gain, base in (("none", None), ("xi", T1_XI), ("gamma", T1_GAMMA), ("delta", T1_DELTA)):
@@ -44,13 +54,14 @@ def study_configs(
                     "t1": t1,
                     "n": n,
                     "seed": seed,
-                    # The default crossing solver runs a chunk in lockstep (vmap): small chunks waste
-                    # fewer steps on samples that finish early (48 000 to 3e6 steps per sample here).
-                    "chunk_size": min(n, 2),
+                    # The crossing solver runs a chunk in lockstep (vmap), so a chunk waits for its
+                    # slowest sample (48 000 to 3e6 steps per sample here): one a chunk, 1.55x faster
+                    # than two on the Table 1 row (docs/studies/roa.md, "Tolerances")
+                    "chunk_size": 1,
                     "state": {"v": vel, "w": vel, "u": vel},
                     "sampler": {"kind": "uniform", "coords": ["x", "y", "z"], "low": [-box] * 3, "high": [box] * 3},
                     "params": params,
-                    "settings": {"max_steps": max_steps, "lateral": lateral},
+                    "settings": {"max_steps": max_steps, "lateral": lateral, **tol},
                     "verify": verify,
                 }
                 label = "Table 1" if gain == "none" else f"{gain} × {s:g}"
@@ -140,13 +151,22 @@ def main(argv=None):
         help="check every sample by a second integration at 10x tighter tolerances (about 3x the cost): "
         "where the two part the sample is unresolved (docs/studies/roa.md, Verification)",
     )
+    ap.add_argument(
+        "--rtol",
+        type=float,
+        default=None,
+        help="the crossing solver's rtol, atol = rtol/100 (default: its own, 1e-8; the Table 1 config "
+        "uses 1e-7: docs/studies/roa.md, Tolerances)",
+    )
     ap.add_argument("--doc", default=None, help="write the markdown tables to DOC's .table.md sibling")
     args = ap.parse_args(argv)
     out = Path(args.out)
     results = []
     t0 = time.perf_counter()
     for i, (name, cfg) in enumerate(
-        study_configs(args.n, args.t1, args.max_steps, args.box, lateral=args.lateral, verify=args.verify)
+        study_configs(
+            args.n, args.t1, args.max_steps, args.box, lateral=args.lateral, verify=args.verify, rtol=args.rtol
+        )
     ):
         s = run_config(cfg, out / f"row{i:02d}", progress=False)
         results.append((name, s))

@@ -202,20 +202,20 @@ def test_sweep_answers_keep_the_model_apart():
 
 
 def test_trusted_until_ends_where_the_model_takes_over(modelled):
-    from lbcs_jax.sweep import _reduce
+    from lbcs_jax.sweep import trajectory_row
 
     p, _, tr = modelled
     s = lb.Settings(lateral="mirror", n_save=21)
-    row = _reduce(tr, p, s)
+    row = trajectory_row(tr, p, s)
     assert float(row.trusted_until) == pytest.approx(float(tr.modelled_from)) and float(row.modelled_from) < 1.0
     # the model's own "unresolved" (a run that ends inside a ball) is trusted up to the model too, and a
     # verification's up to the saved time before the partner parts (before the model here)
-    mine = _reduce(tr._replace(outcome=jnp.asarray(UNRESOLVED, jnp.int32)), p, s)
+    mine = trajectory_row(tr._replace(outcome=jnp.asarray(UNRESOLVED, jnp.int32)), p, s)
     assert float(mine.trusted_until) == float(row.trusted_until) and float(mine.reach_time) < 0.9
     parted = tr._replace(
         outcome=jnp.asarray(UNRESOLVED, jnp.int32), parted_at=jnp.asarray(0.5), verify_max_diff=jnp.asarray(1e-3)
     )
-    assert 0.5 < float(tr.modelled_from) and float(_reduce(parted, p, s).trusted_until) == pytest.approx(0.4)
+    assert 0.5 < float(tr.modelled_from) and float(trajectory_row(parted, p, s).trusted_until) == pytest.approx(0.4)
 
 
 def test_put_back_carries_exactly_the_part_set_aside(modelled):

@@ -29,6 +29,8 @@ def test_roa_study_smoke(tmp_path):
     assert len(rows) == 14
     assert all(s["n"] == 2 for _, s in rows)
     assert (tmp_path / "roa.table.md").read_text().count("\n") >= 16
+    tight = roa_table1.study_configs(2, 1.0, 300, 2.0, rtol=1e-7)  # --rtol: atol = rtol/100 in every row
+    assert all((c["settings"].rtol, c["settings"].atol, c["chunk_size"]) == (1e-7, 1e-9, 1) for _, c in tight)
 
 
 def test_realizability_study_smoke(tmp_path):
@@ -154,3 +156,21 @@ def test_roa_verification_smoke(capsys):
     assert all(np.isnan(r["L_parted_at"]) for r in rows)
     out = capsys.readouterr().out
     assert "parted at" in out and "L at nan s" in out
+
+
+def test_roa_tolerances_smoke(capsys, tmp_path):
+    """studies/roa_tolerances.py on two samples over 0.3 s at two tolerances: one pair, its answers, and
+    the relay figure; a planted contradiction (the pair's own "yes" set to the other pair's "no") is found."""
+    import roa_tolerances
+
+    cfg = str(Path(__file__).resolve().parents[1] / "studies" / "configs" / "roa_table1.toml")
+    png = tmp_path / "relay.png"
+    answers = roa_tolerances.main([cfg, "--n", "2", "--t1", "0.3", "--rtols", "1e-6", "1e-7", "--plot", str(png)])
+    assert list(answers) == [((1e-6, 1e-7), 1e-3)] and png.stat().st_size > 0
+    (yes, no) = answers[((1e-6, 1e-7), 1e-3)]["reaches"]
+    assert yes.shape == no.shape == (2,) and not np.any(yes & no)
+    assert "run 1e-06, partner 1e-07, verify_L_rtol 0.001" in capsys.readouterr().out
+    q = answers[((1e-6, 1e-7), 1e-3)]
+    flipped = {k: (n, y) for k, (y, n) in q.items()}
+    lines = roa_tolerances._changes(q, q, {"a": q, "b": flipped})
+    assert any("contradicted [" in s and "contradicted []" not in s for s in lines)

@@ -537,7 +537,7 @@ def test_reduce_metrics_on_a_hand_made_trajectory(p1):
     xs[8:, 3:] = 0.7  # unreached rows: must not count (make_traj stores NaN there, as label_solution does)
     L = np.array([10, 8, 9, 7, 7 + 1e-8, 6.5, 6.5 + 1e-4, 6, 100.0, 100.0])
     tr = make_traj(p1, ts, xs, valid=valid, L=L)
-    r = sweep_mod._reduce(tr, p1, s)
+    r = sweep_mod.trajectory_row(tr, p1, s)
     amax, vmax = np.asarray(p1.limits.angle_max), np.asarray(p1.limits.vel_max)
     xv = xs[valid]
     np.testing.assert_allclose(r.max_angle_frac, np.max(np.abs(xv[:, 3:6]), 0) / amax, rtol=1e-14)
@@ -547,7 +547,7 @@ def test_reduce_metrics_on_a_hand_made_trajectory(p1):
     np.testing.assert_allclose(r.min_D, np.min(0.5 * (vmax**2 - xv[:, 6:12] ** 2), 0), rtol=1e-10)
     # Rises above the running minimum beyond 1e-9 + 1e-6·|min|: 8 → 9 and 6.5 → 6.5001 (not 7 → 7 + 1e-8).
     assert int(r.n_L_increases) == 2
-    assert int(sweep_mod._reduce(tr, p1, s._replace(lyap_rtol=1e-3)).n_L_increases) == 1
+    assert int(sweep_mod.trajectory_row(tr, p1, s._replace(lyap_rtol=1e-3)).n_L_increases) == 1
     assert float(r.L0) == 10.0 and float(r.LT) == 6.0
     # |e| = 5 − 0.6k ≤ 1 first at k = 7 (0.8 m).
     assert float(r.reach_time) == ts[7]
@@ -556,7 +556,7 @@ def test_reduce_metrics_on_a_hand_made_trajectory(p1):
 def test_reduce_reach_time_is_nan_when_never_inside(p1):
     ts = np.linspace(0.0, 3.0, 4)
     tr = make_traj(p1, ts, np.array([state(p1, e=(3.0 - 0.5 * k, 0, 0)) for k in range(4)]))
-    assert np.isnan(float(sweep_mod._reduce(tr, p1, lb.Settings(n_save=4)).reach_time))
+    assert np.isnan(float(sweep_mod.trajectory_row(tr, p1, lb.Settings(n_save=4)).reach_time))
 
 
 def test_roa_radius_brackets_a_known_boundary(monkeypatch, p1):
