@@ -35,6 +35,7 @@ def study_configs(
     t1: float,
     max_steps: int,
     box: float,
+    *,
     seed: int = 1,
     lateral: str = "mirror",
     verify: bool = False,

@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 import lbcs_jax as lb
-from lbcs_jax.simulate import verify_trajectories
+from lbcs_jax.simulate import verification_partner, verify_trajectories
 from lbcs_jax.sweep import SweepResult, question_answers, trajectory_row
 from lbcs_jax.sweep_config import build_inputs, read_toml, validate_config
 
@@ -29,35 +29,64 @@ _verify = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
 _row = jax.jit(trajectory_row, static_argnames=("settings",))
 
 
+def settings_at(s, rtol: float):
+    """The config's settings ``s`` at ``rtol`` (atol scaled with it, the atol/rtol ratio kept)."""
+    return s._replace(rtol=rtol, atol=rtol * s.atol / s.rtol)
+
+
 def runs_at(x0s, params, t1: float, s, rtols) -> dict:
-    """{rtol: (trajectories, seconds)}: every sample integrated once at each rtol (atol scaled with it)."""
+    """Every sample integrated once at each rtol.
+
+    Args:
+        x0s: initial states (n, 12); params: the scenario's Params; t1: horizon, s.
+        s: the config's Settings (a crossing solver); rtols: the rtols, each run with
+            :func:`settings_at` and twice ``s.max_steps`` (a partner's cap: one run serves as both).
+
+    Returns:
+        ``{rtol: (trajectories (list of n), seconds)}``.
+    """
     out = {}
     for r in rtols:
-        sr = s._replace(rtol=r, atol=r * s.atol / s.rtol, max_steps=2 * s.max_steps)
+        sr = settings_at(s, r)._replace(max_steps=2 * s.max_steps)
         t = time.perf_counter()
         trajs = [jax.device_get(lb.simulate(x0, params, t1, settings=sr)) for x0 in x0s]
         out[r] = (trajs, time.perf_counter() - t)
     return out
 
 
-def alone_answers(runs: dict, rtol: float, params, s, t1: float) -> dict:
-    """The answers of the runs at ``rtol`` unverified (what ``verify = false`` gives)."""
-    sr = s._replace(rtol=rtol, atol=rtol * s.atol / s.rtol)
-    rows = [jax.device_get(_row(a, params, sr)) for a in runs[rtol][0]]
+def over_cap(runs: dict, rtol: float, s) -> list[int]:
+    """Samples whose run at ``rtol`` took more than ``s.max_steps`` steps: a sweep's run (capped at
+    ``max_steps``, only its partner gets twice that) would have stopped there, so their answers here
+    are a longer run's."""
+    return [j for j, a in enumerate(runs[rtol][0]) if int(a.num_steps) > s.max_steps]
+
+
+def alone_answers(runs: dict, rtol: float, params, s, *, t1: float) -> dict:
+    """The answers (:func:`~lbcs_jax.sweep.question_answers`: ``{question: (yes (n,), no (n,))}``) of the
+    runs at ``rtol`` unverified, as ``verify = false`` gives them."""
+    rows = [jax.device_get(_row(a, params, settings_at(s, rtol))) for a in runs[rtol][0]]
     return question_answers(SweepResult(*(np.stack(f) for f in zip(*rows, strict=True))), t1)
 
 
-def pair_answers(runs: dict, run_rtol: float, partner_rtol: float, params, s, t1: float, verify_L_rtol: float) -> dict:
-    """The verified rows' answers for the run at ``run_rtol`` checked by the partner at ``partner_rtol``."""
-    sa = s._replace(rtol=run_rtol, atol=run_rtol * s.atol / s.rtol, verify_L_rtol=verify_L_rtol)
-    sb = s._replace(rtol=partner_rtol, atol=partner_rtol * s.atol / s.rtol, max_steps=2 * s.max_steps)
+def pair_answers(runs: dict, run_rtol: float, partner_rtol: float, params, s, *, t1: float, verify_L_rtol: float):
+    """The answers of the runs at ``run_rtol`` verified by those at ``partner_rtol`` as ``verify = true``
+    does (:func:`~lbcs_jax.simulate.verify_trajectories`, then the sweep's row), ``{question: (yes, no)}``.
+
+    The partner must be what :func:`~lbcs_jax.simulate.verification_partner` gives the run (the crossing
+    solver at 10× tighter tolerances; ``SystemExit`` otherwise); its runs were integrated at
+    :func:`settings_at` ``partner_rtol``, whose atol can differ from the partner's by an ulp.
+    """
+    sa = settings_at(s, run_rtol)._replace(verify_L_rtol=verify_L_rtol)
+    sb = verification_partner(sa)
+    if sb.solver != s.solver or not np.isclose(sb.rtol, partner_rtol, rtol=1e-9, atol=0.0):
+        raise SystemExit(f"error: the partner of rtol {run_rtol:g} is {sb.solver} at {sb.rtol:g}, not {partner_rtol:g}")
     pairs = zip(runs[run_rtol][0], runs[partner_rtol][0], strict=True)
     rows = [jax.device_get(_row(_verify(a, b, params, sa, sb), params, sa)) for a, b in pairs]
-    res = SweepResult(*(np.stack(f) for f in zip(*rows, strict=True)))
-    return question_answers(res, t1)
+    return question_answers(SweepResult(*(np.stack(f) for f in zip(*rows, strict=True))), t1)
 
 
 def _counts(q: dict) -> str:
+    """'question yes/no/unresolved | …' for one set of answers."""
     return " | ".join(f"{k} {int(y.sum())}/{int(n.sum())}/{y.size - int((y | n).sum())}" for k, (y, n) in q.items())
 
 
@@ -131,13 +160,15 @@ def main(argv=None) -> dict:
     runs = runs_at(x0s, sc.params, t1, s, rtols)
     for r in rtols:
         steps = sum(int(t.num_steps) for t in runs[r][0])
-        print(f"rtol {r:g}: {steps:.3e} steps, {runs[r][1]:.0f} s", flush=True)
+        long = over_cap(runs, r, s) if r != rtols[-1] else []  # the tightest is only a partner
+        note = f"; over the run's cap of {s.max_steps} (a sweep would stop them): {long}" if long else ""
+        print(f"rtol {r:g}: {steps:.3e} steps, {runs[r][1]:.0f} s{note}", flush=True)
     pairs = list(zip(rtols[:-1], rtols[1:], strict=True))  # each run with the next tighter one
     pairs = sorted(pairs, key=lambda p: abs(np.log10(p[0]) - np.log10(s.rtol)))  # the config's pair first
     answers = {}
-    alone = {("alone", r): alone_answers(runs, r, sc.params, s, t1) for r in rtols}
+    alone = {("alone", r): alone_answers(runs, r, sc.params, s, t1=t1) for r in rtols}
     for vl in args.verify_L_rtol:
-        verified = {p: pair_answers(runs, *p, sc.params, s, t1, vl) for p in pairs}
+        verified = {p: pair_answers(runs, *p, sc.params, s, t1=t1, verify_L_rtol=vl) for p in pairs}
         seen = {**verified, **alone}
         ref = verified[pairs[0]]
         for p, q in verified.items():

@@ -651,8 +651,8 @@ P1 = lb.scenario(1).params  # τ = (0, 0, 85), r_τ = 1, vmax = 1
 
 
 def _reduce(tr, params, s):
-    """_reduce compiled as one program (as inside sweep): much faster here than op by op."""
-    return jax.jit(lambda t, p: sweep_mod._reduce(t, p, s))(tr, params)
+    """trajectory_row (was _reduce) compiled as one program (as inside sweep): much faster here than op by op."""
+    return jax.jit(lambda t, p: sweep_mod.trajectory_row(t, p, s))(tr, params)
 
 
 def test_reduce_passes_the_run_columns_through_and_reads_the_edges():

@@ -171,6 +171,18 @@ def test_roa_tolerances_smoke(capsys, tmp_path):
     assert yes.shape == no.shape == (2,) and not np.any(yes & no)
     assert "run 1e-06, partner 1e-07, verify_L_rtol 0.001" in capsys.readouterr().out
     q = answers[((1e-6, 1e-7), 1e-3)]
+    assert roa_tolerances._changes(q, q, {"a": q}) == []  # itself: nothing lost, gained or contradicted
+    # a planted disagreement: another pair answering every question the other way contradicts exactly
+    # the samples q answers (a swapped comparison, other[k][i] for other[k][1 - i], flags every sample)
     flipped = {k: (n, y) for k, (y, n) in q.items()}
     lines = roa_tolerances._changes(q, q, {"a": q, "b": flipped})
-    assert any("contradicted [" in s and "contradicted []" not in s for s in lines)
+    want = [
+        f"    {k} {name}: lost [], gained [], contradicted {np.flatnonzero(m).tolist()}"
+        for k, (y, n) in q.items()
+        for name, m in (("yes", y), ("no", n))
+        if m.any()
+    ]
+    assert lines == want and len(want) >= 3
+    s = roa_tolerances.lb.Settings(solver="sundman_dp5")
+    with pytest.raises(SystemExit, match="partner"):  # a pair that is not a run and its partner
+        roa_tolerances.pair_answers({}, 1e-6, 1e-8, None, s, t1=1.0, verify_L_rtol=1e-3)
