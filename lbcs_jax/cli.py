@@ -503,8 +503,9 @@ def _add_reproduce(sub) -> None:
             "DIR/claims.md, DIR/claims.json and figures DIR/scenario{1,2}_{path,states,inputs}.png. With "
             "--angle-sets all (default) the verdicts are repeated for three choices of (phi_max, theta_max, "
             "psi_max). Every run is checked by a second integration at 10x tighter tolerances (--no-verify skips it): "
-            "where the two part the run is unresolved and the claims use the part before. Takes about 23 minutes "
-            "on 2 cores (scenario 2 crosses the target in a lateral relay: 3e7-6e7 steps a run)."
+            "where the two part the run is unresolved and the claims use the part before. Takes about 21 minutes "
+            "on one core (scenario 2 crosses the target in a lateral relay: 2.5e7-6e7 steps a run, twice that "
+            "for its partner)."
         ),
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
