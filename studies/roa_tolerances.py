@@ -29,6 +29,11 @@ _verify = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
 _row = jax.jit(trajectory_row, static_argnames=("settings",))
 
 
+def _answers(rows, t1: float) -> dict:
+    """:func:`~lbcs_jax.sweep.question_answers` of per-sample :class:`~lbcs_jax.sweep.SweepResult` rows."""
+    return question_answers(SweepResult(*(np.stack(f) for f in zip(*rows, strict=True))), t1)
+
+
 def settings_at(s, rtol: float):
     """The config's settings ``s`` at ``rtol`` (atol scaled with it, the atol/rtol ratio kept)."""
     return s._replace(rtol=rtol, atol=rtol * s.atol / s.rtol)
@@ -65,7 +70,7 @@ def alone_answers(runs: dict, rtol: float, params, s, *, t1: float) -> dict:
     """The answers (:func:`~lbcs_jax.sweep.question_answers`: ``{question: (yes (n,), no (n,))}``) of the
     runs at ``rtol`` unverified, as ``verify = false`` gives them."""
     rows = [jax.device_get(_row(a, params, settings_at(s, rtol))) for a in runs[rtol][0]]
-    return question_answers(SweepResult(*(np.stack(f) for f in zip(*rows, strict=True))), t1)
+    return _answers(rows, t1)
 
 
 def pair_answers(runs: dict, run_rtol: float, partner_rtol: float, params, s, *, t1: float, verify_L_rtol: float):
@@ -82,7 +87,7 @@ def pair_answers(runs: dict, run_rtol: float, partner_rtol: float, params, s, *,
         raise SystemExit(f"error: the partner of rtol {run_rtol:g} is {sb.solver} at {sb.rtol:g}, not {partner_rtol:g}")
     pairs = zip(runs[run_rtol][0], runs[partner_rtol][0], strict=True)
     rows = [jax.device_get(_row(_verify(a, b, params, sa, sb), params, sa)) for a, b in pairs]
-    return question_answers(SweepResult(*(np.stack(f) for f in zip(*rows, strict=True))), t1)
+    return _answers(rows, t1)
 
 
 def _counts(q: dict) -> str:

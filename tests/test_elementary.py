@@ -34,11 +34,11 @@ def _mp(f, x):
 
 
 def _sincos_errors(x):
-    # (this metric, ≤ 1 ulp, does not tell fdlibm's cosine correction term ((1 − w) − hz) from its
-    # absence: both are within 1 ulp; the term is kept as fdlibm has it, untested on its own)
     """Against mpmath: the max ulp error of sin and of cos where the value is not within 1e-14 of
     0, the max absolute error of both, and the max absolute error of the smaller one at the zeros
     of sin and cos in [−π, 2π]."""
+    # (this metric, ≤ 1 ulp, does not tell fdlibm's cosine correction term ((1 − w) − hz) from its
+    # absence: both are within 1 ulp; the term is kept as fdlibm has it, untested on its own)
     s, c = map(np.asarray, jax.jit(lambda v: sincos(v))(jnp.asarray(x)))  # traced anew: patches apply
     rs, rc = _mp(mpmath.sin, x), _mp(mpmath.cos, x)
     ulp = max(_ulps(s, rs)[np.abs(rs) > 1e-14].max(), _ulps(c, rc)[np.abs(rc) > 1e-14].max())
@@ -106,7 +106,7 @@ def _etas(seed=1):
     return np.concatenate([mag, -mag])
 
 
-def test_tanh_from_exp_is_within_3_ulp_of_mpmath():
+def test_tanh_from_exp_is_within_6_ulp_of_mpmath():
     assert _tanh_error(_etas()) <= 6.0
 
 
