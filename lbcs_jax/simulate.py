@@ -52,8 +52,8 @@ CROSSING_SOLVERS = tuple(_CROSSING_TABLEAUS)
 """Solvers of :mod:`lbcs_jax.crossing` (not diffrax): Dormand–Prince 5(4) or Prince–Dormand 8(7) in a
 Sundman time with errors measured against the distance to the target — the ones that integrate through
 the target crossing.
-Barrier-type formulations only; no persistent lanes (a sweep runs it vmapped, in groups of ``lanes``);
-not reverse-differentiable."""
+Barrier-type formulations only; a sweep runs them in persistent lanes (:mod:`lbcs_jax.crossing_lanes`;
+with the mirror model vmapped, in groups of ``lanes``); not reverse-differentiable."""
 
 SOLVER_NAMES = tuple(sorted(SOLVERS)) + CROSSING_SOLVERS
 """Every name accepted by ``simulate(solver=...)``."""
@@ -480,8 +480,15 @@ def _simulate_crossing(x0, params, ts, s: Settings, form) -> Trajectory:
         tableau=_CROSSING_TABLEAUS[s.solver],
         mirror_radius=s.mirror_radius if s.lateral == "mirror" else None,
     )
-    result = jnp.asarray((_SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED))[code]
-    return label_solution(ts, ts_saved, ys_saved, t_end, y_end, result, stats, params, s, mirrored=mirrored)
+    return label_solution(
+        ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params, s, mirrored=mirrored
+    )
+
+
+def crossing_results(code):
+    """diffrax ``RESULTS`` codes of :func:`lbcs_jax.crossing.solve`'s ``code`` (0 reached t1, 1 max_steps,
+    2 left D(L) or non-finite), any shape."""
+    return jnp.asarray((_SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED))[code]
 
 
 def label_solution(

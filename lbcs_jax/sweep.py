@@ -3,8 +3,9 @@ region-of-attraction (ROA) estimates with confidence intervals, chunked, resumab
 spread over the local JAX devices.
 
 Each fixed-shape chunk is one compiled call (one compilation serves every chunk): by default
-:func:`~lbcs_jax.lanes.lane_solve` with persistent lanes (a lane whose sample is done takes the
-next one), or with ``lanes=None`` one ``vmap`` of :func:`~lbcs_jax.simulate_batchable`. Each
+persistent lanes (a lane whose sample is done takes the next one: :func:`~lbcs_jax.lanes.lane_solve`
+for diffrax solvers, :func:`~lbcs_jax.crossing_lanes.lane_solve` for the crossing solvers), or with
+``lanes=None`` one ``vmap`` of :func:`~lbcs_jax.simulate_batchable`. Each
 sample is reduced to a row of :class:`SweepResult` inside the compiled function, so memory grows
 with the number of samples (and the save grid of one chunk), not with all the trajectories. A
 failing sample is a label in its row, never an exception for the batch.
@@ -31,6 +32,7 @@ from .certify import (
     settled_level,
     trap_level,
 )
+from .crossing_lanes import lane_solve as crossing_lane_solve
 from .formulation import FORMULATIONS
 from .lanes import lane_solve
 from .params import STATE_NAMES, Params, validate_params, validate_state
@@ -308,18 +310,18 @@ def sweep_rows(
         settings: :class:`~lbcs_jax.Settings` (static).
         verify: optional second :class:`~lbcs_jax.Settings` (static); see ``simulate(verify=...)``.
         lanes: ``None``: one vmapped :func:`~lbcs_jax.simulate_batchable` (every sample steps
-            until the slowest is done). An int: :func:`~lbcs_jax.lanes.lane_solve` with that many
-            lanes, each refilled with the next sample when its own is done (static). The crossing
-            solver (its own loop, no diffrax step to put in lanes) runs groups of ``lanes`` samples
-            vmapped, one group after the other: a group waits for its own slowest sample only.
+            until the slowest is done). An int: that many persistent lanes (:func:`lane_engine`),
+            each refilled with the next sample when its own is done (static). The mirror model
+            (``lateral="mirror"``) runs groups of ``lanes`` samples vmapped, one group after the
+            other: a group waits for its own slowest sample only.
         n_valid: with ``lanes``, only the first ``n_valid`` samples are integrated (may be traced);
             the rows after it are padding.
     """
-    crossing = any(s.solver in CROSSING_SOLVERS for s in (settings, verify) if s is not None)
-    if lanes is not None and not crossing:
-        tr = lane_solve(x0s, params_batch, t1, settings, lanes=lanes, n_valid=n_valid)
+    engines = [lane_engine(x) for x in (settings, verify) if x is not None]
+    if lanes is not None and all(engines):
+        tr = engines[0](x0s, params_batch, t1, settings, lanes=lanes, n_valid=n_valid)
         if verify is not None:
-            other = lane_solve(x0s, params_batch, t1, verify, lanes=lanes, n_valid=n_valid)
+            other = engines[1](x0s, params_batch, t1, verify, lanes=lanes, n_valid=n_valid)
             tr = jax.vmap(verify_trajectories, (0, 0, 0, None, None))(tr, other, params_batch, settings, verify)
         return jax.vmap(trajectory_row, (0, 0, None))(tr, params_batch, settings)
 
@@ -333,6 +335,15 @@ def sweep_rows(
     if lanes is None or x0s.shape[0] <= lanes:
         return jax.vmap(one)(x0s, params_batch)
     return _in_groups(jax.vmap(one), x0s, params_batch, lanes, n_valid)
+
+
+def lane_engine(settings: Settings):
+    """The persistent-lane engine of ``settings``: :func:`lbcs_jax.lanes.lane_solve` (diffrax solvers),
+    :func:`lbcs_jax.crossing_lanes.lane_solve` (crossing solvers, ``lateral="full"``), or ``None`` (the
+    mirror model, whose balls are not in lanes: vmapped groups)."""
+    if settings.solver not in CROSSING_SOLVERS:
+        return lane_solve
+    return crossing_lane_solve if settings.lateral == "full" else None
 
 
 def _in_groups(batched, x0s, params_batch, size: int, n_valid=None):
@@ -407,10 +418,11 @@ def sweep(
         chunk_size: samples per compiled call (and per file with ``out_dir``); the last chunk is
             padded to this size so one compilation serves all (padding is not integrated with
             ``lanes``). Memory per chunk grows as chunk_size × n_save × 12 × 8 bytes.
-        lanes: integrations at once inside a chunk (:func:`~lbcs_jax.lanes.lane_solve`): a lane
-            whose sample is done takes the next sample of its chunk, so no lane idles until the
-            chunk's last samples; it pays when ``chunk_size`` is several times ``lanes``
-            (docs/performance.md). ``None``: the chunk is one vmapped
+        lanes: integrations at once inside a chunk (:func:`lane_engine`: diffrax solvers in
+            :func:`~lbcs_jax.lanes.lane_solve`, crossing solvers in
+            :func:`~lbcs_jax.crossing_lanes.lane_solve`): a lane whose sample is done takes the next
+            sample of its chunk, so no lane idles until the chunk's last samples; it pays when
+            ``chunk_size`` is several times ``lanes`` (docs/performance.md). ``None``: the chunk is one vmapped
             :func:`~lbcs_jax.simulate_batchable`, every sample stepping until the chunk's slowest
             is done; with several local devices (GPUs, or CPU devices forced by
             ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) each chunk is then sharded
@@ -617,7 +629,7 @@ def _chunk_path(chunk_dir: Path, c: int) -> Path:
     return chunk_dir / f"chunk_{c:05d}.npz"
 
 
-ROW_SCHEMA = 9
+ROW_SCHEMA = 10
 """Revision of how a :class:`SweepResult` row is computed; part of every sweep folder's fingerprint, so
 chunks written by code that computed rows differently are recomputed instead of mixed in (3: the
 certificate columns, with settle restarts only above the settled level and ``misses_target``; 4: the
@@ -628,7 +640,8 @@ to its ``parted_at``, was nowhere; 7: ``L_trusted_until``, the trap and the band
 two runs' L part, and a parted sample's ``trusted_until`` is the last saved time before the parting, was
 that time itself; 8: where the partner's mirror model took over while the sample still integrated, the
 sample's positions from there are unconfirmed, a parting, were trusted up to its own model's start; 9: the
-vector field's sin, cos and tanh from :mod:`~lbcs_jax.elementary`, rows equal to rounding only)."""
+vector field's sin, cos and tanh from :mod:`~lbcs_jax.elementary`, rows equal to rounding only; 10: the
+crossing solvers in persistent lanes, :mod:`~lbcs_jax.crossing_lanes`, rows equal to rounding only)."""
 
 
 def _inputs_meta(job: _Job) -> dict:

@@ -55,10 +55,11 @@ def study_configs(
                     "t1": t1,
                     "n": n,
                     "seed": seed,
-                    # The crossing solver runs a chunk in lockstep (vmap), so a chunk waits for its
-                    # slowest sample (48 000 to 3e6 steps per sample here): one a chunk, 1.55x faster
-                    # than two on the Table 1 row (docs/studies/roa.md, "Tolerances")
-                    "chunk_size": 1,
+                    # lateral full: half the row a chunk (one per core of this 2-core machine), as
+                    # many persistent lanes, the Table 1 config's measured best (benchmarks/roa_lanes.py);
+                    # the mirror model runs a chunk in lockstep groups: one sample a chunk
+                    "chunk_size": max(1, -(-n // 2)) if lateral == "full" else 1,
+                    "lanes": max(1, -(-n // 2)),
                     "state": {"v": vel, "w": vel, "u": vel},
                     "sampler": {"kind": "uniform", "coords": ["x", "y", "z"], "low": [-box] * 3, "high": [box] * 3},
                     "params": params,

@@ -174,3 +174,17 @@ def test_rhs_layouts_field_is_the_tools_and_shows_the_copied_sines(monkeypatch, 
     report = json.loads(out.read_text())
     assert set(report["ns_per_lane"]["2"]) == {"lanes", "shared_params", "transposed", "soa", "soa_boundaries"}
     assert all(v > 0 for v in report["ns_per_lane"]["2"].values()) and report["arithmetic_floor_ns"] > 0
+
+
+def test_roa_lanes_benchmark_smoke(tmp_path):
+    """benchmarks/roa_lanes.py at tiny size: both engines, the same answers, every field."""
+    import roa_lanes
+
+    out = tmp_path / "c.json"
+    report = roa_lanes.main(["--n", "4", "--t1", "0.5", "--lanes", "2", "--json", str(out)])
+    assert json.loads(out.read_text()) == json.loads(json.dumps(report))
+    rows = report["rows"]
+    assert [r["lanes"] for r in rows] == [None, 2] and [r["chunk_size"] for r in rows] == [1, 2]
+    assert all(r["same_answers"] and r["wall_s"] > 0 and r["steps"] > 0 for r in rows)
+    assert rows[0]["answers"]["reaches"] == rows[1]["answers"]["reaches"]
+    assert "| chunks of 2, 2 lanes |" in roa_lanes.markdown_table(report)

@@ -1,0 +1,263 @@
+"""Persistent lanes for the crossing solver: :func:`lbcs_jax.crossing.solve` on many samples at once,
+each lane saving on its own and refilled with the next sample when its own is done.
+
+Why: a ``vmap`` of :func:`~lbcs_jax.crossing.solve` runs its inner loop until *every* lane has
+passed its next save time, so a group pays, per save interval, its slowest lane's steps; a sample in
+the relay of the Table 1 ROA config spends ≈ 9·10⁴ steps in the 0.1 s around each pass through the
+target and 30 in the next interval, and the passes of different samples fall in different intervals.
+Here the inner loop stops as soon as *any* active lane has passed its next save time (or stopped);
+that lane saves, a lane whose sample is done writes its row and takes the next sample, and every
+other lane goes on where it was. Each lane takes the steps its sample takes alone, up to the rounding
+of vectorised arithmetic (the same counts on short runs, tested; in the relay, which rounding
+decides, 0.2 % apart after 10 s); a vectorised step of many lanes costs less per lane than one lane
+alone (this CPU, one thread, sundman_dp5: ≈ 1.9 µs a step alone, ≈ 1.06 µs per lane at 8 lanes;
+docs/performance.md).
+
+The tail: once no sample is left to start, the lanes still running pay the whole width's step; the
+last sample running goes on in one lane (:func:`widths`), its state carried over unchanged.
+
+Without the mirror model only (``lateral="full"``); :func:`lbcs_jax.sweep.sweep_rows` runs
+``lateral="mirror"`` in vmapped groups as before. Forward only: not for differentiation.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import crossing
+from .formulation import FORMULATIONS
+from .params import Params
+from .simulate import _CROSSING_TABLEAUS, crossing_results, label_solution
+
+
+class _Lane(NamedTuple):
+    z: jax.Array  # (28,) the packed floats of crossing.solve (t, tc, k, h, y, f)
+    tally: jax.Array  # (4,) accepted, rejected, code, crossed
+    i: jax.Array  # the next save index
+    ts_saved: jax.Array  # (n_save,) inf where not reached
+    ys_saved: jax.Array  # (n_save, 12)
+    sample: jax.Array  # the sample integrated; idle lanes: the scratch row n
+    params: Params
+
+
+def widths(lanes: int) -> tuple:
+    """The lane counts the run steps at, widest first: ``(lanes, 1)``, or ``(lanes,)`` below 4 lanes.
+
+    Each width compiles the step once more (≈ 5 s on this CPU), and narrowing pays only for a tail
+    that one lane runs far faster than the full width: measured one thread, sundman_dp5, ≈ 1.0 + 0.75·w
+    µs an iteration of w lanes, so a straggler alone costs 1.9 µs a step against 8.5 µs at 8 lanes,
+    but 2.5 µs at 2. A middle width would save little here: on the Table 1 ROA config's step counts
+    the cost model gives (8, 2, 1) 2 % less time than 8 lanes throughout, for 5 s more compilation
+    per settings.
+    """
+    lanes = max(1, int(lanes))
+    return (lanes, 1) if lanes >= 4 else (lanes,)
+
+
+def _where(mask, a, b):
+    return jax.tree_util.tree_map(lambda u, v: jnp.where(mask.reshape((-1,) + (1,) * (u.ndim - 1)), u, v), a, b)
+
+
+def _mirror_idle(lane: _Lane, n_valid) -> _Lane:
+    """Idle lanes become copies of the first active lane (sample kept): they step as it does and
+    cannot stall on a stale state; their results are never written."""
+    active = lane.sample < n_valid
+    twin = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[jnp.argmax(active)], a.shape), lane)
+    return _where(active, lane, twin)._replace(sample=lane.sample)
+
+
+def _lane_ops(x0s, params_batch: Params, ts, form, *, tableau, rtol, atol, g_ref, h0):
+    """``start(j)`` (a fresh lane on sample j), ``step(c, i, p)`` (one attempted step of
+    :func:`crossing.solve`'s inner loop) and ``save(...)`` (its saves), each for one lane."""
+    n, n_save = x0s.shape[0], ts.shape[0]
+
+    def field_of(p):
+        def field(y, inside=False, axis=2):
+            k = crossing.sundman_rate(y, p, g_ref=g_ref)
+            return k * form.vector_field(y, p), k
+
+        return field
+
+    def start(j):
+        p = jax.tree_util.tree_map(lambda a: a[jnp.clip(j, 0, n - 1)], params_batch)
+        y0 = form.to_internal(x0s[jnp.clip(j, 0, n - 1)], p)
+        f0, k0 = field_of(p)(y0)
+        z0 = crossing._pack(ts[0], 0.0 * ts[0], k0, jnp.asarray(h0, y0.dtype), y0, f0)
+        ys = jnp.zeros((n_save, 12), y0.dtype).at[0].set(y0)
+        tsv = jnp.full((n_save,), jnp.inf, ts.dtype).at[0].set(ts[0])
+        return _Lane(z0, jnp.zeros(4, int), jnp.asarray(1), tsv, ys, jnp.asarray(j), p)
+
+    def step(c, i, p):
+        z, tally, before, h_use = c
+        stepper = crossing._stepper(field_of(p), p, form, ts, tableau, rtol, atol, None)
+        return stepper((z, tally, before, h_use, ()), i)[:4]
+
+    def save(before, z, h_use, i, ys_saved, ts_saved):
+        t, tc, k, h, y, f = crossing._unpack(z)
+        t_lo, tc_lo, k_lo, _, y_lo, f_lo = crossing._unpack(before)
+        i, ys_saved, ts_saved = crossing._save_until(
+            ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t, y, f, k, h_use, i, ys_saved, ts_saved
+        )
+        return i, ys_saved, ts_saved
+
+    return start, step, save
+
+
+def _finish(lane: _Lane, done, out: dict, ts, idle: int) -> dict:
+    """Write the rows of the ``done`` lanes as :func:`crossing.solve` returns them."""
+    acc, rej, code = lane.tally[:, 0], lane.tally[:, 1], lane.tally[:, 2]
+    reached = lane.i >= ts.shape[0]
+    row = jnp.where(done, lane.sample, idle)
+    t, y = lane.z[:, 0], lane.z[:, crossing._Y]
+    return dict(
+        out,
+        ts=out["ts"].at[row].set(lane.ts_saved),
+        ys=out["ys"].at[row].set(lane.ys_saved),
+        t_end=out["t_end"].at[row].set(jnp.where(reached, ts[-1], t)),
+        y_end=out["y_end"].at[row].set(jnp.where(reached[:, None], lane.ys_saved[:, -1], y)),
+        code=out["code"].at[row].set(jnp.where(reached, 0, jnp.where(code == 2, 2, 1))),
+        stats=out["stats"].at[row].set(jnp.stack([acc + rej, acc, rej], -1)),
+    )
+
+
+def _run(lane: _Lane, ptr, out: dict, ops, ts, *, n_valid, max_steps, idle: int, stop_at):
+    """Step the lanes (one width) until every sample is done, or — ``stop_at`` not None — until no
+    sample is left to start and at most ``stop_at`` lanes are active. Returns ``(lane, ptr, out)``."""
+    start_v = jax.vmap(ops[0])
+    step_v = jax.vmap(ops[1])
+    save_v = jax.vmap(ops[2])
+    n_save = ts.shape[0]
+
+    def going(tally, active):
+        run = (tally[:, 0] + tally[:, 1] < max_steps) & (tally[:, 2] == 0) & (tally[:, 3] == 0)
+        return jnp.all(run | ~active)
+
+    def body(c):
+        lane, ptr, out = c
+        active = lane.sample < n_valid
+        inner0 = (lane.z, lane.tally, lane.z, lane.z[:, 3])
+        z, tally, before, h_use = jax.lax.while_loop(
+            lambda s: going(s[1], active), lambda s: step_v(s, lane.i, lane.params), inner0
+        )
+        crossed = tally[:, 3] != 0
+        i, ys, tsv = jax.lax.cond(
+            jnp.any(crossed & active),
+            lambda: save_v(before, z, h_use, lane.i, lane.ys_saved, lane.ts_saved),
+            lambda: (lane.i, lane.ys_saved, lane.ts_saved),
+        )
+        lane = lane._replace(z=z, tally=tally.at[:, 3].set(0), i=i, ys_saved=ys, ts_saved=tsv)
+        acc, rej, code = tally[:, 0], tally[:, 1], tally[:, 2]
+        done = active & ((i >= n_save) | (acc + rej >= max_steps) | (code != 0))
+
+        def refill(a):
+            lane, ptr, out = a
+            out = _finish(lane, done, out, ts, idle)
+            nxt = ptr + jnp.cumsum(done) - 1
+            takes = done & (nxt < n_valid)
+            lane = _where(takes, start_v(jnp.where(takes, nxt, 0)), lane)
+            lane = lane._replace(sample=jnp.where(takes, nxt, jnp.where(done, idle, lane.sample)))
+            return _mirror_idle(lane, n_valid), ptr + jnp.sum(done), out
+
+        return jax.lax.cond(jnp.any(done), refill, lambda a: a, (lane, ptr, out))
+
+    def cond(c):
+        lane, ptr, _ = c
+        active = lane.sample < n_valid
+        more = jnp.any(active)
+        if stop_at is None:
+            return more
+        return more & ((ptr < n_valid) | (jnp.sum(active) > stop_at))
+
+    return jax.lax.while_loop(cond, body, (lane, ptr, out))
+
+
+def _narrow(lane: _Lane, width: int, n_valid, idle: int) -> _Lane:
+    """The active lanes (at most ``width``) moved, unchanged, into ``width`` lanes; the rest idle."""
+    active = lane.sample < n_valid
+    order = jnp.argsort(~active, stable=True)[:width]
+    lane = jax.tree_util.tree_map(lambda a: a[order], lane)
+    lane = lane._replace(sample=jnp.where(lane.sample < n_valid, lane.sample, idle))
+    return _mirror_idle(lane, n_valid)
+
+
+def solve_lanes(
+    x0s, params_batch: Params, form, ts, *, rtol, atol, max_steps, tableau, lanes: int = 16, n_valid=None, g_ref=None
+):
+    """:func:`crossing.solve` (no mirror model) for every sample, ``lanes`` at a time (pure, jit-able).
+
+    Args:
+        x0s: initial states (n, 12), natural coordinates.
+        params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
+        form: a :class:`~lbcs_jax.formulation.Formulation`; ts: save times (n_save,), s.
+        rtol, atol, max_steps, tableau: as :func:`crossing.solve`'s.
+        lanes: integrations at once (static); at most n are used.
+        n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
+            after it keep ``t_end`` NaN.
+        g_ref: the Sundman clock's reference G, m² (default :data:`crossing.DEFAULT_G_REF`).
+
+    Returns:
+        ``(ts_saved, ys_saved, t_end, y_end, code, (steps, accepted, rejected))`` with a leading axis
+        n, each row what :func:`crossing.solve` returns for that sample alone.
+    """
+    n = x0s.shape[0]
+    n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)
+    g_ref = crossing.DEFAULT_G_REF if g_ref is None else g_ref
+    ops = _lane_ops(x0s, params_batch, ts, form, tableau=tableau, rtol=rtol, atol=atol, g_ref=g_ref, h0=1e-4)
+    idle, n_save = n, ts.shape[0]
+    out = {
+        "ts": jnp.full((n + 1, n_save), jnp.inf, ts.dtype),
+        "ys": jnp.full((n + 1, n_save, 12), jnp.inf, x0s.dtype),
+        "t_end": jnp.full(n + 1, jnp.nan, ts.dtype),
+        "y_end": jnp.zeros((n + 1, 12), x0s.dtype),
+        "code": jnp.ones(n + 1, jnp.int32),
+        "stats": jnp.zeros((n + 1, 3), int),  # the dtype of crossing.solve's tally
+    }
+    ws = widths(min(int(lanes), n))
+    lane = jax.vmap(ops[0])(jnp.arange(ws[0]))
+    lane = _mirror_idle(lane._replace(sample=jnp.where(lane.sample < n_valid, lane.sample, idle)), n_valid)
+    ptr = jnp.asarray(ws[0])
+    for k, w in enumerate(ws):
+        if k:
+            lane = _narrow(lane, w, n_valid, idle)
+        nxt = ws[k + 1] if k + 1 < len(ws) else None
+        lane, ptr, out = _run(lane, ptr, out, ops, ts, n_valid=n_valid, max_steps=max_steps, idle=idle, stop_at=nxt)
+    out = {key: v[:n] for key, v in out.items()}
+    st = out["stats"]
+    return out["ts"], out["ys"], out["t_end"], out["y_end"], out["code"], (st[:, 0], st[:, 1], st[:, 2])
+
+
+def lane_solve(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_valid=None):
+    """Labelled trajectories of a crossing solver (``lateral="full"``), ``lanes`` at a time
+    (pure, jit-able): what ``jax.vmap(simulate_batchable)`` gives, row by row, to rounding.
+
+    Args:
+        x0s: initial states (n, 12), natural coordinates, inside D(L).
+        params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
+        t1: horizon, s (scalar > 0; may be traced).
+        settings: :class:`~lbcs_jax.Settings` (static) with a crossing solver and ``lateral="full"``.
+        lanes, n_valid: as :func:`solve_lanes`'.
+
+    Returns:
+        :class:`~lbcs_jax.Trajectory` with a leading axis n (``parted_at``, ``verify_max_diff`` NaN;
+        padding rows labelled ``nonfinite``).
+    """
+    s = settings
+    if s.solver not in _CROSSING_TABLEAUS or s.lateral != "full":
+        raise ValueError(f"crossing lanes need a crossing solver with lateral='full', got {s.solver!r}, {s.lateral!r}")
+    form = FORMULATIONS[s.formulation]
+    ts = jnp.linspace(jnp.zeros((), jnp.float64), jnp.asarray(t1, jnp.float64), s.n_save)
+    ts_saved, ys_saved, t_end, y_end, code, stats = solve_lanes(
+        x0s,
+        params_batch,
+        form,
+        ts,
+        rtol=s.rtol,
+        atol=s.atol,
+        max_steps=s.max_steps,
+        tableau=_CROSSING_TABLEAUS[s.solver],
+        lanes=lanes,
+        n_valid=n_valid,
+    )
+    label = jax.vmap(label_solution, (None, 0, 0, 0, 0, 0, 0, 0, None))
+    return label(ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params_batch, s)
