@@ -10,7 +10,8 @@ then chunks of n/2 (one per core on this 2-core machine) with each of ``--lanes`
 (`lbcs_jax.crossing_lanes`). Default workers (both cores). Reports the wall time of each (compilation
 excluded), samples/s, the steps, and whether every variant gives the same answers to the questions
 (reaches, certified trapped, settled, cannot settle: `roa_summary(...)["questions"]`). The rows differ
-by rounding (vectorised arithmetic), which in the relay moves step counts by ≈ 0.2 %.
+by rounding (vectorised arithmetic), which in the relay moves the phase and the step counts (2.3 % in
+all over the config's 60 s).
 """
 
 import argparse

@@ -121,6 +121,9 @@ _AIM_PAST = 1e-3  # an aimed step ends ≈ 0.1 % of itself past the save time
 DEFAULT_G_REF = 1.0
 """g_ref of the Sundman clock, m²: the clock slows down inside ≈ sqrt(2 g_ref) = 1.4 m of the target."""
 
+DEFAULT_H0 = 1e-4
+"""The first step, s (:func:`solve` and :mod:`lbcs_jax.crossing_lanes`)."""
+
 
 def _auxiliary(y, params):
     return 0.5 * jnp.sum(y[0:3] ** 2) + params.gains.eps**2  # G of eq. (21) from the error coordinates
@@ -202,7 +205,7 @@ def solve(
     max_steps,
     tableau=DP5,
     g_ref=DEFAULT_G_REF,
-    h0=1e-4,
+    h0=DEFAULT_H0,
     mirror_radius=None,
 ):
     """Integrate the formulation's vector field from ``ts[0]`` to ``ts[-1]`` in Sundman time.
@@ -304,9 +307,11 @@ def _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i,
     return jax.lax.while_loop(cond, body, (i, ys_saved, ts_saved))
 
 
-# The loops carry the floats of a step as one vector, z = (t, tc, k, h, y, f), and the integers as one,
-# tally = (accepted, rejected, code, crossed): XLA writes every carry entry with a kernel of its own each
-# step, so this way one select keeps an accepted step, one add counts it, and one copy keeps its start.
+# _pack, _unpack, _stepper and _save_until are also the steps of lbcs_jax.crossing_lanes, which must
+# stay the same loop sample by sample. The loops carry the floats of a step as one vector,
+# z = (t, tc, k, h, y, f), and the integers as one, tally = (accepted, rejected, code, crossed): XLA
+# writes every carry entry with a kernel of its own each step, so this way one select keeps an
+# accepted step, one add counts it, and one copy keeps its start.
 _Y, _F = slice(4, 16), slice(16, 28)
 
 

@@ -8,10 +8,10 @@ target and 30 in the next interval, and the passes of different samples fall in 
 Here the inner loop stops as soon as *any* active lane has passed its next save time (or stopped);
 that lane saves, a lane whose sample is done writes its row and takes the next sample, and every
 other lane goes on where it was. Each lane takes the steps its sample takes alone, up to the rounding
-of vectorised arithmetic (the same counts on short runs, tested; in the relay, which rounding
-decides, 0.2 % apart after 10 s); a vectorised step of many lanes costs less per lane than one lane
-alone (this CPU, one thread, sundman_dp5: ≈ 1.9 µs a step alone, ≈ 1.06 µs per lane at 8 lanes;
-docs/performance.md).
+of vectorised arithmetic (the same counts on short runs, tested; in the relay, where rounding decides
+the phase, 0.2 % apart after 10 s on 16 samples and 2.3 % over 60 s on the 32 of the Table 1 ROA
+config); a vectorised step of many lanes costs less per lane than one lane alone (this CPU, one
+thread, sundman_dp5: ≈ 1.9 µs a step alone, ≈ 1.06 µs per lane at 8 lanes; docs/performance.md).
 
 The tail: once no sample is left to start, the lanes still running pay the whole width's step; the
 last sample running goes on in one lane (:func:`widths`), its state carried over unchanged.
@@ -27,8 +27,15 @@ import jax.numpy as jnp
 
 from . import crossing
 from .formulation import FORMULATIONS
+from .lanes import _mirror_idle, _refill
 from .params import Params
 from .simulate import _CROSSING_TABLEAUS, crossing_results, label_solution
+
+
+class _Ops(NamedTuple):
+    start: object  # start(j) -> a fresh _Lane on sample j
+    step: object  # step(c, i, p) -> c: one attempted step of crossing.solve's inner loop
+    save: object  # save(before, z, h_use, i, ys_saved, ts_saved) -> (i, ys_saved, ts_saved)
 
 
 class _Lane(NamedTuple):
@@ -45,31 +52,19 @@ def widths(lanes: int) -> tuple:
     """The lane counts the run steps at, widest first: ``(lanes, 1)``, or ``(lanes,)`` below 4 lanes.
 
     Each width compiles the step once more (≈ 5 s on this CPU), and narrowing pays only for a tail
-    that one lane runs far faster than the full width: measured one thread, sundman_dp5, ≈ 1.0 + 0.75·w
-    µs an iteration of w lanes, so a straggler alone costs 1.9 µs a step against 8.5 µs at 8 lanes,
-    but 2.5 µs at 2. A middle width would save little here: on the Table 1 ROA config's step counts
-    the cost model gives (8, 2, 1) 2 % less time than 8 lanes throughout, for 5 s more compilation
-    per settings.
+    that one lane runs far faster than the full width. Measured (one thread, sundman_dp5): a step of
+    one lane alone ≈ 1.9 µs; an iteration of 8 lanes of this loop ≈ 8.5 µs; with identical lanes in the
+    vmapped solve 4.9 / 7.9 / 13 µs an iteration at 4 / 8 / 16 lanes. So a straggler costs ≈ 4× more
+    at 8 lanes than alone, but little more at 2. Middle widths (8, 4, 2, 1) would cost a compile each
+    and were not measured; chunks as wide as their lanes measured best on the ROA config
+    (benchmarks/roa_lanes.py).
     """
     lanes = max(1, int(lanes))
     return (lanes, 1) if lanes >= 4 else (lanes,)
 
 
-def _where(mask, a, b):
-    return jax.tree_util.tree_map(lambda u, v: jnp.where(mask.reshape((-1,) + (1,) * (u.ndim - 1)), u, v), a, b)
-
-
-def _mirror_idle(lane: _Lane, n_valid) -> _Lane:
-    """Idle lanes become copies of the first active lane (sample kept): they step as it does and
-    cannot stall on a stale state; their results are never written."""
-    active = lane.sample < n_valid
-    twin = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[jnp.argmax(active)], a.shape), lane)
-    return _where(active, lane, twin)._replace(sample=lane.sample)
-
-
-def _lane_ops(x0s, params_batch: Params, ts, form, *, tableau, rtol, atol, g_ref, h0):
-    """``start(j)`` (a fresh lane on sample j), ``step(c, i, p)`` (one attempted step of
-    :func:`crossing.solve`'s inner loop) and ``save(...)`` (its saves), each for one lane."""
+def _lane_ops(x0s, params_batch: Params, ts, form, *, tableau, rtol, atol, g_ref, h0) -> _Ops:
+    """The per-lane operations (vmap them): ``start``, ``step`` and ``save`` of :class:`_Ops`."""
     n, n_save = x0s.shape[0], ts.shape[0]
 
     def field_of(p):
@@ -101,11 +96,13 @@ def _lane_ops(x0s, params_batch: Params, ts, form, *, tableau, rtol, atol, g_ref
         )
         return i, ys_saved, ts_saved
 
-    return start, step, save
+    return _Ops(start, step, save)
 
 
 def _finish(lane: _Lane, done, out: dict, ts, idle: int) -> dict:
-    """Write the rows of the ``done`` lanes as :func:`crossing.solve` returns them."""
+    """Write the rows of the ``done`` lanes into ``out`` (``ts`` (n+1, n_save), ``ys`` (n+1, n_save, 12),
+    ``t_end`` (n+1,), ``y_end`` (n+1, 12), ``code`` (n+1,), ``stats`` (n+1, 3); row n is the scratch
+    row of the lanes not done) as :func:`crossing.solve` returns them; returns ``out``."""
     acc, rej, code = lane.tally[:, 0], lane.tally[:, 1], lane.tally[:, 2]
     reached = lane.i >= ts.shape[0]
     row = jnp.where(done, lane.sample, idle)
@@ -121,12 +118,12 @@ def _finish(lane: _Lane, done, out: dict, ts, idle: int) -> dict:
     )
 
 
-def _run(lane: _Lane, ptr, out: dict, ops, ts, *, n_valid, max_steps, idle: int, stop_at):
-    """Step the lanes (one width) until every sample is done, or — ``stop_at`` not None — until no
-    sample is left to start and at most ``stop_at`` lanes are active. Returns ``(lane, ptr, out)``."""
-    start_v = jax.vmap(ops[0])
-    step_v = jax.vmap(ops[1])
-    save_v = jax.vmap(ops[2])
+def _run(lane: _Lane, ptr, out: dict, ops: _Ops, ts, *, n_valid, max_steps, idle: int, stop_at):
+    """Step the lanes (one width; every leaf of ``lane`` has a leading lane axis) until every sample is
+    done, or — ``stop_at`` not None — until no sample is left to start and at most ``stop_at`` lanes
+    are active. ``ptr``: the next sample to start; ``out``: the rows (:func:`_finish`). Returns
+    ``(lane, ptr, out)``."""
+    start_v, step_v, save_v = jax.vmap(ops.start), jax.vmap(ops.step), jax.vmap(ops.save)
     n_save = ts.shape[0]
 
     def going(tally, active):
@@ -136,6 +133,8 @@ def _run(lane: _Lane, ptr, out: dict, ops, ts, *, n_valid, max_steps, idle: int,
     def body(c):
         lane, ptr, out = c
         active = lane.sample < n_valid
+        # every active lane is running here, so each inner step counts for all of them; it stops at the
+        # first lane that passes its save time (or stops), before that lane could step again
         inner0 = (lane.z, lane.tally, lane.z, lane.z[:, 3])
         z, tally, before, h_use = jax.lax.while_loop(
             lambda s: going(s[1], active), lambda s: step_v(s, lane.i, lane.params), inner0
@@ -150,16 +149,12 @@ def _run(lane: _Lane, ptr, out: dict, ops, ts, *, n_valid, max_steps, idle: int,
         acc, rej, code = tally[:, 0], tally[:, 1], tally[:, 2]
         done = active & ((i >= n_save) | (acc + rej >= max_steps) | (code != 0))
 
-        def refill(a):
+        def finish(a):
             lane, ptr, out = a
             out = _finish(lane, done, out, ts, idle)
-            nxt = ptr + jnp.cumsum(done) - 1
-            takes = done & (nxt < n_valid)
-            lane = _where(takes, start_v(jnp.where(takes, nxt, 0)), lane)
-            lane = lane._replace(sample=jnp.where(takes, nxt, jnp.where(done, idle, lane.sample)))
-            return _mirror_idle(lane, n_valid), ptr + jnp.sum(done), out
+            return (*_refill(lane, ptr, done, start_v, n_valid, idle), out)
 
-        return jax.lax.cond(jnp.any(done), refill, lambda a: a, (lane, ptr, out))
+        return jax.lax.cond(jnp.any(done), finish, lambda a: a, (lane, ptr, out))
 
     def cond(c):
         lane, ptr, _ = c
@@ -201,20 +196,24 @@ def solve_lanes(
         n, each row what :func:`crossing.solve` returns for that sample alone.
     """
     n = x0s.shape[0]
+    if n < 1 or ts.shape[0] < 2 or max_steps < 1:
+        raise ValueError(f"solve_lanes needs samples, two save times and a step: n={n}, n_save={ts.shape[0]}")
     n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)
     g_ref = crossing.DEFAULT_G_REF if g_ref is None else g_ref
-    ops = _lane_ops(x0s, params_batch, ts, form, tableau=tableau, rtol=rtol, atol=atol, g_ref=g_ref, h0=1e-4)
+    ops = _lane_ops(
+        x0s, params_batch, ts, form, tableau=tableau, rtol=rtol, atol=atol, g_ref=g_ref, h0=crossing.DEFAULT_H0
+    )
     idle, n_save = n, ts.shape[0]
     out = {
         "ts": jnp.full((n + 1, n_save), jnp.inf, ts.dtype),
         "ys": jnp.full((n + 1, n_save, 12), jnp.inf, x0s.dtype),
         "t_end": jnp.full(n + 1, jnp.nan, ts.dtype),
         "y_end": jnp.zeros((n + 1, 12), x0s.dtype),
-        "code": jnp.ones(n + 1, jnp.int32),
+        "code": jnp.ones(n + 1, int),
         "stats": jnp.zeros((n + 1, 3), int),  # the dtype of crossing.solve's tally
     }
     ws = widths(min(int(lanes), n))
-    lane = jax.vmap(ops[0])(jnp.arange(ws[0]))
+    lane = jax.vmap(ops.start)(jnp.arange(ws[0]))
     lane = _mirror_idle(lane._replace(sample=jnp.where(lane.sample < n_valid, lane.sample, idle)), n_valid)
     ptr = jnp.asarray(ws[0])
     for k, w in enumerate(ws):

@@ -421,8 +421,10 @@ def sweep(
         lanes: integrations at once inside a chunk (:func:`lane_engine`: diffrax solvers in
             :func:`~lbcs_jax.lanes.lane_solve`, crossing solvers in
             :func:`~lbcs_jax.crossing_lanes.lane_solve`): a lane whose sample is done takes the next
-            sample of its chunk, so no lane idles until the chunk's last samples; it pays when
-            ``chunk_size`` is several times ``lanes`` (docs/performance.md). ``None``: the chunk is one vmapped
+            sample of its chunk, so no lane idles until the chunk's last samples; for diffrax
+            solvers it pays when ``chunk_size`` is several times ``lanes``, for the crossing
+            solver's relay workload chunks as wide as their lanes measured best
+            (docs/performance.md). ``None``: the chunk is one vmapped
             :func:`~lbcs_jax.simulate_batchable`, every sample stepping until the chunk's slowest
             is done; with several local devices (GPUs, or CPU devices forced by
             ``XLA_FLAGS=--xla_force_host_platform_device_count=K``) each chunk is then sharded

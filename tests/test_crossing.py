@@ -188,7 +188,7 @@ def test_crossing_solver_settings_partner_and_sweep():
     params, x0s = _benign_starts(2)
     s = s._replace(n_save=5, max_steps=1_000_000)
     res = lb.sweep(x0s, params, 2.0, settings=s, lanes=8, chunk_size=2, progress=False)
-    for k, x0 in enumerate(x0s):  # batched (lanes ignored: vmap) = looped, to the rounding of fused code
+    for k, x0 in enumerate(x0s):  # batched (crossing_lanes, 2 lanes) = looped, to the rounding of fused code
         tr = lb.simulate(x0, params, 2.0, settings=s)
         assert res.label[k] == tr.label
         assert float(res.final_distance[k]) == pytest.approx(float(tr.final_distance), rel=1e-9)

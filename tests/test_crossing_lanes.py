@@ -16,11 +16,14 @@ CONFIG = Path(__file__).resolve().parents[1] / "studies" / "configs" / "roa_tabl
 
 @pytest.fixture(scope="module")
 def roa_starts():
-    """Seven samples of the Table 1 ROA config (lateral offsets up to 2 m): their step counts to 1 s
-    differ up to 8× (measured 91–703 at rtol 1e-7), so lanes are refilled and narrowed mid-run."""
+    """Seven samples of the Table 1 ROA config (lateral offsets up to 2 m), whose step counts to 1 s
+    differ up to 8× (measured 91–703 at rtol 1e-7), so lanes are refilled and narrowed mid-run, and an
+    eighth start with a NaN entry, which stops with code 2 (281 steps, measured)."""
     cfg = validate_config(read_toml(CONFIG))
     _, _, _, x0s, pb = build_inputs(cfg)
-    return x0s[:7], jax.tree_util.tree_map(lambda a: a[:7], pb), cfg["settings"]
+    x0s = np.asarray(x0s)[:8].copy()
+    x0s[7, 7] = np.nan
+    return x0s, jax.tree_util.tree_map(lambda a: a[:8], pb), cfg["settings"]
 
 
 def test_the_last_sample_runs_in_one_lane_from_four_lanes_up():
@@ -30,36 +33,61 @@ def test_the_last_sample_runs_in_one_lane_from_four_lanes_up():
     assert crossing_lanes.widths(1) == (1,)
 
 
-@pytest.mark.parametrize("max_steps", [100_000, 400])
-def test_each_row_is_the_sample_solved_alone(roa_starts, max_steps):
-    """Four lanes (then one) on seven samples: step counts, results and labels exactly those of
-    ``simulate_batchable`` on each sample alone, states and end times to the rounding of vectorised
-    code (measured ≤ 3e-13 m; a stop at max_steps near the arrival, 1e-11 s); with n_valid = 5 the
-    last two rows are padding, labelled nonfinite, the others the same. The short cap stops some
-    samples at max_steps, in lanes as alone (planted: a lane that restarts its sample when the run
-    narrows, or a refill that takes the wrong sample, fails)."""
+def _assert_rows_equal(got, want, rows):
+    """Every Trajectory field on ``rows``: integers, booleans and labels exactly, floats to the
+    rounding of vectorised code (measured ≤ 3e-13 m; a stop at max_steps near the arrival, 1e-11 s)."""
+    for name in want._fields:
+        a, b = np.asarray(getattr(got, name))[rows], np.asarray(getattr(want, name))[rows]
+        assert a.dtype == b.dtype, name
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-11, err_msg=name)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@pytest.mark.parametrize("max_steps, lanes", [(100_000, 4), (400, 4), (100_000, 2), (100_000, 16)])
+def test_each_row_is_the_sample_solved_alone(roa_starts, max_steps, lanes):
+    """Eight samples in 4 lanes (then one), in 2 (one width) and in more lanes than samples: every
+    field of every row is what ``simulate_batchable`` gives on that sample alone (step counts,
+    results and labels exactly; the NaN start's code 2 too). With n_valid = 5 the last three rows are
+    padding, labelled nonfinite, the others the same. The short cap stops some samples at max_steps,
+    in lanes as alone (planted: a lane that restarts its sample when the run narrows, a refill that
+    takes the wrong sample, an end state from the wrong saved time, code 2 written as 1: each fails)."""
     x0s, pb, s = roa_starts
     s = s._replace(n_save=11, max_steps=max_steps)
-    lanes = jax.jit(lambda x, p, nv: crossing_lanes.lane_solve(x, p, 1.0, s, lanes=4, n_valid=nv))
+    run = jax.jit(lambda x, p, nv: crossing_lanes.lane_solve(x, p, 1.0, s, lanes=lanes, n_valid=nv))
     one = jax.jit(lambda x0, p: lb.simulate_batchable(x0, p, 0.0, 1.0, s))
-    got = lanes(x0s, pb, 7)
-    alone = [one(x0s[k], jax.tree_util.tree_map(lambda a, k=k: a[k], pb)) for k in range(7)]
+    alone = [one(x0s[k], jax.tree_util.tree_map(lambda a, k=k: a[k], pb)) for k in range(8)]
     want = jax.tree_util.tree_map(lambda *v: np.stack(v), *alone)
     steps = np.asarray(want.num_steps)
-    assert steps.max() > 2 * steps.min()  # the lanes do get refilled and narrowed
+    assert steps[:7].max() > 2 * steps[:7].min()  # the lanes do get refilled and narrowed
+    assert want.label[7] == "nonfinite" and int(want.solver_result[7]) != int(want.solver_result[0])
     if max_steps < 1000:
         assert 0 < np.sum(np.asarray(want.label) == "max_steps") < 7
-    assert got.num_steps.dtype == want.num_steps.dtype
-    for name in ("num_steps", "solver_result", "label"):
-        np.testing.assert_array_equal(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)), err_msg=name)
-    np.testing.assert_allclose(np.asarray(got.t_end), np.asarray(want.t_end), rtol=1e-9, atol=0)
-    np.testing.assert_allclose(np.asarray(got.xs), np.asarray(want.xs), rtol=1e-9, atol=1e-11)
+    _assert_rows_equal(run(x0s, pb, 8), want, slice(None))
 
-    padded = lanes(x0s, pb, 5)
-    assert list(np.asarray(padded.label)[5:]) == ["nonfinite", "nonfinite"]
-    assert np.all(np.isnan(np.asarray(padded.t_end)[5:]))
-    np.testing.assert_array_equal(np.asarray(padded.num_steps)[:5], steps[:5])
-    np.testing.assert_allclose(np.asarray(padded.xs)[:5], np.asarray(want.xs)[:5], rtol=1e-9, atol=1e-11)
+    padded = run(x0s, pb, 5)
+    assert list(np.asarray(padded.label)[5:]) == ["nonfinite"] * 3
+    assert np.all(np.isnan(np.asarray(padded.t_end)[5:])) and np.all(np.asarray(padded.num_steps)[5:] == 0)
+    _assert_rows_equal(padded, want, slice(0, 5))
+
+
+def test_solve_lanes_refuses_an_empty_run(roa_starts):
+    from lbcs_jax import crossing
+    from lbcs_jax.formulation import FORMULATIONS
+
+    x0s, pb, s = roa_starts
+    with pytest.raises(ValueError, match="needs samples"):
+        crossing_lanes.solve_lanes(
+            x0s[:0],
+            pb,
+            FORMULATIONS["barrier"],
+            np.linspace(0, 1, 3),
+            rtol=1e-7,
+            atol=1e-9,
+            max_steps=10,
+            tableau=crossing.DP5,
+        )
 
 
 def test_the_mirror_model_is_refused(roa_starts):

@@ -252,20 +252,26 @@ def test_example_configs_parse():
         (load_tune_config if f.name.startswith("tune_") else load_config)(f)
 
 
-def test_crossing_solver_groups_give_the_rows_of_one_vmap(sc1):
-    # The crossing solver has no lanes: a chunk runs as groups of `lanes` samples, one group after the
-    # other; each row must be the row of one vmapped chunk, bit for bit, and padding is not integrated.
+@pytest.mark.parametrize("lateral", ["mirror", "full"])
+def test_crossing_solver_groups_and_lanes_give_the_rows_of_one_vmap(sc1, lateral):
+    # With the mirror model a chunk runs as groups of `lanes` samples, one group after the other: each
+    # row must be the row of one vmapped chunk, bit for bit. lateral="full" runs crossing_lanes: the
+    # same rows here too (measured bitwise; only required to rounding). Padding is not integrated.
     from lbcs_jax.sweep import broadcast_params, sweep_rows
 
     rng = np.random.default_rng(0)
     x0s = np.tile(np.asarray(sc1.x0), (5, 1))
     x0s[:, 0], x0s[:, 2], x0s[:, 6:9] = rng.uniform(-1, 1, 5), 85 + rng.uniform(-2, 2, 5), 0.0
-    s = lb.Settings(n_save=11)
+    s = lb.Settings(n_save=11, lateral=lateral)
     assert s.solver == "sundman_dp5"
     pb = broadcast_params(sc1.params, 5)
     rows = jax.jit(sweep_rows, static_argnames=("settings", "verify", "lanes"))
     whole = rows(x0s, pb, 0.5, s, verify=None, lanes=None)
     grouped = rows(x0s, pb, 0.5, s, verify=None, lanes=2, n_valid=4)
     for k in whole._fields:
-        np.testing.assert_array_equal(np.asarray(getattr(grouped, k))[:4], np.asarray(getattr(whole, k))[:4], k)
+        a, b = np.asarray(getattr(grouped, k))[:4], np.asarray(getattr(whole, k))[:4]
+        if lateral == "mirror" or not np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_array_equal(a, b, k)
+        else:
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=k)
     assert int(grouped.num_steps[4]) == 0 < int(whole.num_steps[4])  # the padding row was skipped
