@@ -236,12 +236,7 @@ def solve(
     """
     n_save = ts.shape[0]
     model = None if mirror_radius is None else _MirrorModel(params, form, mirror_radius)
-
-    def field(y, inside=False, axis=2):
-        k = sundman_rate(y, params, g_ref=g_ref)
-        ydot = form.vector_field(y, params)
-        return k * (ydot if model is None else mirror.freeze_lateral(ydot, inside, axis)), k
-
+    field = _sundman_field(params, form, g_ref, model)
     step = _stepper(field, params, form, ts, tableau, rtol, atol, model)
 
     # Two loops, so that the hot one carries no save buffers: the inner one steps until an accepted
@@ -252,17 +247,16 @@ def solve(
     # bytes; docs/performance.md).
     def outer_cond(c):
         tally, i = c[1], c[2]
-        return (i < n_save) & (tally[0] + tally[1] < max_steps) & (tally[2] == 0)
+        return (i < n_save) & _running(tally, max_steps)
 
     def outer_body(c):
         z, tally, i, ys_saved, ts_saved, m, rec = c
         inner0 = (z, tally.at[3].set(0), z, z[3], m)
         z, tally, before, h_use, m = jax.lax.while_loop(_stepping(max_steps, model), lambda s: step(s, i), inner0)
         t, tc, k, h, y, f = _unpack(z)
-        t_lo, tc_lo, k_lo, _, y_lo, f_lo = _unpack(before)
         i_new, ys_saved, ts_saved = jax.lax.cond(
             tally[3] != 0,  # crossed a save time
-            lambda: _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t, y, f, k, h_use, i, ys_saved, ts_saved),
+            lambda: _save_from(ts, before, z, h_use, i, ys_saved, ts_saved),
             lambda: (i, ys_saved, ts_saved),
         )
         if model is not None:
@@ -271,20 +265,56 @@ def solve(
             z = _pack(t, tc, k, h, y, f)
         return z, tally, i_new, ys_saved, ts_saved, m, rec
 
-    f0, k0 = field(y0)
-    z0 = _pack(ts[0], 0.0 * ts[0], k0, jnp.asarray(h0, y0.dtype), y0, f0)
-    ys_saved = jnp.zeros((n_save, 12), y0.dtype).at[0].set(y0)
-    ts_saved = jnp.full((n_save,), jnp.inf, ts.dtype).at[0].set(ts[0])
+    z0, ys_saved, ts_saved = _start(y0, field, ts, h0)
     m0, rec0 = ((), ()) if model is None else model.initial(y0, n_save)
     init = (z0, jnp.zeros(4, int), 1, ys_saved, ts_saved, m0, rec0)
     z, tally, i, ys_saved, ts_saved, m, rec = jax.lax.while_loop(outer_cond, outer_body, init)
-    t, y, acc, rej, code = z[0], z[_Y], tally[0], tally[1], tally[2]
-    reached = i >= n_save
-    code = jnp.where(reached, 0, jnp.where(code == 2, 2, 1))
-    t_end = jnp.where(reached, ts[-1], t)
-    y_end = jnp.where(reached, ys_saved[-1], y)
+    acc, rej = tally[0], tally[1]
+    t_end, y_end, code = _end_of_run(ts, i, tally[2], z[0], z[_Y], ys_saved)
     mirrored = None if model is None else model.result(m, rec)
     return ts_saved, ys_saved, t_end, y_end, code, (acc + rej, acc, rej), mirrored
+
+
+def _sundman_field(params, form, g_ref, model=None):
+    """The field in Sundman time, ``field(y, inside=False, axis=2) -> (κ·F(y), κ)``; with the mirror
+    model the lateral part is held inside a ball (:func:`mirror.freeze_lateral`)."""
+
+    def field(y, inside=False, axis=2):
+        k = sundman_rate(y, params, g_ref=g_ref)
+        ydot = form.vector_field(y, params)
+        return k * (ydot if model is None else mirror.freeze_lateral(ydot, inside, axis)), k
+
+    return field
+
+
+def _start(y0, field, ts, h0):
+    """A run's first packed floats and its save buffers ((n_save, 12), (n_save,)) holding y0 at ts[0]."""
+    f0, k0 = field(y0)
+    z0 = _pack(ts[0], 0.0 * ts[0], k0, jnp.asarray(h0, y0.dtype), y0, f0)
+    ys_saved = jnp.zeros((ts.shape[0], 12), y0.dtype).at[0].set(y0)
+    ts_saved = jnp.full((ts.shape[0],), jnp.inf, ts.dtype).at[0].set(ts[0])
+    return z0, ys_saved, ts_saved
+
+
+def _running(tally, max_steps):
+    """Steps left and no failure, from tally = (accepted, rejected, code, crossed) (..., 4)."""
+    return (tally[..., 0] + tally[..., 1] < max_steps) & (tally[..., 2] == 0)
+
+
+def _save_from(ts, before, z, h_use, i, ys_saved, ts_saved):
+    """:func:`_save_until` for the step from the packed ``before`` to ``z``, taken with ``h_use``."""
+    t, tc, k, h, y, f = _unpack(z)
+    t_lo, tc_lo, k_lo, _, y_lo, f_lo = _unpack(before)
+    return _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t, y, f, k, h_use, i, ys_saved, ts_saved)
+
+
+def _end_of_run(ts, i, code, t, y, ys_saved):
+    """``(t_end, y_end, code)`` of a run whose next save index is ``i``, its tally code ``code`` and its
+    state (t, y): t1 and the last saved state with code 0 where every save time was reached, else
+    where it stopped with code 2 (left D(L) or non-finite) or 1 (max_steps)."""
+    reached = i >= ts.shape[0]
+    code = jnp.where(reached, 0, jnp.where(code == 2, 2, 1))
+    return jnp.where(reached, ts[-1], t), jnp.where(reached, ys_saved[-1], y), code
 
 
 def _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i, ys_saved, ts_saved):
@@ -307,11 +337,11 @@ def _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i,
     return jax.lax.while_loop(cond, body, (i, ys_saved, ts_saved))
 
 
-# _pack, _unpack, _stepper and _save_until are also the steps of lbcs_jax.crossing_lanes, which must
-# stay the same loop sample by sample. The loops carry the floats of a step as one vector,
-# z = (t, tc, k, h, y, f), and the integers as one, tally = (accepted, rejected, code, crossed): XLA
-# writes every carry entry with a kernel of its own each step, so this way one select keeps an
-# accepted step, one add counts it, and one copy keeps its start.
+# _sundman_field, _start, _stepper, _running, _save_from, _end_of_run and _pack/_unpack are also the
+# steps of lbcs_jax.crossing_lanes, which must stay the same loop sample by sample. The loops carry the
+# floats of a step as one vector, z = (t, tc, k, h, y, f), and the integers as one, tally = (accepted,
+# rejected, code, crossed): XLA writes every carry entry with a kernel of its own each step, so this way
+# one select keeps an accepted step, one add counts it, and one copy keeps its start.
 _Y, _F = slice(4, 16), slice(16, 28)
 
 
@@ -328,8 +358,7 @@ def _stepping(max_steps, model):
 
     def go(s):
         _, tally, _, _, m = s
-        acc, rej, code, crossed = tally[0], tally[1], tally[2], tally[3]
-        on = (acc + rej < max_steps) & (code == 0) & (crossed == 0)
+        on = _running(tally, max_steps) & (tally[3] == 0)
         return on if model is None else on & (m.event == 0)
 
     return go

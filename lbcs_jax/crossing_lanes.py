@@ -29,7 +29,7 @@ from . import crossing
 from .formulation import FORMULATIONS
 from .lanes import _mirror_idle, _refill
 from .params import Params
-from .simulate import _CROSSING_TABLEAUS, crossing_results, label_solution
+from .simulate import CROSSING_SOLVERS, crossing_options, crossing_results, label_solution
 
 
 class _Ops(NamedTuple):
@@ -65,36 +65,21 @@ def widths(lanes: int) -> tuple:
 
 def _lane_ops(x0s, params_batch: Params, ts, form, *, tableau, rtol, atol, g_ref, h0) -> _Ops:
     """The per-lane operations (vmap them): ``start``, ``step`` and ``save`` of :class:`_Ops`."""
-    n, n_save = x0s.shape[0], ts.shape[0]
-
-    def field_of(p):
-        def field(y, inside=False, axis=2):
-            k = crossing.sundman_rate(y, p, g_ref=g_ref)
-            return k * form.vector_field(y, p), k
-
-        return field
+    n = x0s.shape[0]
 
     def start(j):
         p = jax.tree_util.tree_map(lambda a: a[jnp.clip(j, 0, n - 1)], params_batch)
         y0 = form.to_internal(x0s[jnp.clip(j, 0, n - 1)], p)
-        f0, k0 = field_of(p)(y0)
-        z0 = crossing._pack(ts[0], 0.0 * ts[0], k0, jnp.asarray(h0, y0.dtype), y0, f0)
-        ys = jnp.zeros((n_save, 12), y0.dtype).at[0].set(y0)
-        tsv = jnp.full((n_save,), jnp.inf, ts.dtype).at[0].set(ts[0])
+        z0, ys, tsv = crossing._start(y0, crossing._sundman_field(p, form, g_ref), ts, h0)
         return _Lane(z0, jnp.zeros(4, int), jnp.asarray(1), tsv, ys, jnp.asarray(j), p)
 
     def step(c, i, p):
         z, tally, before, h_use = c
-        stepper = crossing._stepper(field_of(p), p, form, ts, tableau, rtol, atol, None)
+        stepper = crossing._stepper(crossing._sundman_field(p, form, g_ref), p, form, ts, tableau, rtol, atol, None)
         return stepper((z, tally, before, h_use, ()), i)[:4]
 
     def save(before, z, h_use, i, ys_saved, ts_saved):
-        t, tc, k, h, y, f = crossing._unpack(z)
-        t_lo, tc_lo, k_lo, _, y_lo, f_lo = crossing._unpack(before)
-        i, ys_saved, ts_saved = crossing._save_until(
-            ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t, y, f, k, h_use, i, ys_saved, ts_saved
-        )
-        return i, ys_saved, ts_saved
+        return crossing._save_from(ts, before, z, h_use, i, ys_saved, ts_saved)
 
     return _Ops(start, step, save)
 
@@ -103,17 +88,17 @@ def _finish(lane: _Lane, done, out: dict, ts, idle: int) -> dict:
     """Write the rows of the ``done`` lanes into ``out`` (``ts`` (n+1, n_save), ``ys`` (n+1, n_save, 12),
     ``t_end`` (n+1,), ``y_end`` (n+1, 12), ``code`` (n+1,), ``stats`` (n+1, 3); row n is the scratch
     row of the lanes not done) as :func:`crossing.solve` returns them; returns ``out``."""
-    acc, rej, code = lane.tally[:, 0], lane.tally[:, 1], lane.tally[:, 2]
-    reached = lane.i >= ts.shape[0]
+    acc, rej = lane.tally[:, 0], lane.tally[:, 1]
+    end = jax.vmap(crossing._end_of_run, (None, 0, 0, 0, 0, 0))
+    t_end, y_end, code = end(ts, lane.i, lane.tally[:, 2], lane.z[:, 0], lane.z[:, crossing._Y], lane.ys_saved)
     row = jnp.where(done, lane.sample, idle)
-    t, y = lane.z[:, 0], lane.z[:, crossing._Y]
     return dict(
         out,
         ts=out["ts"].at[row].set(lane.ts_saved),
         ys=out["ys"].at[row].set(lane.ys_saved),
-        t_end=out["t_end"].at[row].set(jnp.where(reached, ts[-1], t)),
-        y_end=out["y_end"].at[row].set(jnp.where(reached[:, None], lane.ys_saved[:, -1], y)),
-        code=out["code"].at[row].set(jnp.where(reached, 0, jnp.where(code == 2, 2, 1))),
+        t_end=out["t_end"].at[row].set(t_end),
+        y_end=out["y_end"].at[row].set(y_end),
+        code=out["code"].at[row].set(code),
         stats=out["stats"].at[row].set(jnp.stack([acc + rej, acc, rej], -1)),
     )
 
@@ -127,8 +112,7 @@ def _run(lane: _Lane, ptr, out: dict, ops: _Ops, ts, *, n_valid, max_steps, idle
     n_save = ts.shape[0]
 
     def going(tally, active):
-        run = (tally[:, 0] + tally[:, 1] < max_steps) & (tally[:, 2] == 0) & (tally[:, 3] == 0)
-        return jnp.all(run | ~active)
+        return jnp.all((crossing._running(tally, max_steps) & (tally[:, 3] == 0)) | ~active)
 
     def body(c):
         lane, ptr, out = c
@@ -146,8 +130,7 @@ def _run(lane: _Lane, ptr, out: dict, ops: _Ops, ts, *, n_valid, max_steps, idle
             lambda: (lane.i, lane.ys_saved, lane.ts_saved),
         )
         lane = lane._replace(z=z, tally=tally.at[:, 3].set(0), i=i, ys_saved=ys, ts_saved=tsv)
-        acc, rej, code = tally[:, 0], tally[:, 1], tally[:, 2]
-        done = active & ((i >= n_save) | (acc + rej >= max_steps) | (code != 0))
+        done = active & ~((i < n_save) & crossing._running(tally, max_steps))
 
         def finish(a):
             lane, ptr, out = a
@@ -242,21 +225,12 @@ def lane_solve(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_va
         padding rows labelled ``nonfinite``).
     """
     s = settings
-    if s.solver not in _CROSSING_TABLEAUS or s.lateral != "full":
+    if s.solver not in CROSSING_SOLVERS or s.lateral != "full":
         raise ValueError(f"crossing lanes need a crossing solver with lateral='full', got {s.solver!r}, {s.lateral!r}")
     form = FORMULATIONS[s.formulation]
     ts = jnp.linspace(jnp.zeros((), jnp.float64), jnp.asarray(t1, jnp.float64), s.n_save)
     ts_saved, ys_saved, t_end, y_end, code, stats = solve_lanes(
-        x0s,
-        params_batch,
-        form,
-        ts,
-        rtol=s.rtol,
-        atol=s.atol,
-        max_steps=s.max_steps,
-        tableau=_CROSSING_TABLEAUS[s.solver],
-        lanes=lanes,
-        n_valid=n_valid,
+        x0s, params_batch, form, ts, **crossing_options(s), lanes=lanes, n_valid=n_valid
     )
     label = jax.vmap(label_solution, (None, 0, 0, 0, 0, 0, 0, 0, None))
     return label(ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params_batch, s)

@@ -474,15 +474,18 @@ def _simulate_crossing(x0, params, ts, s: Settings, form) -> Trajectory:
         params,
         form,
         ts,
-        rtol=s.rtol,
-        atol=s.atol,
-        max_steps=s.max_steps,
-        tableau=_CROSSING_TABLEAUS[s.solver],
+        **crossing_options(s),
         mirror_radius=s.mirror_radius if s.lateral == "mirror" else None,
     )
     return label_solution(
         ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params, s, mirrored=mirrored
     )
+
+
+def crossing_options(s: Settings) -> dict:
+    """The keywords of :func:`lbcs_jax.crossing.solve` that ``s`` sets (rtol, atol, max_steps, tableau), so
+    that :mod:`lbcs_jax.crossing_lanes` runs exactly what ``simulate`` runs."""
+    return dict(rtol=s.rtol, atol=s.atol, max_steps=s.max_steps, tableau=_CROSSING_TABLEAUS[s.solver])
 
 
 def crossing_results(code):
