@@ -115,24 +115,19 @@ def test_two_runs_cannot_share_a_folder_and_a_dead_runs_claim_does_not_block(sc1
     with FolderLock(d / "chunks"):  # released on exit
         pass
     # A run killed while it held the claim leaves the file behind; the kernel has dropped its lock.
+    # The holder says when it holds the claim (polling by taking the claim ourselves would race it).
     script = (
-        "import sys, time; from lbcs_jax.store import FolderLock; FolderLock(sys.argv[1]).__enter__(); time.sleep(60)"
+        "import sys, time; from lbcs_jax.store import FolderLock; FolderLock(sys.argv[1]).__enter__(); "
+        "print('held', flush=True); time.sleep(120)"
     )
-    holder = subprocess.Popen([sys.executable, "-c", script, str(d / "chunks")])
-    for _ in range(1200):  # wait (up to a minute: importing lbcs_jax) until it holds the claim
-        try:
-            with FolderLock(d / "chunks"):
-                pass
-        except StoredFileError as exc:
-            assert f"pid {holder.pid}" in str(exc)
-            break
-        import time
-
-        time.sleep(0.05)
-    else:
-        pytest.fail("the holder never took the claim")
+    holder = subprocess.Popen([sys.executable, "-c", script, str(d / "chunks")], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held", "the holder never took the claim"
+    with pytest.raises(StoredFileError, match=f"in use by another run \\(pid {holder.pid} on "):
+        with FolderLock(d / "chunks"):
+            pass
     holder.kill()
     holder.wait()
+    holder.stdout.close()
     res, _ = _run(sc1, d)
     _same(res, ref[0])
 
