@@ -646,8 +646,9 @@ def compile_cache_dir() -> Path | None:
     return Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "lbcs_jax" / "jax"
 
 
-def _enable_compile_cache() -> None:
-    """Use JAX's persistent compilation cache, so that a second run of a command does not compile again.
+def enable_compile_cache() -> None:
+    """Use JAX's persistent compilation cache in :func:`compile_cache_dir`, so that a second run of a
+    command (or of a study script: they call this too) does not compile again.
 
     A cache folder that cannot be created is not an error: the run compiles as without a cache."""
     path = compile_cache_dir()
@@ -668,7 +669,7 @@ def main(argv=None) -> int:
     """Run the CLI; return the exit status (see the module docstring). Expected errors are one line."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    _enable_compile_cache()
+    enable_compile_cache()
     args._created = []  # output folders this run created: removed again if the run fails and they stay empty
     rc = EXIT_BAD_INPUT
     try:

@@ -28,6 +28,7 @@ import numpy as np
 
 import lbcs_jax as lb
 from lbcs_jax import crossing
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.formulation import FORMULATIONS
 from lbcs_jax.mirror import lateral_energies
 
@@ -145,6 +146,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--reference", help="an lbcs reproduce scenario1.npz to compare the vertical channel with")
     ap.add_argument("--out", help="write the summary JSON here")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     sc = lb.scenario(args.scenario, **({"angle_max": tuple(args.angle_max)} if args.angle_max else {}))
     p = sc.params
     y0 = FORM.to_internal(jnp.asarray(sc.x0), p)

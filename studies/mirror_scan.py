@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.mirror import lateral_energies, mirror_check
 
 
@@ -59,6 +60,7 @@ def main(argv=None) -> list[dict]:
         help="lateral offsets of the start, m (default 1e-3 -2e-3; 8e-3 8e-3 gives scenario 1's energy, ≈ 160)",
     )
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     rows = []
     for eps in args.eps:
         for rtol in args.rtol:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
@@ -30,6 +31,7 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--rtol", type=float, default=1e-10)
     ap.add_argument("--atol", type=float, default=1e-12)
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     import numba_baseline as nb
     from throughput import to_barrier_np
 

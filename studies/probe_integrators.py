@@ -16,6 +16,7 @@ import jax
 import numpy as np
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 
 CONFIGS = (
     dict(solver="tsit5", rtol=1e-3, atol=1e-6),
@@ -77,6 +78,7 @@ def main(argv=None):
     ap.add_argument("--formulation", choices=("natural", "barrier"), default="natural")
     ap.add_argument("--config", choices=("all", "tight"), default="all", help="solver/tolerance set")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     configs = CONFIGS if args.config == "all" else TIGHT
     print(
         f"{'sc':>2} {'solver':>9} {'rtol':>6} {'label':>18} {'t_end':>10} {'steps':>7} {'wall s':>7} "

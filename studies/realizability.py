@@ -19,6 +19,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.realizability import realizability, summarize_realizability
 from lbcs_jax.reproduce import REPRODUCE_SETTINGS, run_scenario
 from lbcs_jax.sweep import place, roa_summary
@@ -31,6 +32,7 @@ def main(argv=None):
     ap.add_argument("--max-steps", type=int, default=1_000_000)
     ap.add_argument("--n", type=int, default=16, help="starts in the physical-model sweep")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

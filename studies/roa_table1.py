@@ -7,7 +7,7 @@ so each row can be rerun alone with `lbcs sweep`.
     python studies/roa_table1.py --out out_roa --doc docs/studies/roa.md      # n = 32 per row
     python studies/roa_table1.py --out /tmp/r --n 2 --max-steps 300 --t1 1   # smoke size
     python studies/roa_table1.py --out out_roa --verify                       # each sample checked (≈ 3×)
-    python studies/roa_table1.py --out out_roa --verify --rtol 1e-7 --lateral full  # as the Table 1 config
+    python studies/roa_table1.py --out out_roa --verify --rtol 1e-7               # as the Table 1 config
 
 Each row answers the questions of `lbcs_jax.sweep.question_summary` (reaches, certified trapped,
 settled, cannot settle; docs/certificates.md) next to the attracted fraction. `--doc` writes the
@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.params import make_params
 from lbcs_jax.sweep_config import run_config, validate_config
 
@@ -37,7 +38,7 @@ def study_configs(
     box: float,
     *,
     seed: int = 1,
-    lateral: str = "mirror",
+    lateral: str = "full",
     verify: bool = False,
     rtol: float | None = None,
 ):
@@ -143,9 +144,10 @@ def main(argv=None):
     ap.add_argument(
         "--lateral",
         choices=("mirror", "full"),
-        default="mirror",
-        help="lateral motion in the target crossings (default %(default)s: the mirror model, "
-        "docs/numerics.md section 5)",
+        default="full",
+        help="lateral motion in the target crossings (default %(default)s: integrated, half a row a chunk "
+        "in persistent lanes; mirror: the mirror model, docs/numerics.md section 5, one sample a chunk, "
+        "which no passage of these samples meets: the same answers, slower)",
     )
     ap.add_argument(
         "--verify",
@@ -162,6 +164,7 @@ def main(argv=None):
     )
     ap.add_argument("--doc", default=None, help="write the markdown tables to DOC's .table.md sibling")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     out = Path(args.out)
     results = []
     t0 = time.perf_counter()

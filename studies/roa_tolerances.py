@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.simulate import verification_partner, verify_trajectories
 from lbcs_jax.sweep import SweepResult, question_answers, trajectory_row
 from lbcs_jax.sweep_config import build_inputs, read_toml, validate_config
@@ -154,6 +155,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--t1", type=float, default=None, help="horizon, s (default: the config's)")
     ap.add_argument("--plot", default=None, metavar="FILE", help="draw the relay of the second-tightest rtol")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     cfg = read_toml(args.config)
     cfg.update({k: v for k, v in (("n", args.n), ("t1", args.t1)) if v is not None})
     cfg = validate_config(cfg)

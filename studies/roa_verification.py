@@ -16,6 +16,7 @@ import time
 import jax
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.simulate import Settings, verification_partner, verify_trajectories
 from lbcs_jax.sweep_config import build_inputs, read_toml, validate_config
 
@@ -50,6 +51,7 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--n", type=int, default=8, help="samples to draw (default %(default)d)")
     ap.add_argument("--t1", type=float, default=None, help="horizon, s (default: the config's)")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     cfg = read_toml(args.config)
     cfg["n"] = args.n
     if args.t1 is not None:

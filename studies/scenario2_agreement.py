@@ -20,6 +20,7 @@ import jax
 import numpy as np
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.store import atomic_savez, write_json
 
 DEFAULT_RUNS = ("sundman_dp5:1e-8", "sundman_dp5:1e-9", "sundman_dp8:1e-8")
@@ -89,6 +90,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-steps", type=int, default=60_000_000)
     ap.add_argument("--runs", nargs="+", default=list(DEFAULT_RUNS), help="SOLVER:RTOL (atol = rtol/100)")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     args.out.mkdir(parents=True, exist_ok=True)
     runs = []
     for spec in args.runs:

@@ -20,6 +20,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.tune import check_gradient, evaluate, unpack_gains
 from lbcs_jax.tune_config import build_tune_inputs, load_tune_config, run_tune_config
 
@@ -249,6 +250,7 @@ def main(argv=None):
     ap.add_argument("--pareto-steps", type=int, default=15)
     ap.add_argument("--doc", default=None, help="write the markdown report here (figures beside it)")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = load_tune_config(args.config)

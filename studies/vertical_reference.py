@@ -19,6 +19,7 @@ import mpmath as mp
 from mp_reference import integrate_vertical, vertical_params
 
 import lbcs_jax as lb
+from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.store import fingerprint, write_json
 
 DATA = Path(__file__).resolve().parent / "data" / "vertical_reference.json"
@@ -60,6 +61,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--dps", type=int, default=50, help="digits of the reference run")
     ap.add_argument("--check-dps", type=int, default=None, help="digits of the check run (default dps − 10)")
     args = ap.parse_args(argv)
+    enable_compile_cache()  # the CLI's (LBCS_CACHE_DIR): a rerun does not compile again
     params = lb.scenario(1).params
     times = output_times(args.t1)
     check_dps = args.check_dps or max(args.dps - 10, 20)

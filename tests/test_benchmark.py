@@ -188,3 +188,40 @@ def test_roa_lanes_benchmark_smoke(tmp_path):
     assert all(r["same_answers"] and r["wall_s"] > 0 and r["steps"] > 0 for r in rows)
     assert rows[0]["answers"]["reaches"] == rows[1]["answers"]["reaches"]
     assert "| chunks of 2, 2 lanes |" in roa_lanes.markdown_table(report)
+
+
+def test_roa_study_vs_rev_reads_both_versions_answers(tmp_path, monkeypatch):
+    """benchmarks/roa_study_vs_rev.py without the studies (≈ 15 min): its readers on two fabricated
+    study folders (an old one without questions), the start check, the table and the argument split."""
+    import roa_study_vs_rev as rv
+
+    counts = {"converged": 1, "not_converged": 2, "max_steps": 29, "unresolved": 0}
+    old = {"Table 1, at rest": {"counts": counts, "roa_fraction": None}}
+    q = {"reaches": {"n_yes": 32, "n_no": 0, "n_unresolved": 0}, "t1": 60.0}
+    new = {"Table 1, at rest": {"counts": counts, "roa_fraction": 0.25, "questions": q}}
+    x0 = np.arange(24.0).reshape(2, 12)
+    for name, study, x in (("old", old, x0), ("new", new, x0 + 1.0)):
+        (tmp_path / name / "row00").mkdir(parents=True)
+        (tmp_path / name / "study.json").write_text(json.dumps(study))
+        np.savez(tmp_path / name / "row00" / "samples.npz", x0s=x)
+    assert rv._rows(tmp_path / "old")["Table 1, at rest"]["questions"] == {}
+    assert rv._rows(tmp_path / "new")["Table 1, at rest"]["questions"] == {"reaches": [32, 0, 0]}
+    assert not rv._same_starts(tmp_path / "old", tmp_path / "new")
+    assert rv._same_starts(tmp_path / "new", tmp_path / "new")
+    report = {"rev": "124b3fd" + "0" * 33, "old_wall_s": 800.0, "new_wall_s": 40.0, "speedup": 20.0}
+    report |= {"new_warm_wall_s": 20.0, "speedup_warm": 40.0, "warm_same_answers": True}
+    report |= {"same_starts": False, "old": rv._rows(tmp_path / "old"), "new": rv._rows(tmp_path / "new")}
+    table = rv.markdown_table(report)
+    assert (
+        "(20.0x)" in table
+        and "20.0 s (40.0x, the same answers: True)" in table
+        and "| Table 1, at rest | 1/2/29, attracted n/a; no questions |" in table
+    )
+    assert "1/2/29, attracted 0.25; reaches 32/0/0 |" in table
+    seen = {}
+    monkeypatch.setattr(rv, "compare", lambda rev, args, **kw: seen.update(rev=rev, args=args, **kw) or report)
+    rv.main(["--rev", "abc", "--new-lateral", "full", "--json", str(tmp_path / "r.json"), "--", "--n", "2"])
+    assert (seen["rev"], seen["args"], seen["new_lateral"]) == ("abc", ["--n", "2"], "full")
+    assert json.loads((tmp_path / "r.json").read_text())["speedup"] == 20.0
+    rv.main([])
+    assert seen["args"] == rv.STUDY_ARGS and seen["new_lateral"] is None
