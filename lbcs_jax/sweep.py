@@ -397,7 +397,7 @@ def sweep(
     *,
     settings: Settings | None = None,
     verify: bool | Settings = False,
-    chunk_size: int = 256,
+    chunk_size: int | None = None,
     lanes: int | None = 16,
     out_dir=None,
     progress: bool = True,
@@ -417,7 +417,10 @@ def sweep(
             second integration (twice the cost); unconfirmed answers become ``unresolved``.
         chunk_size: samples per compiled call (and per file with ``out_dir``); the last chunk is
             padded to this size so one compilation serves all (padding is not integrated with
-            ``lanes``). Memory per chunk grows as chunk_size × n_save × 12 × 8 bytes.
+            ``lanes``). Memory per chunk grows as chunk_size × n_save × 12 × 8 bytes. Default
+            :func:`default_chunk_size`: at most 256, and small enough that every worker has a chunk
+            (it depends on the worker count, and a stored folder's fingerprint includes it: pass it
+            explicitly to resume a folder on a machine with another core count).
         lanes: integrations at once inside a chunk (:func:`lane_engine`: diffrax solvers in
             :func:`~lbcs_jax.lanes.lane_solve`, crossing solvers in
             :func:`~lbcs_jax.crossing_lanes.lane_solve`): a lane whose sample is done takes the next
@@ -454,6 +457,8 @@ def sweep(
     """
     settings = settings or Settings()
     x0s, pb, vs, chunk_size, lanes, workers = _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers)
+    if chunk_size is None:
+        chunk_size = default_chunk_size(len(x0s), default_workers() if workers is None else workers)
     job = _Job(x0s, pb, float(t1), settings, vs, chunk_size, lanes)
     timing = {} if timing is None else timing
     if out_dir is None:
@@ -482,7 +487,7 @@ def _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers):
     if not (verify is None or isinstance(verify, bool | Settings)):
         raise ValueError(f"verify must be True, False or an lbcs_jax.Settings, got {type(verify).__name__}")
     vs = verification_partner(settings) if verify is True else (verify or None)
-    for name, v in (("chunk_size", chunk_size), ("lanes", 1 if lanes is None else lanes)):
+    for name, v in (("chunk_size", 1 if chunk_size is None else chunk_size), ("lanes", 1 if lanes is None else lanes)):
         if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
             raise ValueError(f"{name} must be a positive integer, got {v!r}")
     if not float(t1) > 0 or not math.isfinite(float(t1)):
@@ -490,7 +495,7 @@ def _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers):
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int | np.integer) or workers < 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     # numpy ints: JSON, static
-    return x0s, pb, vs, int(chunk_size), None if lanes is None else int(lanes), workers
+    return x0s, pb, vs, None if chunk_size is None else int(chunk_size), None if lanes is None else int(lanes), workers
 
 
 class _Job(NamedTuple):
@@ -613,6 +618,16 @@ def _compute_chunks(job: _Job, todo, chunk_dir, fp, sharding, workers, rows, bar
         ex.shutdown(wait=False, cancel_futures=True)
         raise
     ex.shutdown()
+
+
+def default_chunk_size(n: int, workers: int, *, most: int = 256) -> int:
+    """The chunk size :func:`sweep` uses by default for ``n`` samples and ``workers`` workers:
+    ⌈n / m⌉ with m = workers·⌈n / (most·workers)⌉, so the chunks are at most ``most`` samples and
+    the workers have as many each (exactly when workers divide n: ⌈n / m⌉ rounds up). Measured on
+    2 cores (`benchmarks/default_chunks.py`): 128 benign starts with the default crossing solver,
+    one chunk 3.19 s, two 1.55 s; the Table 1 ROA config's 32 samples to 10 s, 14.89 and 8.10 s."""
+    m = max(1, workers) * math.ceil(n / (most * max(1, workers)))
+    return max(1, math.ceil(n / m))
 
 
 def default_workers(sharding=None) -> int:

@@ -275,3 +275,32 @@ def test_crossing_solver_groups_and_lanes_give_the_rows_of_one_vmap(sc1, lateral
         else:
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12, err_msg=k)
     assert int(grouped.num_steps[4]) == 0 < int(whole.num_steps[4])  # the padding row was skipped
+
+
+def test_default_chunk_size_gives_every_worker_a_chunk_of_at_most_256():
+    from lbcs_jax.sweep import default_chunk_size
+
+    cases = {(5, 2): 3, (128, 2): 64, (512, 2): 256, (513, 2): 129, (600, 2): 150, (1000, 2): 250}
+    cases |= {(1, 8): 1, (3, 8): 1, (100, 1): 100, (300, 1): 150, (10_000, 8): 250}
+    for (n, w), size in cases.items():
+        assert default_chunk_size(n, w) == size, (n, w)
+    for n in range(1, 2000, 7):
+        for w in (1, 2, 3, 8):
+            size = default_chunk_size(n, w)
+            chunks = -(-n // size)
+            assert 1 <= size <= 256 and (chunks % w == 0 or chunks == n or n % w), (n, w)
+            assert chunks >= min(w, n) or n % w, (n, w)  # every worker has a chunk when w divides n
+
+
+def test_sweep_default_chunks_are_one_per_worker_for_a_small_sweep(sc1, tmp_path):
+    x0s = vertical_starts(sc1.params, [-0.6, -0.3, 0.4, 0.0, 0.2])
+    kw = dict(settings=S, progress=False)
+    ref = sweep(x0s, sc1.params, 2.0, chunk_size=5, **kw)
+    for workers, files in ((2, 2), (1, 1)):
+        d = tmp_path / f"w{workers}"
+        res = sweep(x0s, sc1.params, 2.0, out_dir=d, workers=workers, **kw)
+        assert len(list((d / "chunks").glob("chunk_*.npz"))) == files
+        assert list(res.label) == list(ref.label)
+        np.testing.assert_allclose(res.final_distance, ref.final_distance, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="chunk_size must be a positive integer"):
+        sweep(x0s, sc1.params, 2.0, chunk_size=0, **kw)
