@@ -1,16 +1,19 @@
-"""Side by side: a small sweep in one chunk (the default before `sweep.default_chunk_size`: 256
-samples a chunk) against the default chunks now (one per worker here), on 2 cores.
+"""Side by side: a small sweep in one chunk (what the default of 256 samples a chunk gave every sweep
+of up to 256 before `sweep.default_chunk_size`) against the default chunks now (one per worker on
+this 2-core machine), through the `lb.sweep` API.
 
-    python benchmarks/default_chunks.py [--n 128] [--roa-n 32] [--roa-t1 10]
+    python benchmarks/default_chunks.py [--n 128] [--roa-n 32] [--roa-t1 10] [--json OUT]
 
 Two workloads: ``--n`` benign starts of `benchmarks/throughput.py` (10 s, rtol 1e-8, atol 1e-10) with
 Dopri8 and with the default crossing solver, and the first ``--roa-n`` samples of the Table 1 ROA
-config (`studies/configs/roa_table1.toml`, its settings) to ``--roa-t1`` s. Each variant is compiled
+config (`studies/configs/roa_table1.toml`, its settings, unverified, whatever its own chunk size) to
+``--roa-t1`` s. Each variant is compiled
 by a call on a short horizon first; the benign rows are the best of 2 runs. Prints wall times and
 whether the two give the same labels and steps.
 """
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -44,6 +47,7 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=128)
     ap.add_argument("--roa-n", type=int, default=32)
     ap.add_argument("--roa-t1", type=float, default=10.0)
+    ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     p, x0s, t1 = throughput.workload("benign", args.n)
     cases = [
@@ -58,12 +62,14 @@ def main(argv=None):
     rows = []
     for name, xs, ps, h, s, reps in cases:
         n = len(xs)
-        auto = default_chunk_size(n, default_workers())
+        auto = default_chunk_size(n, default_workers(), multiple=16)  # sweep's default lanes
         one, r1 = _timed(xs, ps, h, s, n, reps)
         now, r2 = _timed(xs, ps, h, s, auto, reps)
         same = list(r1.label) == list(r2.label) and np.array_equal(r1.num_steps, r2.num_steps)
         rows.append(dict(workload=name, one_chunk_s=one, default_s=now, chunk=auto, speedup=one / now, same=same))
         print(f"{name}: one chunk {one:.2f} s, chunks of {auto} {now:.2f} s ({one / now:.2f}x), same rows: {same}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
     return rows
 
 

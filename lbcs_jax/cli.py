@@ -647,8 +647,9 @@ def compile_cache_dir() -> Path | None:
 
 
 def enable_compile_cache() -> None:
-    """Use JAX's persistent compilation cache in :func:`compile_cache_dir`, so that a second run of a
-    command (or of a study script: they call this too) does not compile again.
+    """Use JAX's persistent compilation cache in :func:`compile_cache_dir` (the CLI and the studies).
+
+    A second run of a command or a study script then does not compile again.
 
     A cache folder that cannot be created is not an error: the run compiles as without a cache."""
     path = compile_cache_dir()

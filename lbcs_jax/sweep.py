@@ -417,10 +417,10 @@ def sweep(
             second integration (twice the cost); unconfirmed answers become ``unresolved``.
         chunk_size: samples per compiled call (and per file with ``out_dir``); the last chunk is
             padded to this size so one compilation serves all (padding is not integrated with
-            ``lanes``). Memory per chunk grows as chunk_size × n_save × 12 × 8 bytes. Default
-            :func:`default_chunk_size`: at most 256, and small enough that every worker has a chunk
-            (it depends on the worker count, and a stored folder's fingerprint includes it: pass it
-            explicitly to resume a folder on a machine with another core count).
+            ``lanes``). Memory per chunk grows as chunk_size × n_save × 12 × 8 bytes. Default:
+            the folder's own when ``out_dir`` holds a sweep, else :func:`default_chunk_size` (at
+            most 256, a multiple of ``lanes``, as many chunks for each worker: a small sweep uses
+            every core).
         lanes: integrations at once inside a chunk (:func:`lane_engine`: diffrax solvers in
             :func:`~lbcs_jax.lanes.lane_solve`, crossing solvers in
             :func:`~lbcs_jax.crossing_lanes.lane_solve`): a lane whose sample is done takes the next
@@ -458,7 +458,7 @@ def sweep(
     settings = settings or Settings()
     x0s, pb, vs, chunk_size, lanes, workers = _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers)
     if chunk_size is None:
-        chunk_size = default_chunk_size(len(x0s), default_workers() if workers is None else workers)
+        chunk_size = _default_chunk(len(x0s), lanes, workers, out_dir)
     job = _Job(x0s, pb, float(t1), settings, vs, chunk_size, lanes)
     timing = {} if timing is None else timing
     if out_dir is None:
@@ -620,14 +620,51 @@ def _compute_chunks(job: _Job, todo, chunk_dir, fp, sharding, workers, rows, bar
     ex.shutdown()
 
 
-def default_chunk_size(n: int, workers: int, *, most: int = 256) -> int:
-    """The chunk size :func:`sweep` uses by default for ``n`` samples and ``workers`` workers:
-    ⌈n / m⌉ with m = workers·⌈n / (most·workers)⌉, so the chunks are at most ``most`` samples and
-    the workers have as many each (exactly when workers divide n: ⌈n / m⌉ rounds up). Measured on
-    2 cores (`benchmarks/default_chunks.py`): 128 benign starts with the default crossing solver,
-    one chunk 3.19 s, two 1.55 s; the Table 1 ROA config's 32 samples to 10 s, 14.89 and 8.10 s."""
-    m = max(1, workers) * math.ceil(n / (most * max(1, workers)))
-    return max(1, math.ceil(n / m))
+def default_chunk_size(n: int, workers: int, *, multiple: int = 16, most: int = 256) -> int:
+    """The chunk size :func:`sweep` uses by default: as many chunks for each worker, each at most
+    ``most`` samples, in a multiple of ``multiple`` (the lanes).
+
+    ⌈n / m⌉ with m = workers·⌈n / (most·workers)⌉ chunks, rounded up to a multiple of ``multiple``
+    and capped at max(most, multiple). With ``multiple`` = lanes every chunk is at least as wide as
+    its lanes, so the lane width, and with it the steps and labels, are those of any machine (values
+    reduced from the saved states agree to rounding); and sweeps compile
+    at most most/multiple chunk shapes over all n. Measured: ``benchmarks/default_chunks.py``.
+
+    Args:
+        n: samples (≥ 1).
+        workers: chunks computed at once (≥ 1).
+        multiple: the chunk size's granularity (≥ 1; :func:`sweep` passes its ``lanes``, 1 without).
+        most: the largest chunk unless ``multiple`` is larger.
+
+    Returns:
+        The chunk size (int ≥ 1).
+    """
+    if n < 1 or workers < 1 or multiple < 1:
+        raise ValueError(f"default_chunk_size needs n, workers, multiple >= 1, got {n}, {workers}, {multiple}")
+    m = workers * math.ceil(n / (most * workers))
+    return min(max(most, multiple), -(-math.ceil(n / m) // multiple) * multiple)
+
+
+def _default_chunk(n: int, lanes, workers, out_dir) -> int:
+    """:func:`sweep`'s chunk size when none is given: a folder's own (so it resumes on any machine),
+    else :func:`default_chunk_size` for the workers that will run (one where a chunk without lanes
+    is sharded over several devices)."""
+    stored = _stored_chunk_size(Path(out_dir) / "chunks") if out_dir is not None else None
+    if stored is not None:
+        return stored
+    if lanes is None and len(jax.local_devices()) > 1:
+        workers = 1  # each chunk is sharded over the devices: one wide chunk, as before
+    return default_chunk_size(n, default_workers() if workers is None else workers, multiple=lanes or 1)
+
+
+def _stored_chunk_size(chunk_dir: Path) -> int | None:
+    """The chunk size recorded in a sweep folder's inputs.npz (None if there is none or it cannot be
+    read: :func:`_open_inputs` then says so)."""
+    try:
+        size = json.loads(str(load_npz(chunk_dir / "inputs.npz", fields=("meta",))["meta"]))["chunk_size"]
+    except (OSError, StoredFileError, ValueError, KeyError, TypeError):
+        return None
+    return size if isinstance(size, int) and size >= 1 else None
 
 
 def default_workers(sharding=None) -> int:

@@ -191,11 +191,11 @@ def test_roa_lanes_benchmark_smoke(tmp_path):
 
 
 def test_roa_study_vs_rev_reads_both_versions_answers(tmp_path, monkeypatch):
-    """benchmarks/roa_study_vs_rev.py without the studies (≈ 15 min): its readers on two fabricated
+    """benchmarks/roa_study_vs_rev.py without the studies (≈ 6.5 min): its readers on two fabricated
     study folders (an old one without questions), the start check, the table and the argument split."""
     import roa_study_vs_rev as rv
 
-    counts = {"converged": 1, "not_converged": 2, "max_steps": 29, "unresolved": 0}
+    counts = {"converged": 1, "not_converged": 2, "max_steps": 28, "unresolved": 0, "left_domain": 1}
     old = {"Table 1, at rest": {"counts": counts, "roa_fraction": None}}
     q = {"reaches": {"n_yes": 32, "n_no": 0, "n_unresolved": 0}, "t1": 60.0}
     new = {"Table 1, at rest": {"counts": counts, "roa_fraction": 0.25, "questions": q}}
@@ -208,6 +208,7 @@ def test_roa_study_vs_rev_reads_both_versions_answers(tmp_path, monkeypatch):
     assert rv._rows(tmp_path / "new")["Table 1, at rest"]["questions"] == {"reaches": [32, 0, 0]}
     assert not rv._same_starts(tmp_path / "old", tmp_path / "new")
     assert rv._same_starts(tmp_path / "new", tmp_path / "new")
+    assert not rv._same_starts(tmp_path / "empty", tmp_path / "new")  # rows missing on one side
     report = {"rev": "124b3fd" + "0" * 33, "old_wall_s": 800.0, "new_wall_s": 40.0, "speedup": 20.0}
     report |= {"new_warm_wall_s": 20.0, "speedup_warm": 40.0, "warm_same_answers": True}
     report |= {"same_starts": False, "old": rv._rows(tmp_path / "old"), "new": rv._rows(tmp_path / "new")}
@@ -215,13 +216,13 @@ def test_roa_study_vs_rev_reads_both_versions_answers(tmp_path, monkeypatch):
     assert (
         "(20.0x)" in table
         and "20.0 s (40.0x, the same answers: True)" in table
-        and "| Table 1, at rest | 1/2/29, attracted n/a; no questions |" in table
+        and "| Table 1, at rest | 1/2/28 + left_domain 1, attracted n/a; no questions |" in table
     )
-    assert "1/2/29, attracted 0.25; reaches 32/0/0 |" in table
+    assert "1/2/28 + left_domain 1, attracted 0.25; reaches 32/0/0 |" in table
     seen = {}
     monkeypatch.setattr(rv, "compare", lambda rev, args, **kw: seen.update(rev=rev, args=args, **kw) or report)
     rv.main(["--rev", "abc", "--new-lateral", "full", "--json", str(tmp_path / "r.json"), "--", "--n", "2"])
     assert (seen["rev"], seen["args"], seen["new_lateral"]) == ("abc", ["--n", "2"], "full")
     assert json.loads((tmp_path / "r.json").read_text())["speedup"] == 20.0
     rv.main([])
-    assert seen["args"] == rv.STUDY_ARGS and seen["new_lateral"] is None
+    assert seen["args"] == rv.STUDY_ARGS and seen["new_lateral"] == "full"

@@ -121,13 +121,15 @@ def test_two_runs_cannot_share_a_folder_and_a_dead_runs_claim_does_not_block(sc1
         "print('held', flush=True); time.sleep(120)"
     )
     holder = subprocess.Popen([sys.executable, "-c", script, str(d / "chunks")], stdout=subprocess.PIPE, text=True)
-    assert holder.stdout.readline().strip() == "held", "the holder never took the claim"
-    with pytest.raises(StoredFileError, match=f"in use by another run \\(pid {holder.pid} on "):
-        with FolderLock(d / "chunks"):
-            pass
-    holder.kill()
-    holder.wait()
-    holder.stdout.close()
+    try:
+        assert holder.stdout.readline().strip() == "held", "the holder never took the claim"
+        with pytest.raises(StoredFileError, match=f"in use by another run \\(pid {holder.pid} on "):
+            with FolderLock(d / "chunks"):
+                pass
+    finally:  # killed however the checks end: it would hold the claim for 120 s
+        holder.kill()
+        holder.wait()
+        holder.stdout.close()
     res, _ = _run(sc1, d)
     _same(res, ref[0])
 

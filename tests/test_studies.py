@@ -29,8 +29,12 @@ def test_roa_study_smoke(tmp_path):
     assert len(rows) == 14
     assert all(s["n"] == 2 for _, s in rows)
     assert (tmp_path / "roa.table.md").read_text().count("\n") >= 16
-    tight = roa_table1.study_configs(2, 1.0, 300, 2.0, rtol=1e-7)  # --rtol: atol = rtol/100 in every row
-    assert all((c["settings"].rtol, c["settings"].atol, c["chunk_size"]) == (1e-7, 1e-9, 1) for _, c in tight)
+    tight = roa_table1.study_configs(4, 1.0, 300, 2.0, rtol=1e-7)  # --rtol: atol = rtol/100 in every row
+    assert all((c["settings"].rtol, c["settings"].atol) == (1e-7, 1e-9) for _, c in tight)
+    # the default, lateral full: half a row a chunk in as many lanes; the mirror model: one a chunk
+    assert all((c["settings"].lateral, c["chunk_size"], c["lanes"]) == ("full", 2, 2) for _, c in tight)
+    mirror = roa_table1.study_configs(4, 1.0, 300, 2.0, lateral="mirror")
+    assert all((c["settings"].lateral, c["chunk_size"]) == ("mirror", 1) for _, c in mirror)
 
 
 def test_realizability_study_smoke(tmp_path):

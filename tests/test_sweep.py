@@ -277,30 +277,51 @@ def test_crossing_solver_groups_and_lanes_give_the_rows_of_one_vmap(sc1, lateral
     assert int(grouped.num_steps[4]) == 0 < int(whole.num_steps[4])  # the padding row was skipped
 
 
-def test_default_chunk_size_gives_every_worker_a_chunk_of_at_most_256():
+def test_default_chunk_size_gives_each_worker_chunks_of_whole_lanes_and_at_most_256():
     from lbcs_jax.sweep import default_chunk_size
 
-    cases = {(5, 2): 3, (128, 2): 64, (512, 2): 256, (513, 2): 129, (600, 2): 150, (1000, 2): 250}
-    cases |= {(1, 8): 1, (3, 8): 1, (100, 1): 100, (300, 1): 150, (10_000, 8): 250}
-    for (n, w), size in cases.items():
-        assert default_chunk_size(n, w) == size, (n, w)
+    cases = {(5, 2): 16, (32, 2): 16, (100, 2): 64, (128, 2): 64, (300, 2): 160, (513, 2): 144, (1000, 2): 256}
+    cases |= {(5, 2, 1): 3, (100, 1, 1): 100, (300, 1, 1): 150, (10, 2, 1024): 1024, (10_000, 8, 16): 256}
+    for key, size in cases.items():
+        assert default_chunk_size(*key[:2], multiple=key[2] if len(key) > 2 else 16) == size, key
     for n in range(1, 2000, 7):
         for w in (1, 2, 3, 8):
-            size = default_chunk_size(n, w)
-            chunks = -(-n // size)
-            assert 1 <= size <= 256 and (chunks % w == 0 or chunks == n or n % w), (n, w)
-            assert chunks >= min(w, n) or n % w, (n, w)  # every worker has a chunk when w divides n
+            for lanes in (1, 16):
+                size = default_chunk_size(n, w, multiple=lanes)
+                chunks = -(-n // size)
+                assert size % lanes == 0 and lanes <= size <= 256, (n, w, lanes)
+                assert chunks <= w * -(-n // (256 * w)), (n, w, lanes)  # never more chunks than the rule's
+                if n >= 2 * 256 * w or (lanes == 1 and n % w == 0):
+                    assert chunks % w == 0, (n, w, lanes)  # the workers have as many each
+    with pytest.raises(ValueError, match="needs n, workers, multiple >= 1"):
+        default_chunk_size(0, 2)
 
 
-def test_sweep_default_chunks_are_one_per_worker_for_a_small_sweep(sc1, tmp_path):
-    x0s = vertical_starts(sc1.params, [-0.6, -0.3, 0.4, 0.0, 0.2])
-    kw = dict(settings=S, progress=False)
-    ref = sweep(x0s, sc1.params, 2.0, chunk_size=5, **kw)
-    for workers, files in ((2, 2), (1, 1)):
+def test_default_chunks_use_every_worker_resume_any_folder_and_give_the_same_rows(sc1, tmp_path, monkeypatch):
+    def assert_rows_equal(a, b):
+        """The integration's own numbers exactly; maxima and end values reduced from the saved states
+        in a chunk-shaped kernel to rounding (measured: ≤ 1e-15 relative, in 1–13 of 20 rows)."""
+        for f in lb.SweepResult._fields:
+            x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+            if f in ("final_distance", "max_angle_frac", "max_vel_frac", "LT", "closest_bound"):
+                np.testing.assert_allclose(x, y, rtol=1e-13, atol=0, err_msg=f)
+            else:
+                np.testing.assert_array_equal(x, y, err_msg=f)
+
+    x0s = vertical_starts(sc1.params, np.linspace(-0.6, 0.5, 20))
+    kw = dict(settings=S, progress=False, lanes=4)
+    ref = sweep(x0s, sc1.params, 2.0, chunk_size=20, **kw)  # one chunk, the same 4 lanes
+    for workers, files in ((2, 2), (1, 1), (None, 3)):
+        # lbcs_jax.sweep the module (the package's attribute of that name is the function)
+        monkeypatch.setattr(sys.modules["lbcs_jax.sweep"], "default_workers", lambda sharding=None: 3)
         d = tmp_path / f"w{workers}"
         res = sweep(x0s, sc1.params, 2.0, out_dir=d, workers=workers, **kw)
-        assert len(list((d / "chunks").glob("chunk_*.npz"))) == files
-        assert list(res.label) == list(ref.label)
-        np.testing.assert_allclose(res.final_distance, ref.final_distance, rtol=1e-9, atol=1e-12)
+        assert len(list((d / "chunks").glob("chunk_*.npz"))) == files, workers
+        assert_rows_equal(res, ref)  # at the same lane width the steps and labels do not depend on the chunks
+    # A folder resumes whatever the machine: its own chunk size (here 8, from 3 workers) is reused.
+    timing = {}
+    again = sweep(x0s, sc1.params, 2.0, out_dir=tmp_path / "wNone", workers=1, timing=timing, **kw)
+    assert timing["n_loaded"] == 20 and timing["n_computed"] == 0
+    assert_rows_equal(again, ref)
     with pytest.raises(ValueError, match="chunk_size must be a positive integer"):
         sweep(x0s, sc1.params, 2.0, chunk_size=0, **kw)
