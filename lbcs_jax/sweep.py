@@ -647,13 +647,14 @@ def default_chunk_size(n: int, workers: int, *, multiple: int = 16, most: int = 
 
 def _default_chunk(n: int, lanes, workers, out_dir) -> int:
     """:func:`sweep`'s chunk size when none is given: a folder's own (so it resumes on any machine),
-    else :func:`default_chunk_size` for the workers that will run (one where a chunk without lanes
-    is sharded over several devices)."""
+    else :func:`default_chunk_size` for the workers that will run (without lanes on several
+    devices: one chunk, a multiple of the devices, so that it is sharded over them)."""
     stored = _stored_chunk_size(Path(out_dir) / "chunks") if out_dir is not None else None
     if stored is not None:
         return stored
-    if lanes is None and len(jax.local_devices()) > 1:
-        workers = 1  # each chunk is sharded over the devices: one wide chunk, as before
+    devices = len(jax.local_devices())
+    if lanes is None and devices > 1:  # each chunk is sharded over the devices: one wide chunk that divides
+        return default_chunk_size(n, 1, multiple=devices)
     return default_chunk_size(n, default_workers() if workers is None else workers, multiple=lanes or 1)
 
 

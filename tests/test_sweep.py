@@ -133,6 +133,9 @@ def test_two_forced_cpu_devices_give_the_same_rows(sc1, tmp_path):
         r = sw.sweep(x0s, p, {T1}, settings=s, chunk_size=4, lanes=None, progress=False)
         assert compiled_for == [[0, 1]], compiled_for  # one chunk over both devices
         np.savez({str(tmp_path / "sharded.npz")!r}, **r._asdict())
+        # the default chunk without lanes: one chunk, rounded up to be sharded over both devices
+        assert (sw._default_chunk(3, None, None, None), sw._default_chunk(300, None, 2, None)) == (4, 150)
+        assert sw._default_chunk(40, 16, 2, None) == 32  # with lanes: a chunk per worker, whole lanes
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=600)
