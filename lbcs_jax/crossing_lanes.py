@@ -27,7 +27,7 @@ import jax.numpy as jnp
 
 from . import crossing
 from .formulation import FORMULATIONS
-from .lanes import _mirror_idle, _refill
+from .lanes import _idle_beyond, _refill
 from .params import Params
 from .simulate import CROSSING_SOLVERS, crossing_options, crossing_results, label_solution
 
@@ -154,9 +154,7 @@ def _narrow(lane: _Lane, width: int, n_valid, idle: int) -> _Lane:
     """The active lanes (at most ``width``) moved, unchanged, into ``width`` lanes; the rest idle."""
     active = lane.sample < n_valid
     order = jnp.argsort(~active, stable=True)[:width]
-    lane = jax.tree_util.tree_map(lambda a: a[order], lane)
-    lane = lane._replace(sample=jnp.where(lane.sample < n_valid, lane.sample, idle))
-    return _mirror_idle(lane, n_valid)
+    return _idle_beyond(jax.tree_util.tree_map(lambda a: a[order], lane), n_valid, idle)
 
 
 def solve_lanes(
@@ -197,7 +195,7 @@ def solve_lanes(
     }
     ws = widths(min(int(lanes), n))
     lane = jax.vmap(ops.start)(jnp.arange(ws[0]))
-    lane = _mirror_idle(lane._replace(sample=jnp.where(lane.sample < n_valid, lane.sample, idle)), n_valid)
+    lane = _idle_beyond(lane, n_valid, idle)
     ptr = jnp.asarray(ws[0])
     for k, w in enumerate(ws):
         if k:

@@ -304,6 +304,11 @@ def _record_finished(lane: _Lane, running, done, out: dict, idle: int):
     return out
 
 
+def _idle_beyond(lane: _Lane, n_valid, idle: int) -> _Lane:
+    """Lanes whose sample is ≥ ``n_valid`` (padding, or none left) marked ``idle`` and mirrored."""
+    return _mirror_idle(lane._replace(sample=jnp.where(lane.sample < n_valid, lane.sample, idle)), n_valid)
+
+
 def _refill(lane: _Lane, ptr, done, start_v, n_valid, idle: int):
     """Start the next unstarted samples (from ``ptr``) on the ``done`` lanes; lanes left without
     a sample go idle. Returns ``(lane, ptr)``."""
@@ -382,7 +387,7 @@ def lane_solve(
     }
     first = start_v(jnp.arange(lanes))
     # Padding samples (>= n_valid) never start: their rows keep t_end = NaN and an empty grid.
-    first = _mirror_idle(first._replace(sample=jnp.where(first.sample < n_valid, first.sample, idle)), n_valid)
+    first = _idle_beyond(first, n_valid, idle)
     _, _, out = jax.lax.while_loop(lambda c: jnp.any(c[0].sample < n_valid), body, (first, jnp.asarray(lanes), out))
     out = {k: v[:n] for k, v in out.items()}
     st = out["stats"]
