@@ -17,6 +17,7 @@ import os
 import threading
 import time
 import warnings
+import zipfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -660,10 +661,13 @@ def _default_chunk(n: int, lanes, workers, out_dir) -> int:
 
 def _stored_chunk_size(chunk_dir: Path) -> int | None:
     """The chunk size recorded in a sweep folder's inputs.npz (None if there is none or it cannot be
-    read: :func:`_open_inputs` then says so)."""
+    read: :func:`_open_inputs` then says so, and checks the whole file against the sweep's fingerprint,
+    which includes the chunk size). Reads the ``meta`` entry alone: the file also holds every x0 and
+    parameter, which :func:`_open_inputs` loads once."""
     try:
-        size = json.loads(str(load_npz(chunk_dir / "inputs.npz", fields=("meta",))["meta"]))["chunk_size"]
-    except (OSError, StoredFileError, ValueError, KeyError, TypeError):
+        with np.load(chunk_dir / "inputs.npz", allow_pickle=False) as z:
+            size = json.loads(str(z["meta"]))["chunk_size"]
+    except (OSError, EOFError, ValueError, KeyError, TypeError, zipfile.BadZipFile):
         return None
     return size if isinstance(size, int) and size >= 1 else None
 
