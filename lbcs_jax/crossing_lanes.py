@@ -14,7 +14,11 @@ config); a vectorised step of many lanes costs less per lane than one lane alone
 thread, sundman_dp5: ≈ 1.9 µs a step alone, ≈ 1.06 µs per lane at 8 lanes; docs/performance.md).
 
 The tail: once no sample is left to start, the lanes still running pay the whole width's step; the
-last sample running goes on in one lane (:func:`widths`), its state carried over unchanged.
+last sample running goes on in one lane (:func:`widths`), its state carried over unchanged. The
+widths can run in two calls (:func:`solve_lanes` ``phase``): the widest, then the rest from its
+:class:`LaneCarry`, bitwise the same; :func:`lbcs_jax.sweep.sweep` compiles the rest only for a
+chunk that leaves a sample running (on the Table 1 ROA study's command line none does, and the one-lane
+width was a third of the chunk's compile time).
 
 Without the mirror model only (``lateral="full"``); :func:`lbcs_jax.sweep.sweep_rows` runs
 ``lateral="mirror"`` in vmapped groups as before. Forward only: not for differentiation.
@@ -157,8 +161,85 @@ def _narrow(lane: _Lane, width: int, n_valid, idle: int) -> _Lane:
     return _idle_beyond(jax.tree_util.tree_map(lambda a: a[order], lane), n_valid, idle)
 
 
+class LaneCarry(NamedTuple):
+    """Where :func:`solve_lanes` stands between its widths: the lanes, the next sample to start and
+    the rows written so far (:func:`_finish`); a pytree, so it passes from one jit call to the next."""
+
+    lane: _Lane
+    ptr: jax.Array
+    out: dict
+
+
+def _setup(x0s, params_batch: Params, form, ts, *, rtol, atol, max_steps, tableau, n_valid, g_ref):
+    """The checked inputs' ``(ops, n_valid)`` for :func:`solve_lanes` and its phases."""
+    n = x0s.shape[0]
+    if n < 1 or ts.shape[0] < 2 or max_steps < 1:
+        raise ValueError(f"solve_lanes needs samples, two save times and a step: n={n}, n_save={ts.shape[0]}")
+    n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)
+    g_ref = crossing.DEFAULT_G_REF if g_ref is None else g_ref
+    ops = _lane_ops(
+        x0s, params_batch, ts, form, tableau=tableau, rtol=rtol, atol=atol, g_ref=g_ref, h0=crossing.DEFAULT_H0
+    )
+    return ops, n_valid
+
+
+def _first_carry(ops: _Ops, x0s, ts, width: int, n_valid) -> LaneCarry:
+    """The first ``width`` samples started (those ≥ ``n_valid`` idle) and every row still empty."""
+    n, n_save = x0s.shape[0], ts.shape[0]
+    out = {
+        "ts": jnp.full((n + 1, n_save), jnp.inf, ts.dtype),
+        "ys": jnp.full((n + 1, n_save, 12), jnp.inf, x0s.dtype),
+        "t_end": jnp.full(n + 1, jnp.nan, ts.dtype),
+        "y_end": jnp.zeros((n + 1, 12), x0s.dtype),
+        "code": jnp.ones(n + 1, int),
+        "stats": jnp.zeros((n + 1, 3), int),  # the dtype of crossing.solve's tally
+    }
+    lane = _idle_beyond(jax.vmap(ops.start)(jnp.arange(width)), n_valid, n)
+    return LaneCarry(lane, jnp.asarray(width), out)
+
+
+def _advance(carry: LaneCarry, ops: _Ops, ts, ws: tuple, ks, *, n_valid, max_steps) -> LaneCarry:
+    """Run the widths ``ws[k]`` for k in ``ks``: each (after the first of the run) starts with the
+    active lanes narrowed into it and stops where the next width takes over."""
+    idle = carry.out["t_end"].shape[0] - 1
+    lane, ptr, out = carry
+    for k in ks:
+        if k:
+            lane = _narrow(lane, ws[k], n_valid, idle)
+        nxt = ws[k + 1] if k + 1 < len(ws) else None
+        lane, ptr, out = _run(lane, ptr, out, ops, ts, n_valid=n_valid, max_steps=max_steps, idle=idle, stop_at=nxt)
+    return LaneCarry(lane, ptr, out)
+
+
+def _outputs(carry: LaneCarry):
+    """:func:`solve_lanes`' return value from the rows of ``carry`` (the scratch row dropped)."""
+    out = {key: v[:-1] for key, v in carry.out.items()}
+    st = out["stats"]
+    return out["ts"], out["ys"], out["t_end"], out["y_end"], out["code"], (st[:, 0], st[:, 1], st[:, 2])
+
+
+def pending(carry: LaneCarry, n_valid=None):
+    """Whether a sample of ``carry`` is still running (a bool array): its rows are then not all written."""
+    n = carry.out["t_end"].shape[0] - 1
+    n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)
+    return jnp.any(carry.lane.sample < n_valid)
+
+
 def solve_lanes(
-    x0s, params_batch: Params, form, ts, *, rtol, atol, max_steps, tableau, lanes: int = 16, n_valid=None, g_ref=None
+    x0s,
+    params_batch: Params,
+    form,
+    ts,
+    *,
+    rtol,
+    atol,
+    max_steps,
+    tableau,
+    lanes: int = 16,
+    n_valid=None,
+    g_ref=None,
+    phase: str = "all",
+    carry: LaneCarry | None = None,
 ):
     """:func:`crossing.solve` (no mirror model) for every sample, ``lanes`` at a time (pure, jit-able).
 
@@ -171,43 +252,43 @@ def solve_lanes(
         n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
             after it keep ``t_end`` NaN.
         g_ref: the Sundman clock's reference G, m² (default :data:`crossing.DEFAULT_G_REF`).
+        phase: ``"all"`` every width of :func:`widths` (static). ``"widest"``: the widest only, up to
+            where the next would take over; returns ``(outputs, carry)``, the outputs complete unless
+            :func:`pending` (carry). ``"rest"``: the other widths, from ``carry``; the two phases give
+            what ``"all"`` gives, bitwise. Why: a caller that runs the widest width in one jit call
+            compiles the narrower ones only if a sample is still running (the sweep does).
+        carry: the :class:`LaneCarry` of the widest phase, for ``phase="rest"``.
 
     Returns:
         ``(ts_saved, ys_saved, t_end, y_end, code, (steps, accepted, rejected))`` with a leading axis
-        n, each row what :func:`crossing.solve` returns for that sample alone.
+        n, each row what :func:`crossing.solve` returns for that sample alone (``phase="widest"``:
+        ``(that, carry)``).
     """
-    n = x0s.shape[0]
-    if n < 1 or ts.shape[0] < 2 or max_steps < 1:
-        raise ValueError(f"solve_lanes needs samples, two save times and a step: n={n}, n_save={ts.shape[0]}")
-    n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)
-    g_ref = crossing.DEFAULT_G_REF if g_ref is None else g_ref
-    ops = _lane_ops(
-        x0s, params_batch, ts, form, tableau=tableau, rtol=rtol, atol=atol, g_ref=g_ref, h0=crossing.DEFAULT_H0
+    if phase not in ("all", "widest", "rest") or (carry is None) != (phase != "rest"):
+        raise ValueError(f"phase {phase!r} with carry {'given' if carry is not None else 'None'}")
+    ops, n_valid = _setup(
+        x0s,
+        params_batch,
+        form,
+        ts,
+        rtol=rtol,
+        atol=atol,
+        max_steps=max_steps,
+        tableau=tableau,
+        n_valid=n_valid,
+        g_ref=g_ref,
     )
-    idle, n_save = n, ts.shape[0]
-    out = {
-        "ts": jnp.full((n + 1, n_save), jnp.inf, ts.dtype),
-        "ys": jnp.full((n + 1, n_save, 12), jnp.inf, x0s.dtype),
-        "t_end": jnp.full(n + 1, jnp.nan, ts.dtype),
-        "y_end": jnp.zeros((n + 1, 12), x0s.dtype),
-        "code": jnp.ones(n + 1, int),
-        "stats": jnp.zeros((n + 1, 3), int),  # the dtype of crossing.solve's tally
-    }
-    ws = widths(min(int(lanes), n))
-    lane = jax.vmap(ops.start)(jnp.arange(ws[0]))
-    lane = _idle_beyond(lane, n_valid, idle)
-    ptr = jnp.asarray(ws[0])
-    for k, w in enumerate(ws):
-        if k:
-            lane = _narrow(lane, w, n_valid, idle)
-        nxt = ws[k + 1] if k + 1 < len(ws) else None
-        lane, ptr, out = _run(lane, ptr, out, ops, ts, n_valid=n_valid, max_steps=max_steps, idle=idle, stop_at=nxt)
-    out = {key: v[:n] for key, v in out.items()}
-    st = out["stats"]
-    return out["ts"], out["ys"], out["t_end"], out["y_end"], out["code"], (st[:, 0], st[:, 1], st[:, 2])
+    ws = widths(min(int(lanes), x0s.shape[0]))
+    if carry is None:
+        carry = _first_carry(ops, x0s, ts, ws[0], n_valid)
+    ks = {"all": range(len(ws)), "widest": range(1), "rest": range(1, len(ws))}[phase]
+    carry = _advance(carry, ops, ts, ws, ks, n_valid=n_valid, max_steps=max_steps)
+    return (_outputs(carry), carry) if phase == "widest" else _outputs(carry)
 
 
-def lane_solve(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_valid=None):
+def lane_solve(
+    x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_valid=None, phase: str = "all", carry=None
+):
     """Labelled trajectories of a crossing solver (``lateral="full"``), ``lanes`` at a time
     (pure, jit-able): what ``jax.vmap(simulate_batchable)`` gives, row by row, to rounding.
 
@@ -216,7 +297,8 @@ def lane_solve(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_va
         params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
         t1: horizon, s (scalar > 0; may be traced).
         settings: :class:`~lbcs_jax.Settings` (static) with a crossing solver and ``lateral="full"``.
-        lanes, n_valid: as :func:`solve_lanes`'.
+        lanes, n_valid, phase, carry: as :func:`solve_lanes`' (``phase="widest"`` returns
+            ``(trajectories, carry)``; its rows are complete unless :func:`pending`).
 
     Returns:
         :class:`~lbcs_jax.Trajectory` with a leading axis n (``parted_at``, ``verify_max_diff`` NaN;
@@ -227,8 +309,10 @@ def lane_solve(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_va
         raise ValueError(f"crossing lanes need a crossing solver with lateral='full', got {s.solver!r}, {s.lateral!r}")
     form = FORMULATIONS[s.formulation]
     ts = jnp.linspace(jnp.zeros((), jnp.float64), jnp.asarray(t1, jnp.float64), s.n_save)
-    ts_saved, ys_saved, t_end, y_end, code, stats = solve_lanes(
-        x0s, params_batch, form, ts, **crossing_options(s), lanes=lanes, n_valid=n_valid
+    got = solve_lanes(
+        x0s, params_batch, form, ts, **crossing_options(s), lanes=lanes, n_valid=n_valid, phase=phase, carry=carry
     )
+    (ts_saved, ys_saved, t_end, y_end, code, stats), carry = got if phase == "widest" else (got, None)
     label = jax.vmap(label_solution, (None, 0, 0, 0, 0, 0, 0, 0, None))
-    return label(ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params_batch, s)
+    traj = label(ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params_batch, s)
+    return (traj, carry) if phase == "widest" else traj

@@ -34,6 +34,7 @@ from .certify import (
     trap_level,
 )
 from .crossing_lanes import lane_solve as crossing_lane_solve
+from .crossing_lanes import pending as crossing_pending
 from .formulation import FORMULATIONS
 from .lanes import lane_solve
 from .params import STATE_NAMES, Params, validate_params, validate_state
@@ -318,13 +319,10 @@ def sweep_rows(
         n_valid: with ``lanes``, only the first ``n_valid`` samples are integrated (may be traced);
             the rows after it are padding.
     """
-    engines = [lane_engine(x) for x in (settings, verify) if x is not None]
-    if lanes is not None and all(engines):
-        tr = engines[0](x0s, params_batch, t1, settings, lanes=lanes, n_valid=n_valid)
-        if verify is not None:
-            other = engines[1](x0s, params_batch, t1, verify, lanes=lanes, n_valid=n_valid)
-            tr = jax.vmap(verify_trajectories, (0, 0, 0, None, None))(tr, other, params_batch, settings, verify)
-        return jax.vmap(trajectory_row, (0, 0, None))(tr, params_batch, settings)
+    runs = [x for x in (settings, verify) if x is not None]
+    if lanes is not None and all(lane_engine(x) for x in runs):
+        trs = [lane_engine(x)(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid) for x in runs]
+        return _rows_of(trs, params_batch, settings, verify)
 
     def one(x0, p):
         tr = simulate_batchable(x0, p, 0.0, t1, settings)
@@ -336,6 +334,53 @@ def sweep_rows(
     if lanes is None or x0s.shape[0] <= lanes:
         return jax.vmap(one)(x0s, params_batch)
     return _in_groups(jax.vmap(one), x0s, params_batch, lanes, n_valid)
+
+
+def _rows_of(trs, params_batch: Params, settings: Settings, verify: Settings | None) -> SweepResult:
+    """The rows of the lane engines' trajectories ``trs`` (of ``settings``, then of ``verify`` if any)."""
+    tr = trs[0]
+    if verify is not None:
+        tr = jax.vmap(verify_trajectories, (0, 0, 0, None, None))(tr, trs[1], params_batch, settings, verify)
+    return jax.vmap(trajectory_row, (0, 0, None))(tr, params_batch, settings)
+
+
+def narrows_later(settings: Settings, verify: Settings | None, lanes: int | None) -> bool:
+    """Whether :func:`sweep_rows` with these options can run as :func:`sweep_rows_widest`, then
+    :func:`sweep_rows_rest` only if a sample is still running: persistent lanes on every engine, one
+    of them crossing lanes (whose narrower widths then compile only when a straggler needs them)."""
+    engines = [lane_engine(x) for x in (settings, verify) if x is not None]
+    return lanes is not None and all(engines) and crossing_lane_solve in engines
+
+
+def sweep_rows_widest(x0s, params_batch: Params, t1, settings: Settings, *, verify=None, lanes: int, n_valid=None):
+    """:func:`sweep_rows` (with :func:`narrows_later` options), its crossing lanes run at their widest
+    width only, up to where a narrower width would take over (jit-able).
+
+    Returns:
+        ``(rows, carry, pending)``: the rows are :func:`sweep_rows`' unless ``pending`` (a bool
+        array); then :func:`sweep_rows_rest` of ``carry`` gives them, bitwise.
+    """
+    trs, carry, going = [], [], jnp.asarray(False)
+    for x in [x for x in (settings, verify) if x is not None]:
+        if lane_engine(x) is crossing_lane_solve:
+            tr, c = crossing_lane_solve(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid, phase="widest")
+            going = going | crossing_pending(c, n_valid)
+        else:
+            tr = c = lane_engine(x)(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid)  # done: kept as is
+        trs.append(tr)
+        carry.append(c)
+    return _rows_of(trs, params_batch, settings, verify), tuple(carry), going
+
+
+def sweep_rows_rest(x0s, params_batch: Params, t1, settings: Settings, *, carry, verify=None, lanes: int, n_valid=None):
+    """The rows of :func:`sweep_rows` from :func:`sweep_rows_widest`'s ``carry`` (jit-able): the crossing
+    lanes go on at their narrower widths; the other engine's trajectories are taken as they are."""
+    trs = []
+    for x, c in zip([x for x in (settings, verify) if x is not None], carry, strict=True):
+        if lane_engine(x) is crossing_lane_solve:
+            c = crossing_lane_solve(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid, phase="rest", carry=c)
+        trs.append(c)
+    return _rows_of(trs, params_batch, settings, verify)
 
 
 def lane_engine(settings: Settings):
@@ -367,7 +412,10 @@ def _in_groups(batched, x0s, params_batch, size: int, n_valid=None):
     return jax.tree_util.tree_map(lambda a: a.reshape((g * size,) + a.shape[2:])[:n], rows)
 
 
-_sweep_rows_jit = jax.jit(sweep_rows, static_argnames=("settings", "verify", "lanes"))
+_STATIC = ("settings", "verify", "lanes")
+_sweep_rows_jit = jax.jit(sweep_rows, static_argnames=_STATIC)
+_sweep_rows_widest_jit = jax.jit(sweep_rows_widest, static_argnames=_STATIC)
+_sweep_rows_rest_jit = jax.jit(sweep_rows_rest, static_argnames=_STATIC)
 
 
 def broadcast_params(params: Params, n: int) -> Params:
@@ -562,19 +610,31 @@ def _compute_chunks(job: _Job, todo, chunk_dir, fp, sharding, workers, rows, bar
     compiled, compile_lock = {}, threading.Lock()
     t1 = job.t1
 
-    def run_chunk(c, xc, pc, n_valid):
+    later = narrows_later(job.settings, job.vs, job.lanes)
+    static = dict(settings=job.settings, verify=job.vs, lanes=job.lanes)
+
+    def executable(fn, key, args, kw):
         # Compiled ahead of time, once per device, under a lock: concurrent first calls of a jit
         # function would each compile it; this way the other workers wait for the one compilation.
+        if (fn, key) not in compiled:  # checked again under the lock: only the first caller compiles
+            with compile_lock:
+                if (fn, key) not in compiled:
+                    compiled[fn, key] = fn.lower(*args, **static, **kw).compile()
+        return compiled[fn, key]
+
+    def run_chunk(c, xc, pc, n_valid):
         dyn = (xc, pc, jnp.asarray(t1, jnp.float64))
         kw = {} if job.lanes is None else {"n_valid": jnp.asarray(n_valid, jnp.int32)}
         key = c % len(devices) if sharding is None else 0
-        if key not in compiled:  # checked again under the lock: only the first caller compiles
-            with compile_lock:
-                if key not in compiled:
-                    compiled[key] = _sweep_rows_jit.lower(
-                        *dyn, settings=job.settings, verify=job.vs, lanes=job.lanes, **kw
-                    ).compile()
-        return compiled[key](*dyn, **kw)
+        if not later:
+            return executable(_sweep_rows_jit, key, dyn, kw)(*dyn, **kw)
+        # The narrower widths of crossing lanes compile only when a straggler is left (a third of
+        # the chunk's compile time on the Table 1 ROA study, where no chunk needs them)
+        rows, carry, going = executable(_sweep_rows_widest_jit, key, dyn, kw)(*dyn, **kw)
+        if not bool(going):
+            return rows
+        kw = dict(kw, carry=carry)
+        return executable(_sweep_rows_rest_jit, key, dyn, kw)(*dyn, **kw)
 
     def compute(c):
         lo, hi = job.rows(c)

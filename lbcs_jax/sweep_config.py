@@ -574,6 +574,36 @@ def run_config(cfg: dict, out_dir, *, progress: bool = True, max_chunks=None, wo
     return write_outputs(cfg, out, inputs, res, summary)
 
 
+def run_configs(jobs, *, progress: bool = True, workers: int | None = None):
+    """Run validated configs one after the other, as :func:`run_config` each, writing a run's files
+    in a background thread while the next one sweeps.
+
+    Why: writing a folder (samples, summaries, three figures) is about half a second of one core's
+    Python (matplotlib), and a sweep leaves a core idle at its ends (the last chunk); overlapped,
+    the Table 1 ROA study of 14 sweeps takes ≈ ... s less (docs/performance.md).
+
+    Args:
+        jobs: an iterable of ``(config, out_dir)``; each folder is checked before its sweep.
+        progress, workers: as :func:`run_config`'s.
+
+    Yields:
+        Each run's summary, in order, once its files are written (a run's error is raised there).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as ex:
+        writing = None
+        for cfg, out_dir in jobs:
+            out = prepare_out_dir(out_dir)
+            inputs = build_inputs(cfg)
+            res, summary = run_inputs(cfg, inputs[3], inputs[4], out, progress=progress, workers=workers)
+            if writing is not None:
+                yield writing.result()
+            writing = ex.submit(write_outputs, cfg, out, inputs, res, summary)
+        if writing is not None:
+            yield writing.result()
+
+
 def write_outputs(cfg: dict, out: Path, inputs, res, summary: dict) -> dict:
     """Write a complete sweep's files into the folder ``out``: samples.npz (inputs, sampled values,
     every per-sample parameter and row), samples.csv (the rows and initial states), the ``[rays]``

@@ -24,7 +24,7 @@ import numpy as np
 
 from lbcs_jax.cli import enable_compile_cache
 from lbcs_jax.params import make_params
-from lbcs_jax.sweep_config import run_config, validate_config
+from lbcs_jax.sweep_config import run_configs, validate_config
 
 T1_XI = make_params().gains.xi
 T1_GAMMA = make_params().gains.gamma
@@ -168,12 +168,12 @@ def main(argv=None):
     out = Path(args.out)
     results = []
     t0 = time.perf_counter()
-    for i, (name, cfg) in enumerate(
-        study_configs(
-            args.n, args.t1, args.max_steps, args.box, lateral=args.lateral, verify=args.verify, rtol=args.rtol
-        )
-    ):
-        s = run_config(cfg, out / f"row{i:02d}", progress=False)
+    rows = study_configs(
+        args.n, args.t1, args.max_steps, args.box, lateral=args.lateral, verify=args.verify, rtol=args.rtol
+    )
+    # each row's files are written while the next row sweeps (run_configs)
+    summaries = run_configs(((cfg, out / f"row{i:02d}") for i, (_, cfg) in enumerate(rows)), progress=False)
+    for (name, _), s in zip(rows, summaries, strict=True):
         results.append((name, s))
         c = s["counts"]
         print(

@@ -253,3 +253,26 @@ def test_sweep_refuses_a_bad_shard_option_in_one_line(study, tmp_path, capsys):
     assert not out.exists()
     # a shard folder holds one shard: another shard of the sweep into it is refused by its chunk files
     _refused(["sweep", cfg, "--shard", "2/3", "--out", str(d / "s1"), "--no-progress"], capsys, r"different sweep")
+
+
+def test_run_configs_writes_the_files_of_run_config_while_the_next_run_sweeps(study, monkeypatch):
+    """``run_configs`` (the ROA study's runner) writes each folder as ``run_config`` does, bit for bit,
+    yields the summaries in order, and raises a run's write error (planted: a failing write of the
+    first run, which is written in the background while the second sweeps)."""
+    import lbcs_jax.sweep_config as sc
+
+    d, cfg = study
+    other = load_config(d / "c1.toml")
+    jobs = [(cfg, d / "rc0"), (other, d / "rc1")]
+    got = list(sc.run_configs(jobs, progress=False, workers=1))
+    assert [s["n"] for s in got] == [7, 7] and got[0] != got[1]  # two seeds, in order
+    _same_files(d / "single" / "samples.npz", d / "rc0" / "samples.npz")
+    _same_summary(d / "single", d / "rc0")
+    assert {p.name for p in (d / "rc0").iterdir()} == {p.name for p in (d / "single").iterdir()}
+
+    def fail(cfg, out, *a):
+        raise OSError(f"cannot write {out.name}")
+
+    monkeypatch.setattr(sc, "write_outputs", fail)
+    with pytest.raises(OSError, match="cannot write rc2"):
+        list(sc.run_configs([(cfg, d / "rc2"), (other, d / "rc3")], progress=False, workers=1))
