@@ -579,8 +579,9 @@ def run_configs(jobs, *, progress: bool = True, workers: int | None = None):
     in a background thread while the next one sweeps.
 
     Why: writing a folder (samples, summaries, three figures) is about half a second of one core's
-    Python (matplotlib), and a sweep leaves a core idle at its ends (the last chunk); overlapped,
-    the Table 1 ROA study of 14 sweeps takes ≈ ... s less (docs/performance.md).
+    Python (matplotlib), and a sweep leaves a core idle at its end (its last chunk) and between runs;
+    overlapped, the Table 1 ROA study's 14 sweeps at its 20 000-step line took 23.1 → 18.2 s from an
+    empty compilation cache, 16.2 → 13.8 s on a rerun (docs/performance.md).
 
     Args:
         jobs: an iterable of ``(config, out_dir)``; each folder is checked before its sweep.
