@@ -15,10 +15,10 @@ thread, sundman_dp5: ≈ 1.9 µs a step alone, ≈ 1.06 µs per lane at 8 lanes;
 
 The tail: once no sample is left to start, the lanes still running pay the whole width's step; the
 last sample running goes on in one lane (:func:`widths`), its state carried over unchanged. The
-widths can run in two calls (:func:`solve_lanes` ``phase``): the widest, then the rest from its
-:class:`LaneCarry`, bitwise the same; :func:`lbcs_jax.sweep.sweep` compiles the rest only for a
-chunk that leaves a sample running (on the Table 1 ROA study's command line none does, and the one-lane
-width was a third of the chunk's compile time).
+widths can run in two calls (:func:`solve_lanes_widest`, then :func:`solve_lanes_rest` from its
+:class:`LaneCarry`; bitwise :func:`solve_lanes`); :func:`lbcs_jax.sweep.sweep` compiles the rest only for a
+chunk that leaves a sample running (at the Table 1 ROA study's 20 000-step command line none does, and
+compiling that width with the run was ≈ 40 % of a chunk's lowering and compile time: docs/performance.md).
 
 Without the mirror model only (``lateral="full"``); :func:`lbcs_jax.sweep.sweep_rows` runs
 ``lateral="mirror"`` in vmapped groups as before. Forward only: not for differentiation.
@@ -211,35 +211,31 @@ def _advance(carry: LaneCarry, ops: _Ops, ts, ws: tuple, ks, *, n_valid, max_ste
     return LaneCarry(lane, ptr, out)
 
 
-def _outputs(carry: LaneCarry):
-    """:func:`solve_lanes`' return value from the rows of ``carry`` (the scratch row dropped)."""
+def lane_outputs(carry: LaneCarry):
+    """:func:`solve_lanes`' return value from the rows of ``carry`` (the scratch row dropped); rows of
+    samples still running (:func:`pending`) are not written yet."""
     out = {key: v[:-1] for key, v in carry.out.items()}
     st = out["stats"]
     return out["ts"], out["ys"], out["t_end"], out["y_end"], out["code"], (st[:, 0], st[:, 1], st[:, 2])
 
 
 def pending(carry: LaneCarry, n_valid=None):
-    """Whether a sample of ``carry`` is still running (a bool array): its rows are then not all written."""
+    """Whether a sample of ``carry`` is still running: its rows are then not all written.
+
+    Args:
+        carry: a :class:`LaneCarry` of :func:`solve_lanes_widest`.
+        n_valid: the ``n_valid`` it was made with (default: every sample).
+
+    Returns:
+        A bool array (scalar).
+    """
     n = carry.out["t_end"].shape[0] - 1
     n_valid = n if n_valid is None else jnp.clip(n_valid, 0, n)
     return jnp.any(carry.lane.sample < n_valid)
 
 
 def solve_lanes(
-    x0s,
-    params_batch: Params,
-    form,
-    ts,
-    *,
-    rtol,
-    atol,
-    max_steps,
-    tableau,
-    lanes: int = 16,
-    n_valid=None,
-    g_ref=None,
-    phase: str = "all",
-    carry: LaneCarry | None = None,
+    x0s, params_batch: Params, form, ts, *, rtol, atol, max_steps, tableau, lanes: int = 16, n_valid=None, g_ref=None
 ):
     """:func:`crossing.solve` (no mirror model) for every sample, ``lanes`` at a time (pure, jit-able).
 
@@ -252,20 +248,45 @@ def solve_lanes(
         n_valid: integrate only the first ``n_valid`` samples (may be traced; default n); the rows
             after it keep ``t_end`` NaN.
         g_ref: the Sundman clock's reference G, m² (default :data:`crossing.DEFAULT_G_REF`).
-        phase: ``"all"`` every width of :func:`widths` (static). ``"widest"``: the widest only, up to
-            where the next would take over; returns ``(outputs, carry)``, the outputs complete unless
-            :func:`pending` (carry). ``"rest"``: the other widths, from ``carry``; the two phases give
-            what ``"all"`` gives, bitwise. Why: a caller that runs the widest width in one jit call
-            compiles the narrower ones only if a sample is still running (the sweep does).
-        carry: the :class:`LaneCarry` of the widest phase, for ``phase="rest"``.
 
     Returns:
         ``(ts_saved, ys_saved, t_end, y_end, code, (steps, accepted, rejected))`` with a leading axis
-        n, each row what :func:`crossing.solve` returns for that sample alone (``phase="widest"``:
-        ``(that, carry)``).
+        n, each row what :func:`crossing.solve` returns for that sample alone.
     """
-    if phase not in ("all", "widest", "rest") or (carry is None) != (phase != "rest"):
-        raise ValueError(f"phase {phase!r} with carry {'given' if carry is not None else 'None'}")
+    kw = dict(rtol=rtol, atol=atol, max_steps=max_steps, tableau=tableau, lanes=lanes, n_valid=n_valid, g_ref=g_ref)
+    return lane_outputs(_solve(x0s, params_batch, form, ts, phase="all", carry=None, **kw))
+
+
+def solve_lanes_widest(x0s, params_batch: Params, form, ts, **options) -> LaneCarry:
+    """:func:`solve_lanes` at its widest width only, up to where the next would take over (pure, jit-able).
+
+    Why: a caller that runs this in one jit call compiles the narrower widths only if a sample is
+    still running (:func:`lbcs_jax.sweep.sweep` does). The widest width stops once no sample is left to
+    start and at most one runs: :func:`pending` unless the last lanes stop in the same step (at a step
+    cap that all reach together), or there is one width (fewer than 4 lanes) and this is the whole run.
+
+    Args:
+        x0s, params_batch, form, ts, options: as :func:`solve_lanes`' (``options`` its keywords).
+
+    Returns:
+        The :class:`LaneCarry`: unless :func:`pending`, :func:`lane_outputs` of it are
+        :func:`solve_lanes`' outputs; else :func:`solve_lanes_rest` with the same arguments gives the
+        carry whose outputs they are, bitwise.
+    """
+    return _solve(x0s, params_batch, form, ts, phase="widest", carry=None, **options)
+
+
+def solve_lanes_rest(x0s, params_batch: Params, form, ts, *, carry: LaneCarry, **options) -> LaneCarry:
+    """The narrower widths from :func:`solve_lanes_widest`'s ``carry`` (pure, jit-able): the carry of a
+    finished run. ``x0s`` … ``options`` must be those ``carry`` was made with (its shapes are checked,
+    not its values)."""
+    return _solve(x0s, params_batch, form, ts, phase="rest", carry=carry, **options)
+
+
+def _solve(
+    x0s, params_batch, form, ts, *, phase, carry, rtol, atol, max_steps, tableau, lanes=16, n_valid=None, g_ref=None
+) -> LaneCarry:
+    """The widths of ``phase`` ("all", "widest", "rest": from ``carry``); returns the carry after them."""
     ops, n_valid = _setup(
         x0s,
         params_batch,
@@ -281,14 +302,29 @@ def solve_lanes(
     ws = widths(min(int(lanes), x0s.shape[0]))
     if carry is None:
         carry = _first_carry(ops, x0s, ts, ws[0], n_valid)
+    elif (carry.out["t_end"].shape[0], carry.lane.sample.shape[0]) != (x0s.shape[0] + 1, ws[0]):
+        raise ValueError(
+            f"a carry of {carry.out['t_end'].shape[0] - 1} samples in {carry.lane.sample.shape[0]} lanes "
+            f"does not belong to {x0s.shape[0]} samples in {ws[0]} lanes"
+        )
     ks = {"all": range(len(ws)), "widest": range(1), "rest": range(1, len(ws))}[phase]
-    carry = _advance(carry, ops, ts, ws, ks, n_valid=n_valid, max_steps=max_steps)
-    return (_outputs(carry), carry) if phase == "widest" else _outputs(carry)
+    return _advance(carry, ops, ts, ws, ks, n_valid=n_valid, max_steps=max_steps)
 
 
-def lane_solve(
-    x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_valid=None, phase: str = "all", carry=None
-):
+def _checked(settings):
+    """``settings``' formulation, if they are a crossing solver's with ``lateral="full"``."""
+    s = settings
+    if s.solver not in CROSSING_SOLVERS or s.lateral != "full":
+        raise ValueError(f"crossing lanes need a crossing solver with lateral='full', got {s.solver!r}, {s.lateral!r}")
+    return FORMULATIONS[s.formulation]
+
+
+def _save_times(t1, settings):
+    """The save grid (n_save,) from 0 to ``t1``, s."""
+    return jnp.linspace(jnp.zeros((), jnp.float64), jnp.asarray(t1, jnp.float64), settings.n_save)
+
+
+def lane_solve(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_valid=None):
     """Labelled trajectories of a crossing solver (``lateral="full"``), ``lanes`` at a time
     (pure, jit-able): what ``jax.vmap(simulate_batchable)`` gives, row by row, to rounding.
 
@@ -297,22 +333,45 @@ def lane_solve(
         params_batch: :class:`~lbcs_jax.Params` with a leading axis n on every leaf.
         t1: horizon, s (scalar > 0; may be traced).
         settings: :class:`~lbcs_jax.Settings` (static) with a crossing solver and ``lateral="full"``.
-        lanes, n_valid, phase, carry: as :func:`solve_lanes`' (``phase="widest"`` returns
-            ``(trajectories, carry)``; its rows are complete unless :func:`pending`).
+        lanes, n_valid: as :func:`solve_lanes`'.
 
     Returns:
         :class:`~lbcs_jax.Trajectory` with a leading axis n (``parted_at``, ``verify_max_diff`` NaN;
         padding rows labelled ``nonfinite``).
     """
-    s = settings
-    if s.solver not in CROSSING_SOLVERS or s.lateral != "full":
-        raise ValueError(f"crossing lanes need a crossing solver with lateral='full', got {s.solver!r}, {s.lateral!r}")
-    form = FORMULATIONS[s.formulation]
-    ts = jnp.linspace(jnp.zeros((), jnp.float64), jnp.asarray(t1, jnp.float64), s.n_save)
-    got = solve_lanes(
-        x0s, params_batch, form, ts, **crossing_options(s), lanes=lanes, n_valid=n_valid, phase=phase, carry=carry
-    )
-    (ts_saved, ys_saved, t_end, y_end, code, stats), carry = got if phase == "widest" else (got, None)
+    carry = _lane_phase(x0s, params_batch, t1, settings, lanes=lanes, n_valid=n_valid, phase="all", carry=None)
+    return lane_trajectories(params_batch, t1, settings, carry)
+
+
+def lane_solve_widest(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_valid=None) -> LaneCarry:
+    """:func:`lane_solve` at its widest width only (:func:`solve_lanes_widest`; pure, jit-able).
+
+    Returns:
+        The :class:`LaneCarry`: unless :func:`pending` (carry, n_valid), :func:`lane_trajectories` of
+        it are :func:`lane_solve`'s; else of :func:`lane_solve_rest`'s carry, bitwise.
+    """
+    return _lane_phase(x0s, params_batch, t1, settings, lanes=lanes, n_valid=n_valid, phase="widest", carry=None)
+
+
+def lane_solve_rest(
+    x0s, params_batch: Params, t1, settings, *, carry: LaneCarry, lanes: int = 16, n_valid=None
+) -> LaneCarry:
+    """The narrower widths from :func:`lane_solve_widest`'s ``carry``, made with these same arguments
+    (pure, jit-able; :func:`solve_lanes_rest`): the carry of a finished run."""
+    return _lane_phase(x0s, params_batch, t1, settings, lanes=lanes, n_valid=n_valid, phase="rest", carry=carry)
+
+
+def _lane_phase(x0s, params_batch, t1, settings, *, lanes, n_valid, phase, carry) -> LaneCarry:
+    form = _checked(settings)
+    opts = dict(crossing_options(settings), lanes=lanes, n_valid=n_valid)
+    return _solve(x0s, params_batch, form, _save_times(t1, settings), phase=phase, carry=carry, **opts)
+
+
+def lane_trajectories(params_batch: Params, t1, settings, carry: LaneCarry):
+    """The labelled trajectories (:class:`~lbcs_jax.Trajectory`, leading axis n) of ``carry``'s rows, as
+    :func:`lane_solve` returns them (pure, jit-able); rows of samples still running are not written."""
+    _checked(settings)
+    ts_saved, ys_saved, t_end, y_end, code, stats = lane_outputs(carry)
     label = jax.vmap(label_solution, (None, 0, 0, 0, 0, 0, 0, 0, None))
-    traj = label(ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params_batch, s)
-    return (traj, carry) if phase == "widest" else traj
+    ts = _save_times(t1, settings)
+    return label(ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params_batch, settings)

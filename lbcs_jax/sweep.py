@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import crossing_lanes
 from .certify import (
     dissipation_rate_bound,
     reach_time_bound,
@@ -34,7 +35,6 @@ from .certify import (
     trap_level,
 )
 from .crossing_lanes import lane_solve as crossing_lane_solve
-from .crossing_lanes import pending as crossing_pending
 from .formulation import FORMULATIONS
 from .lanes import lane_solve
 from .params import STATE_NAMES, Params, validate_params, validate_state
@@ -344,42 +344,65 @@ def _rows_of(trs, params_batch: Params, settings: Settings, verify: Settings | N
     return jax.vmap(trajectory_row, (0, 0, None))(tr, params_batch, settings)
 
 
-def narrows_later(settings: Settings, verify: Settings | None, lanes: int | None) -> bool:
-    """Whether :func:`sweep_rows` with these options can run as :func:`sweep_rows_widest`, then
+def narrows_later(settings: Settings, verify: Settings | None, lanes: int | None, n: int) -> bool:
+    """Whether :func:`sweep_rows` on chunks of ``n`` samples can run as :func:`sweep_rows_widest`, then
     :func:`sweep_rows_rest` only if a sample is still running: persistent lanes on every engine, one
-    of them crossing lanes (whose narrower widths then compile only when a straggler needs them)."""
+    of them crossing lanes with a narrower width (:func:`lbcs_jax.crossing_lanes.widths`), which then
+    compiles only when a straggler needs it."""
     engines = [lane_engine(x) for x in (settings, verify) if x is not None]
-    return lanes is not None and all(engines) and crossing_lane_solve in engines
+    if lanes is None or not all(engines) or crossing_lane_solve not in engines:
+        return False
+    return len(crossing_lanes.widths(min(lanes, n))) > 1
+
+
+def _runs(settings: Settings, verify: Settings | None) -> list:
+    return [x for x in (settings, verify) if x is not None]
 
 
 def sweep_rows_widest(x0s, params_batch: Params, t1, settings: Settings, *, verify=None, lanes: int, n_valid=None):
-    """:func:`sweep_rows` (with :func:`narrows_later` options), its crossing lanes run at their widest
-    width only, up to where a narrower width would take over (jit-able).
+    """The lane engines of :func:`sweep_rows` (with :func:`narrows_later` options), crossing lanes at
+    their widest width only, up to where a narrower width would take over (jit-able).
+
+    Args:
+        x0s, params_batch, t1, settings, verify, lanes, n_valid: as :func:`sweep_rows`'.
 
     Returns:
-        ``(rows, carry, pending)``: the rows are :func:`sweep_rows`' unless ``pending`` (a bool
-        array); then :func:`sweep_rows_rest` of ``carry`` gives them, bitwise.
+        ``(carry, pending)``: per engine (``settings``, then ``verify``) its
+        :class:`~lbcs_jax.crossing_lanes.LaneCarry` or its finished trajectories, and whether a sample
+        is still running (a bool array). Unless pending, :func:`sweep_rows_from` of ``carry`` gives
+        :func:`sweep_rows`' rows, bitwise; else of :func:`sweep_rows_rest`'s carry.
     """
-    trs, carry, going = [], [], jnp.asarray(False)
-    for x in [x for x in (settings, verify) if x is not None]:
+    carry, going = [], jnp.asarray(False)
+    for x in _runs(settings, verify):
         if lane_engine(x) is crossing_lane_solve:
-            tr, c = crossing_lane_solve(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid, phase="widest")
-            going = going | crossing_pending(c, n_valid)
+            c = crossing_lanes.lane_solve_widest(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid)
+            going = going | crossing_lanes.pending(c, n_valid)
         else:
-            tr = c = lane_engine(x)(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid)  # done: kept as is
-        trs.append(tr)
+            c = lane_engine(x)(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid)  # done: kept as is
         carry.append(c)
-    return _rows_of(trs, params_batch, settings, verify), tuple(carry), going
+    return tuple(carry), going
 
 
 def sweep_rows_rest(x0s, params_batch: Params, t1, settings: Settings, *, carry, verify=None, lanes: int, n_valid=None):
-    """The rows of :func:`sweep_rows` from :func:`sweep_rows_widest`'s ``carry`` (jit-able): the crossing
-    lanes go on at their narrower widths; the other engine's trajectories are taken as they are."""
-    trs = []
-    for x, c in zip([x for x in (settings, verify) if x is not None], carry, strict=True):
+    """:func:`sweep_rows_widest`'s ``carry``, made with these same arguments, with every sample done
+    (jit-able): the crossing lanes go on at their narrower widths, the other engine's trajectories are
+    kept."""
+    out = []
+    for x, c in zip(_runs(settings, verify), carry, strict=True):
         if lane_engine(x) is crossing_lane_solve:
-            c = crossing_lane_solve(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid, phase="rest", carry=c)
-        trs.append(c)
+            c = crossing_lanes.lane_solve_rest(x0s, params_batch, t1, x, carry=c, lanes=lanes, n_valid=n_valid)
+        out.append(c)
+    return tuple(out)
+
+
+def sweep_rows_from(x0s, params_batch: Params, t1, settings: Settings, *, carry, verify=None, lanes: int, n_valid=None):
+    """The rows (:class:`SweepResult`) of a ``carry`` of :func:`sweep_rows_widest` or
+    :func:`sweep_rows_rest` whose samples are done (jit-able; ``x0s``, ``lanes`` and ``n_valid`` unused,
+    taken for the same call as theirs)."""
+    trs = [
+        crossing_lanes.lane_trajectories(params_batch, t1, x, c) if lane_engine(x) is crossing_lane_solve else c
+        for x, c in zip(_runs(settings, verify), carry, strict=True)
+    ]
     return _rows_of(trs, params_batch, settings, verify)
 
 
@@ -416,6 +439,7 @@ _STATIC = ("settings", "verify", "lanes")
 _sweep_rows_jit = jax.jit(sweep_rows, static_argnames=_STATIC)
 _sweep_rows_widest_jit = jax.jit(sweep_rows_widest, static_argnames=_STATIC)
 _sweep_rows_rest_jit = jax.jit(sweep_rows_rest, static_argnames=_STATIC)
+_sweep_rows_from_jit = jax.jit(sweep_rows_from, static_argnames=_STATIC)
 
 
 def broadcast_params(params: Params, n: int) -> Params:
@@ -610,7 +634,7 @@ def _compute_chunks(job: _Job, todo, chunk_dir, fp, sharding, workers, rows, bar
     compiled, compile_lock = {}, threading.Lock()
     t1 = job.t1
 
-    later = narrows_later(job.settings, job.vs, job.lanes)
+    later = narrows_later(job.settings, job.vs, job.lanes, job.chunk_size)
     static = dict(settings=job.settings, verify=job.vs, lanes=job.lanes)
 
     def executable(fn, key, args, kw):
@@ -628,13 +652,12 @@ def _compute_chunks(job: _Job, todo, chunk_dir, fp, sharding, workers, rows, bar
         key = c % len(devices) if sharding is None else 0
         if not later:
             return executable(_sweep_rows_jit, key, dyn, kw)(*dyn, **kw)
-        # The narrower widths of crossing lanes compile only when a straggler is left (a third of
-        # the chunk's compile time on the Table 1 ROA study, where no chunk needs them)
-        rows, carry, going = executable(_sweep_rows_widest_jit, key, dyn, kw)(*dyn, **kw)
-        if not bool(going):
-            return rows
-        kw = dict(kw, carry=carry)
-        return executable(_sweep_rows_rest_jit, key, dyn, kw)(*dyn, **kw)
+        # The narrower widths of crossing lanes compile only when a straggler is left (≈ 40 % of the
+        # chunk's compile time at the ROA study's 20 000-step line, where none is); labels compile once
+        carry, going = executable(_sweep_rows_widest_jit, key, dyn, kw)(*dyn, **kw)
+        if bool(going):
+            carry = executable(_sweep_rows_rest_jit, key, dyn, dict(kw, carry=carry))(*dyn, carry=carry, **kw)
+        return executable(_sweep_rows_from_jit, key, dyn, dict(kw, carry=carry))(*dyn, carry=carry, **kw)
 
     def compute(c):
         lo, hi = job.rows(c)

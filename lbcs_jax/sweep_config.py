@@ -581,35 +581,61 @@ def run_configs(jobs, *, progress: bool = True, workers: int | None = None):
     Why: writing a folder (samples, summaries, three figures) is about half a second of one core's
     Python (matplotlib), and a sweep leaves a core idle at its end (its last chunk) and between runs;
     overlapped, the Table 1 ROA study's 14 sweeps at its 20 000-step line took 23.1 → 18.2 s from an
-    empty compilation cache, 16.2 → 13.8 s on a rerun (docs/performance.md).
+    empty compilation cache, 16.2 → 13.8 s on a rerun (docs/performance.md). The ``[rays]``
+    bisection, which sweeps, runs before the write, on the calling thread. A run's ``wall_time_s``
+    then includes the previous run's write, which shares the cores with it.
 
     Args:
         jobs: an iterable of ``(config, out_dir)``; each folder is checked before its sweep.
         progress, workers: as :func:`run_config`'s.
 
     Yields:
-        Each run's summary, in order, once its files are written (a run's error is raised there).
+        Each run's summary, in order, once its files are written: run i's after run i + 1 has swept
+        (the last after its write). Every run that swept is written, also when the caller stops
+        early. A write error is raised at its run's turn; a sweep error after the pending writes end
+        (a failed one named in a note).
     """
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(1) as ex:
-        writing = None
-        for cfg, out_dir in jobs:
-            out = prepare_out_dir(out_dir)
-            inputs = build_inputs(cfg)
-            res, summary = run_inputs(cfg, inputs[3], inputs[4], out, progress=progress, workers=workers)
-            if writing is not None:
-                yield writing.result()
-            writing = ex.submit(write_outputs, cfg, out, inputs, res, summary)
-        if writing is not None:
-            yield writing.result()
+        queued = []  # writes submitted and not yet yielded, oldest first: at most two
+        try:
+            for cfg, out_dir in jobs:
+                out = prepare_out_dir(out_dir)
+                inputs = build_inputs(cfg)
+                res, summary = run_inputs(cfg, inputs[3], inputs[4], out, progress=progress, workers=workers)
+                queued.append(ex.submit(write_outputs, cfg, out, inputs, res, with_rays(cfg, inputs, summary)))
+                if len(queued) == 2:
+                    yield queued.pop(0).result()
+            while queued:
+                yield queued.pop(0).result()
+        except Exception as exc:
+            for w in queued:  # waits for them: a write is never left half done
+                if w.exception() is not None:
+                    exc.add_note(f"writing a run's files failed too: {w.exception()}")
+            raise
+
+
+def with_rays(cfg: dict, inputs, summary: dict) -> dict:
+    """``summary`` with the ``[rays]`` bisection of ``cfg`` (:func:`~lbcs_jax.sweep.roa_radius` per
+    direction) added as ``summary["rays"]``, if ``cfg`` has ``[rays]`` and ``summary`` has none yet."""
+    if "rays" not in cfg or "rays" in summary:
+        return summary
+    sc, base = inputs[0], inputs[1]
+    r = cfg["rays"]
+    ang = np.linspace(0, 2 * np.pi, r["directions"], endpoint=False)
+    dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    rr = roa_radius(
+        base, sc.params, r["coords"], dirs, r["r_max"], cfg["t1"], settings=cfg["settings"], n_bisect=r["n_bisect"]
+    )
+    return dict(summary, rays={k: np.asarray(v).tolist() for k, v in rr.items()})
 
 
 def write_outputs(cfg: dict, out: Path, inputs, res, summary: dict) -> dict:
     """Write a complete sweep's files into the folder ``out``: samples.npz (inputs, sampled values,
     every per-sample parameter and row), samples.csv (the rows and initial states), the ``[rays]``
-    bisection (added to ``summary``), summary.json,
-    summary.csv and figures; return ``summary``.
+    bisection (added to ``summary`` unless :func:`with_rays` did), summary.json, summary.csv and
+    figures; return ``summary``.
 
     Args:
         cfg: the validated config.
@@ -618,7 +644,7 @@ def write_outputs(cfg: dict, out: Path, inputs, res, summary: dict) -> dict:
         res: the rows of every sample (:class:`~lbcs_jax.SweepResult`).
         summary: :func:`sweep_summary` of ``res``.
     """
-    sc, base, vals, x0s, pb = inputs
+    _, _, vals, x0s, pb = inputs
     leaves = jax.tree_util.tree_leaves_with_path(pb)
     atomic_savez(
         out / "samples.npz",
@@ -630,14 +656,7 @@ def write_outputs(cfg: dict, out: Path, inputs, res, summary: dict) -> dict:
         **{"param." + jax.tree_util.keystr(k).replace("'", "").strip("."): np.asarray(v) for k, v in leaves},
     )
     res.to_csv(out / "samples.csv", x0s=x0s)  # the same rows as a flat table, for a spreadsheet or pandas
-    if "rays" in cfg:
-        r = cfg["rays"]
-        ang = np.linspace(0, 2 * np.pi, r["directions"], endpoint=False)
-        dirs = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        rr = roa_radius(
-            base, sc.params, r["coords"], dirs, r["r_max"], cfg["t1"], settings=cfg["settings"], n_bisect=r["n_bisect"]
-        )
-        summary["rays"] = {k: np.asarray(v).tolist() for k, v in rr.items()}
+    summary.update(with_rays(cfg, inputs, summary))
     write_json(out / "summary.json", summary)
     buf = io.StringIO(newline="")
     w = csv.writer(buf)

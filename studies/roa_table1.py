@@ -171,7 +171,7 @@ def main(argv=None):
     rows = study_configs(
         args.n, args.t1, args.max_steps, args.box, lateral=args.lateral, verify=args.verify, rtol=args.rtol
     )
-    # each row's files are written while the next row sweeps (run_configs)
+    # each row's files are written while the next row sweeps (run_configs): its line prints after that
     summaries = run_configs(((cfg, out / f"row{i:02d}") for i, (_, cfg) in enumerate(rows)), progress=False)
     for (name, _), s in zip(rows, summaries, strict=True):
         results.append((name, s))

@@ -9,6 +9,7 @@ import pytest
 
 import lbcs_jax as lb
 from lbcs_jax import crossing_lanes
+from lbcs_jax.simulate import verification_partner
 from lbcs_jax.sweep_config import build_inputs, read_toml, validate_config
 
 CONFIG = Path(__file__).resolve().parents[1] / "studies" / "configs" / "roa_table1.toml"
@@ -79,31 +80,34 @@ def _assert_bitwise(got, want):
 
 @pytest.mark.parametrize("lanes, n_valid", [(4, 8), (4, 6), (2, 8)])
 def test_the_widest_phase_then_the_rest_give_every_width_bitwise(roa_starts, lanes, n_valid):
-    """``phase="widest"`` stops where one lane would take over and says the run is pending; ``"rest"``
-    from its carry gives what one call of every width gives, bit for bit (padding too). With two lanes
-    there is one width: the widest phase is the whole run, not pending (planted: a rest phase that
-    started its lanes again, or lost the rows written before the narrowing, would differ)."""
+    """``lane_solve_widest`` stops where one lane would take over and says the run is pending;
+    ``lane_solve_rest`` from its carry gives what ``lane_solve`` gives, bit for bit (padding too). With
+    two lanes there is one width: the widest phase is the whole run, not pending (planted: a rest phase
+    that started its lanes again, or lost the rows written before the narrowing, would differ)."""
     x0s, pb, s = roa_starts
     s = s._replace(n_save=11)
     kw = dict(lanes=lanes)
     whole = jax.jit(lambda x, p, nv: crossing_lanes.lane_solve(x, p, 1.0, s, n_valid=nv, **kw))(x0s, pb, n_valid)
-    widest = jax.jit(lambda x, p, nv: crossing_lanes.lane_solve(x, p, 1.0, s, n_valid=nv, phase="widest", **kw))
-    first, carry = widest(x0s, pb, n_valid)
+    widest = jax.jit(lambda x, p, nv: crossing_lanes.lane_solve_widest(x, p, 1.0, s, n_valid=nv, **kw))
+    labelled = jax.jit(lambda p, c: crossing_lanes.lane_trajectories(p, 1.0, s, c))
+    carry = widest(x0s, pb, n_valid)
+    first = labelled(pb, carry)
     going = bool(crossing_lanes.pending(carry, n_valid))
     assert going == (len(crossing_lanes.widths(lanes)) > 1)  # these starts' step counts differ up to 8x
     if not going:
         _assert_bitwise(first, whole)
         return
     assert np.sum(np.isnan(np.asarray(first.t_end)[:n_valid])) == 1  # the straggler's row is not written yet
-    rest = jax.jit(lambda x, p, c, nv: crossing_lanes.lane_solve(x, p, 1.0, s, n_valid=nv, phase="rest", carry=c, **kw))
-    _assert_bitwise(rest(x0s, pb, carry, n_valid), whole)
+    rest = jax.jit(lambda x, p, c, nv: crossing_lanes.lane_solve_rest(x, p, 1.0, s, carry=c, n_valid=nv, **kw))
+    _assert_bitwise(labelled(pb, rest(x0s, pb, carry, n_valid)), whole)
 
 
 def test_a_sweep_compiles_the_one_lane_width_only_for_a_straggler(roa_starts, monkeypatch):
     """``sweep`` runs a chunk's crossing lanes at their widest width and compiles the narrower one only
-    when a sample is left running: not when every lane stops at the step cap together, and then its
-    rows are bitwise those of one ``sweep_rows`` call (planted: a chunk that kept the widest phase's
-    rows of a pending sample would differ; a sweep that always compiled the rest would be seen)."""
+    when a sample is left running: not when every lane stops at the step cap together (the widest
+    phase's rows are then the rows), and with a straggler its rows, with the verification partner's,
+    are bitwise those of one ``sweep_rows`` call (planted: a chunk that kept the widest phase's rows
+    of a pending sample would differ; a sweep that always compiled the rest would be seen)."""
     import importlib
 
     sw = importlib.import_module("lbcs_jax.sweep")
@@ -117,25 +121,35 @@ def test_a_sweep_compiles_the_one_lane_width_only_for_a_straggler(roa_starts, mo
             return real.lower(*args, **kw)
 
     monkeypatch.setattr(sw, "_sweep_rows_rest_jit", Spy())
-    kw = dict(lanes=4, workers=1, progress=False)
-    capped = sw.sweep(x0s, pb, 1.0, settings=s._replace(max_steps=50), chunk_size=4, **kw)
-    assert list(capped.label) == ["max_steps"] * 7 and lowered == []
-    got = sw.sweep(x0s, pb, 1.0, settings=s, chunk_size=8, **kw)
-    assert lowered == [4]  # one chunk, one straggler: the rest compiled once
     pad = lambda a: np.concatenate([a, a[-1:]])  # noqa: E731  the sweep pads a chunk with its last sample
-    want = sw._sweep_rows_jit(
-        pad(x0s), jax.tree_util.tree_map(pad, pb), 1.0, settings=s, verify=None, lanes=4, n_valid=7
-    )
-    for name in want._fields:
-        np.testing.assert_array_equal(getattr(got, name), np.asarray(getattr(want, name))[:7], err_msg=name)
+
+    def assert_one_call(got, k, size, settings, verify):
+        """Rows 0..k-1 of the sweep are those of one sweep_rows call on a chunk of ``size``."""
+        xs, ps = x0s[:k], jax.tree_util.tree_map(lambda a: a[:k], pb)
+        while len(xs) < size:
+            xs, ps = pad(xs), jax.tree_util.tree_map(pad, ps)
+        want = sw._sweep_rows_jit(xs, ps, 1.0, settings=settings, verify=verify, lanes=4, n_valid=k)
+        for name in want._fields:
+            np.testing.assert_array_equal(getattr(got, name)[:k], np.asarray(getattr(want, name))[:k], err_msg=name)
+
+    kw = dict(lanes=4, workers=1, progress=False)
+    capped_s = s._replace(max_steps=50)
+    capped = sw.sweep(x0s, pb, 1.0, settings=capped_s, chunk_size=4, **kw)
+    assert list(capped.label) == ["max_steps"] * 7 and lowered == []
+    assert_one_call(capped, 4, 4, capped_s, None)  # the first chunk: the widest phase's rows
+    partner = verification_partner(s)
+    got = sw.sweep(x0s, pb, 1.0, settings=s, verify=partner, chunk_size=8, **kw)
+    assert lowered == [4]  # one chunk, one straggler: the rest compiled once
+    assert_one_call(got, 7, 8, s, partner)
 
 
-def test_a_phase_needs_its_carry(roa_starts):
+def test_a_carry_of_other_samples_is_refused(roa_starts):
     x0s, pb, s = roa_starts
-    with pytest.raises(ValueError, match="phase 'rest' with carry None"):
-        crossing_lanes.lane_solve(x0s, pb, 1.0, s, lanes=4, phase="rest")
-    with pytest.raises(ValueError, match="phase 'tail'"):
-        crossing_lanes.lane_solve(x0s, pb, 1.0, s, lanes=4, phase="tail")
+    widest = jax.jit(lambda x, p: crossing_lanes.lane_solve_widest(x, p, 0.1, s._replace(n_save=3), lanes=4))
+    carry = widest(x0s, pb)
+    small = jax.tree_util.tree_map(lambda a: a[:6], pb)
+    with pytest.raises(ValueError, match="a carry of 8 samples in 4 lanes does not belong to 6 samples in 4 lanes"):
+        crossing_lanes.lane_solve_rest(x0s[:6], small, 0.1, s._replace(n_save=3), carry=carry, lanes=4)
 
 
 def test_solve_lanes_refuses_an_empty_run(roa_starts):

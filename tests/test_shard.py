@@ -255,24 +255,71 @@ def test_sweep_refuses_a_bad_shard_option_in_one_line(study, tmp_path, capsys):
     _refused(["sweep", cfg, "--shard", "2/3", "--out", str(d / "s1"), "--no-progress"], capsys, r"different sweep")
 
 
-def test_run_configs_writes_the_files_of_run_config_while_the_next_run_sweeps(study, monkeypatch):
-    """``run_configs`` (the ROA study's runner) writes each folder as ``run_config`` does, bit for bit,
-    yields the summaries in order, and raises a run's write error (planted: a failing write of the
-    first run, which is written in the background while the second sweeps)."""
+def test_run_configs_writes_the_files_of_run_config(study):
+    """``run_configs`` (the ROA study's runner, which writes in a background thread) writes a folder as
+    ``run_config`` does, bit for bit, and yields its summary (the order and the errors: the stub tests
+    below)."""
     import lbcs_jax.sweep_config as sc
 
     d, cfg = study
-    other = load_config(d / "c1.toml")
-    jobs = [(cfg, d / "rc0"), (other, d / "rc1")]
-    got = list(sc.run_configs(jobs, progress=False, workers=1))
-    assert [s["n"] for s in got] == [7, 7] and got[0] != got[1]  # two seeds, in order
+    (got,) = sc.run_configs([(cfg, d / "rc0")], progress=False, workers=1)
+    assert got["n"] == 7 and got["complete"] is True
     _same_files(d / "single" / "samples.npz", d / "rc0" / "samples.npz")
     _same_summary(d / "single", d / "rc0")
     assert {p.name for p in (d / "rc0").iterdir()} == {p.name for p in (d / "single").iterdir()}
 
-    def fail(cfg, out, *a):
-        raise OSError(f"cannot write {out.name}")
 
-    monkeypatch.setattr(sc, "write_outputs", fail)
-    with pytest.raises(OSError, match="cannot write rc2"):
-        list(sc.run_configs([(cfg, d / "rc2"), (other, d / "rc3")], progress=False, workers=1))
+@pytest.fixture
+def stub_runs(monkeypatch):
+    """``run_configs`` with its sweep and its write replaced by stubs that log what runs when: the sweep
+    of a config named ``bad-sweep`` raises, the write of one named ``bad-write`` raises, and the write
+    of run 0 waits (up to 5 s) for run 1's sweep to start and logs whether it did."""
+    import threading
+
+    import lbcs_jax.sweep_config as sc
+
+    log, started = [], {}
+
+    def sweep(cfg, x0s, pb, out, **kw):
+        log.append(f"sweep {cfg['name']}")
+        started.setdefault(cfg["name"], threading.Event()).set()
+        if cfg["name"] == "bad-sweep":
+            raise RuntimeError("sweep failed")
+        return None, {"name": cfg["name"]}
+
+    def write(cfg, out, inputs, res, summary):
+        if cfg["name"] == "r0":
+            log.append(f"r1 swept meanwhile: {started.setdefault('r1', threading.Event()).wait(5)}")
+        if cfg["name"] == "bad-write":
+            raise OSError("cannot write bad-write")
+        log.append(f"wrote {cfg['name']}")
+        return summary
+
+    monkeypatch.setattr(sc, "build_inputs", lambda cfg: (None,) * 5)
+    monkeypatch.setattr(sc, "run_inputs", sweep)
+    monkeypatch.setattr(sc, "write_outputs", write)
+    return sc, log
+
+
+def test_run_configs_writes_a_run_while_the_next_sweeps_and_every_swept_run(stub_runs, tmp_path):
+    """Planted: a runner that wrote each run before the next sweep logs "r1 swept meanwhile: False"
+    (after 5 s); one that yielded run i before submitting run i + 1's write would leave r1 unwritten
+    when the caller stops after r0."""
+    sc, log = stub_runs
+    jobs = [({"name": f"r{i}"}, tmp_path / f"r{i}") for i in range(3)]
+    runs = sc.run_configs(jobs)
+    assert next(runs) == {"name": "r0"}
+    runs.close()  # the caller stops after the first run
+    assert log == ["sweep r0", "sweep r1", "r1 swept meanwhile: True", "wrote r0", "wrote r1"]
+
+
+def test_run_configs_raises_a_write_error_and_a_sweep_error_with_the_pending_write(stub_runs, tmp_path):
+    sc, log = stub_runs
+    jobs = [({"name": n}, tmp_path / n) for n in ("bad-write", "r1", "r2")]
+    with pytest.raises(OSError, match="cannot write bad-write"):
+        list(sc.run_configs(jobs))
+    assert "wrote r1" in log  # run 1 had swept: it is written before the error leaves
+    jobs = [({"name": n}, tmp_path / n) for n in ("bad-write", "bad-sweep")]
+    with pytest.raises(RuntimeError, match="sweep failed") as err:
+        list(sc.run_configs(jobs))
+    assert err.value.__notes__ == ["writing a run's files failed too: cannot write bad-write"]
