@@ -79,8 +79,19 @@ def _git(*args: str, cwd: Path = ROOT) -> str:
     return subprocess.run(["git", "-C", str(cwd), *args], capture_output=True, text=True, check=True).stdout.strip()
 
 
+def _checkout() -> tuple[str, bool, str]:
+    """This checkout's commit, whether its tracked files differ from it, and that difference."""
+    diff = _git("diff", "HEAD")
+    return _git("rev-parse", "HEAD"), bool(diff), diff
+
+
 def compare(rev: str, study_args: list[str], *, new_lateral: str | None = None, work: Path) -> dict:
-    """Run the study at ``rev`` (a git worktree under ``work``) and in this checkout; the report."""
+    """Run the study at ``rev`` (a git worktree under ``work``) and in this checkout; the report.
+
+    Raises:
+        RuntimeError: this checkout changed while the study ran (the report would name the wrong code).
+    """
+    before = _checkout()
     tree = work / "tree"
     _git("worktree", "add", "--detach", "-q", str(tree), rev)
     try:
@@ -94,10 +105,12 @@ def compare(rev: str, study_args: list[str], *, new_lateral: str | None = None, 
     new_args = study_args + (["--lateral", new_lateral] if new_lateral else [])
     new_s = _run_study(ROOT, work / "new", new_args, work / "cache")  # a cold cache
     warm_s = _run_study(ROOT, work / "warm", new_args, work / "cache")  # the rerun: compiled already
+    if _checkout() != before:
+        raise RuntimeError("this checkout changed while the studies ran: run the benchmark again")
     return {
         "rev": sha,
-        "new_rev": _git("rev-parse", "HEAD"),
-        "new_dirty": bool(_git("status", "--porcelain", "--untracked-files=no")),
+        "new_rev": before[0],
+        "new_dirty": before[1],
         "study_args": study_args,
         "new_args": new_args,
         "old_wall_s": old_s,

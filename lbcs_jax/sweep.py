@@ -319,9 +319,8 @@ def sweep_rows(
         n_valid: with ``lanes``, only the first ``n_valid`` samples are integrated (may be traced);
             the rows after it are padding.
     """
-    runs = [x for x in (settings, verify) if x is not None]
-    if lanes is not None and all(lane_engine(x) for x in runs):
-        trs = [lane_engine(x)(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid) for x in runs]
+    if lanes is not None and all(lane_engine(x) for x in _runs(settings, verify)):
+        trs = [lane_engine(x)(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid) for x in _runs(settings, verify)]
         return _rows_of(trs, params_batch, settings, verify)
 
     def one(x0, p):
@@ -334,6 +333,11 @@ def sweep_rows(
     if lanes is None or x0s.shape[0] <= lanes:
         return jax.vmap(one)(x0s, params_batch)
     return _in_groups(jax.vmap(one), x0s, params_batch, lanes, n_valid)
+
+
+def _runs(settings: Settings, verify: Settings | None) -> list:
+    """The settings of the integrations a row needs: ``settings``, then ``verify`` if any."""
+    return [x for x in (settings, verify) if x is not None]
 
 
 def _rows_of(trs, params_batch: Params, settings: Settings, verify: Settings | None) -> SweepResult:
@@ -349,14 +353,10 @@ def narrows_later(settings: Settings, verify: Settings | None, lanes: int | None
     :func:`sweep_rows_rest` only if a sample is still running: persistent lanes on every engine, one
     of them crossing lanes with a narrower width (:func:`lbcs_jax.crossing_lanes.widths`), which then
     compiles only when a straggler needs it."""
-    engines = [lane_engine(x) for x in (settings, verify) if x is not None]
+    engines = [lane_engine(x) for x in _runs(settings, verify)]
     if lanes is None or not all(engines) or crossing_lane_solve not in engines:
         return False
     return len(crossing_lanes.widths(min(lanes, n))) > 1
-
-
-def _runs(settings: Settings, verify: Settings | None) -> list:
-    return [x for x in (settings, verify) if x is not None]
 
 
 def sweep_rows_widest(x0s, params_batch: Params, t1, settings: Settings, *, verify=None, lanes: int, n_valid=None):
@@ -637,27 +637,27 @@ def _compute_chunks(job: _Job, todo, chunk_dir, fp, sharding, workers, rows, bar
     later = narrows_later(job.settings, job.vs, job.lanes, job.chunk_size)
     static = dict(settings=job.settings, verify=job.vs, lanes=job.lanes)
 
-    def executable(fn, key, args, kw):
+    def call(fn, key, dyn, kw):
         # Compiled ahead of time, once per device, under a lock: concurrent first calls of a jit
         # function would each compile it; this way the other workers wait for the one compilation.
         if (fn, key) not in compiled:  # checked again under the lock: only the first caller compiles
             with compile_lock:
                 if (fn, key) not in compiled:
-                    compiled[fn, key] = fn.lower(*args, **static, **kw).compile()
-        return compiled[fn, key]
+                    compiled[fn, key] = fn.lower(*dyn, **static, **kw).compile()
+        return compiled[fn, key](*dyn, **kw)
 
     def run_chunk(c, xc, pc, n_valid):
         dyn = (xc, pc, jnp.asarray(t1, jnp.float64))
         kw = {} if job.lanes is None else {"n_valid": jnp.asarray(n_valid, jnp.int32)}
         key = c % len(devices) if sharding is None else 0
         if not later:
-            return executable(_sweep_rows_jit, key, dyn, kw)(*dyn, **kw)
+            return call(_sweep_rows_jit, key, dyn, kw)
         # The narrower widths of crossing lanes compile only when a straggler is left (≈ 40 % of the
         # chunk's compile time at the ROA study's 20 000-step line, where none is); labels compile once
-        carry, going = executable(_sweep_rows_widest_jit, key, dyn, kw)(*dyn, **kw)
+        carry, going = call(_sweep_rows_widest_jit, key, dyn, kw)
         if bool(going):
-            carry = executable(_sweep_rows_rest_jit, key, dyn, dict(kw, carry=carry))(*dyn, carry=carry, **kw)
-        return executable(_sweep_rows_from_jit, key, dyn, dict(kw, carry=carry))(*dyn, carry=carry, **kw)
+            carry = call(_sweep_rows_rest_jit, key, dyn, dict(kw, carry=carry))
+        return call(_sweep_rows_from_jit, key, dyn, dict(kw, carry=carry))
 
     def compute(c):
         lo, hi = job.rows(c)

@@ -226,3 +226,18 @@ def test_roa_study_vs_rev_reads_both_versions_answers(tmp_path, monkeypatch):
     assert json.loads((tmp_path / "r.json").read_text())["speedup"] == 20.0
     rv.main([])
     assert seen["args"] == rv.STUDY_ARGS and seen["new_lateral"] == "full"
+
+
+def test_roa_study_vs_rev_refuses_a_checkout_that_changed_while_it_ran(tmp_path, monkeypatch):
+    """The report names the commit (and its diff) from before the studies ran: an edit meanwhile
+    raises instead of being credited to that commit (git and the studies stubbed)."""
+    import types
+
+    import roa_study_vs_rev as rv
+
+    diffs = iter(["", "an edit"])
+    monkeypatch.setattr(rv, "_git", lambda *args, cwd=None: next(diffs) if args[0] == "diff" else "abc")
+    monkeypatch.setattr(rv, "_run_study", lambda *args: 1.0)
+    monkeypatch.setattr(rv.subprocess, "run", lambda *args, **kw: types.SimpleNamespace(returncode=0))
+    with pytest.raises(RuntimeError, match="changed while the studies ran"):
+        rv.compare("abc", [], work=tmp_path)
