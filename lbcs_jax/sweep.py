@@ -830,7 +830,8 @@ def _open_inputs(chunk_dir: Path, job: _Job) -> str:
                 and all(f"p{i}" in z and np.array_equal(z[f"p{i}"], a) for i, a in enumerate(leaves))
             )
         if not same:
-            raise ValueError(f"{chunk_dir} holds chunks of a different sweep; use another --out or delete it")
+            hint = "use another output folder (--out, out_dir) or delete it"
+            raise ValueError(f"{chunk_dir} holds chunks of a different sweep; {hint}")
         if "fingerprint" in z:
             return fp
     atomic_savez(f, fingerprint=fp, x0s=job.x0s, meta=np.asarray(meta), **{f"p{i}": a for i, a in enumerate(leaves)})

@@ -102,7 +102,9 @@ def test_a_damaged_inputs_file_is_rewritten_and_a_foreign_one_refused(sc1, ref, 
     _same(res, ref[0])
     assert len(warned) == 1 and "inputs.npz cannot be read" in warned[0]
     assert load_npz(inputs, fields=("fingerprint",))  # readable again
-    with pytest.raises(ValueError, match="holds chunks of a different sweep"):
+    with pytest.raises(
+        ValueError, match=r"holds chunks of a different sweep; use another output folder \(--out, out_dir"
+    ):
         lb.sweep(_starts(sc1.params, 1), sc1.params, T1, settings=S, out_dir=d, **KW)
 
 
