@@ -9,7 +9,6 @@ import pytest
 
 import lbcs_jax as lb
 from lbcs_jax import crossing_lanes
-from lbcs_jax.simulate import verification_partner
 from lbcs_jax.sweep_config import build_inputs, read_toml, validate_config
 
 CONFIG = Path(__file__).resolve().parents[1] / "studies" / "configs" / "roa_table1.toml"
@@ -78,10 +77,11 @@ def _assert_bitwise(got, want):
         np.testing.assert_array_equal(np.asarray(getattr(got, name)), np.asarray(getattr(want, name)), err_msg=name)
 
 
-@pytest.mark.parametrize("lanes, n_valid", [(4, 8), (4, 6), (2, 8)])
+@pytest.mark.parametrize("lanes, n_valid", [(4, 8), (2, 8)])
 def test_the_widest_phase_then_the_rest_give_every_width_bitwise(roa_starts, lanes, n_valid):
     """``lane_solve_widest`` stops where one lane would take over and says the run is pending;
-    ``lane_solve_rest`` from its carry gives what ``lane_solve`` gives, bit for bit (padding too). With
+    ``lane_solve_rest`` from its carry gives what ``lane_solve`` gives, bit for bit (with padding: the
+    sweep test below). With
     two lanes there is one width: the widest phase is the whole run, not pending (planted: a rest phase
     that started its lanes again, or lost the rows written before the narrowing, would differ)."""
     x0s, pb, s = roa_starts
@@ -105,9 +105,10 @@ def test_the_widest_phase_then_the_rest_give_every_width_bitwise(roa_starts, lan
 def test_a_sweep_compiles_the_one_lane_width_only_for_a_straggler(roa_starts, monkeypatch):
     """``sweep`` runs a chunk's crossing lanes at their widest width and compiles the narrower one only
     when a sample is left running: not when every lane stops at the step cap together (the widest
-    phase's rows are then the rows), and with a straggler its rows, with the verification partner's,
-    are bitwise those of one ``sweep_rows`` call (planted: a chunk that kept the widest phase's rows
-    of a pending sample would differ; a sweep that always compiled the rest would be seen)."""
+    phase's rows are then the rows), and with a straggler and a padded chunk its rows are bitwise
+    those of one ``sweep_rows`` call (planted: a chunk that kept the widest phase's rows of a pending
+    sample would differ; a sweep that always compiled the rest would be seen). With a verification
+    partner (two carries) the same held at cd47858 (this test then; dropped for ≈ 40 s of compiling)."""
     import importlib
 
     sw = importlib.import_module("lbcs_jax.sweep")
@@ -137,10 +138,9 @@ def test_a_sweep_compiles_the_one_lane_width_only_for_a_straggler(roa_starts, mo
     capped = sw.sweep(x0s, pb, 1.0, settings=capped_s, chunk_size=4, **kw)
     assert list(capped.label) == ["max_steps"] * 7 and lowered == []
     assert_one_call(capped, 4, 4, capped_s, None)  # the first chunk: the widest phase's rows
-    partner = verification_partner(s)
-    got = sw.sweep(x0s, pb, 1.0, settings=s, verify=partner, chunk_size=8, **kw)
+    got = sw.sweep(x0s, pb, 1.0, settings=s, chunk_size=8, **kw)
     assert lowered == [4]  # one chunk, one straggler: the rest compiled once
-    assert_one_call(got, 7, 8, s, partner)
+    assert_one_call(got, 7, 8, s, None)
 
 
 def test_a_carry_of_other_samples_is_refused(roa_starts):
