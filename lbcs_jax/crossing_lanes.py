@@ -15,10 +15,11 @@ thread, sundman_dp5: ≈ 1.9 µs a step alone, ≈ 1.06 µs per lane at 8 lanes;
 
 The tail: once no sample is left to start, the lanes still running pay the whole width's step; the
 last sample running goes on in one lane (:func:`widths`), its state carried over unchanged. The
-widths can run in two calls (:func:`solve_lanes_widest`, then :func:`solve_lanes_rest` from its
-:class:`LaneCarry`; bitwise :func:`solve_lanes`); :func:`lbcs_jax.sweep.sweep` compiles the rest only for a
-chunk that leaves a sample running (at the Table 1 ROA study's 20 000-step command line none does, and
-compiling that width with the run was ≈ 40 % of a chunk's lowering and compile time: docs/performance.md).
+widths can run in two calls (:func:`lane_solve_widest`, then :func:`lane_solve_rest` from its
+:class:`LaneCarry`, labelled by :func:`lane_trajectories`; bitwise :func:`lane_solve`);
+:func:`lbcs_jax.sweep.sweep` compiles the rest only for a chunk that leaves a sample running (at the
+Table 1 ROA study's 20 000-step command line none does, and compiling that width with the run was
+≈ 40 % of a chunk's lowering and compile time: docs/performance.md).
 
 Without the mirror model only (``lateral="full"``); :func:`lbcs_jax.sweep.sweep_rows` runs
 ``lateral="mirror"`` in vmapped groups as before. Forward only: not for differentiation.
@@ -223,7 +224,7 @@ def pending(carry: LaneCarry, n_valid=None):
     """Whether a sample of ``carry`` is still running: its rows are then not all written.
 
     Args:
-        carry: a :class:`LaneCarry` of :func:`solve_lanes_widest`.
+        carry: a :class:`LaneCarry` of :func:`lane_solve_widest`.
         n_valid: the ``n_valid`` it was made with (default: every sample).
 
     Returns:
@@ -255,32 +256,6 @@ def solve_lanes(
     """
     kw = dict(rtol=rtol, atol=atol, max_steps=max_steps, tableau=tableau, lanes=lanes, n_valid=n_valid, g_ref=g_ref)
     return lane_outputs(_solve(x0s, params_batch, form, ts, phase="all", carry=None, **kw))
-
-
-def solve_lanes_widest(x0s, params_batch: Params, form, ts, **options) -> LaneCarry:
-    """:func:`solve_lanes` at its widest width only, up to where the next would take over (pure, jit-able).
-
-    Why: a caller that runs this in one jit call compiles the narrower widths only if a sample is
-    still running (:func:`lbcs_jax.sweep.sweep` does). The widest width stops once no sample is left to
-    start and at most one runs: :func:`pending` unless the last lanes stop in the same step (at a step
-    cap that all reach together), or there is one width (fewer than 4 lanes) and this is the whole run.
-
-    Args:
-        x0s, params_batch, form, ts, options: as :func:`solve_lanes`' (``options`` its keywords).
-
-    Returns:
-        The :class:`LaneCarry`: unless :func:`pending`, :func:`lane_outputs` of it are
-        :func:`solve_lanes`' outputs; else :func:`solve_lanes_rest` with the same arguments gives the
-        carry whose outputs they are, bitwise.
-    """
-    return _solve(x0s, params_batch, form, ts, phase="widest", carry=None, **options)
-
-
-def solve_lanes_rest(x0s, params_batch: Params, form, ts, *, carry: LaneCarry, **options) -> LaneCarry:
-    """The narrower widths from :func:`solve_lanes_widest`'s ``carry`` (pure, jit-able): the carry of a
-    finished run. ``x0s`` … ``options`` must be those ``carry`` was made with (its shapes are checked,
-    not its values)."""
-    return _solve(x0s, params_batch, form, ts, phase="rest", carry=carry, **options)
 
 
 def _solve(
@@ -344,7 +319,12 @@ def lane_solve(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_va
 
 
 def lane_solve_widest(x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_valid=None) -> LaneCarry:
-    """:func:`lane_solve` at its widest width only (:func:`solve_lanes_widest`; pure, jit-able).
+    """:func:`lane_solve` at its widest width only, up to where the next would take over (pure, jit-able).
+
+    Why: a caller that runs this in one jit call compiles the narrower widths only if a sample is
+    still running (:func:`lbcs_jax.sweep.sweep` does). The widest width stops once no sample is left to
+    start and at most one runs: :func:`pending` unless the last lanes stop in the same step (at a step
+    cap that all reach together), or there is one width (fewer than 4 lanes) and this is the whole run.
 
     Returns:
         The :class:`LaneCarry`: unless :func:`pending` (carry, n_valid), :func:`lane_trajectories` of
@@ -356,12 +336,14 @@ def lane_solve_widest(x0s, params_batch: Params, t1, settings, *, lanes: int = 1
 def lane_solve_rest(
     x0s, params_batch: Params, t1, settings, *, carry: LaneCarry, lanes: int = 16, n_valid=None
 ) -> LaneCarry:
-    """The narrower widths from :func:`lane_solve_widest`'s ``carry``, made with these same arguments
-    (pure, jit-able; :func:`solve_lanes_rest`): the carry of a finished run."""
+    """The narrower widths from :func:`lane_solve_widest`'s ``carry`` (pure, jit-able): the carry of a
+    finished run. The arguments must be those ``carry`` was made with (its shapes are checked, not its
+    values)."""
     return _lane_phase(x0s, params_batch, t1, settings, lanes=lanes, n_valid=n_valid, phase="rest", carry=carry)
 
 
 def _lane_phase(x0s, params_batch, t1, settings, *, lanes, n_valid, phase, carry) -> LaneCarry:
+    """:func:`_solve` of ``phase`` with ``settings``' crossing options and save grid to ``t1``."""
     form = _checked(settings)
     opts = dict(crossing_options(settings), lanes=lanes, n_valid=n_valid)
     return _solve(x0s, params_batch, form, _save_times(t1, settings), phase=phase, carry=carry, **opts)
