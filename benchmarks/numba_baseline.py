@@ -260,6 +260,8 @@ def run(params, x0s, t1, rtol, atol, *, parallel=True, max_steps=500_000):
 
 def rhs_ns(params, reps=200_000) -> float:
     """Wall time of one field evaluation (ns), a loop of ``reps`` calls inside numba."""
+    if numba is None:
+        raise ImportError("rhs_ns needs numba: pip install -e '.[bench]'")
     field = compiled()[0]
     q = param_vector(params)
 

@@ -232,13 +232,12 @@ def run(widths, rounds, *, evals=64_000) -> dict:
     report["arithmetic_floor_ns"] = arithmetic_floor_ns(report["op_counts"]["soa_boundaries"], report["element_ns"])
     print("element ns:", {k: round(v, 2) for k, v in report["element_ns"].items()})
     print(f"arithmetic floor {report['arithmetic_floor_ns']:.0f} ns per lane")
-    try:
-        from numba_baseline import rhs_ns
+    import numba_baseline
 
-        report["numba_rhs_ns"] = rhs_ns(params)
+    report["numba_rhs_ns"] = None  # numba is in the bench extra
+    if numba_baseline.numba is not None:
+        report["numba_rhs_ns"] = numba_baseline.rhs_ns(params)
         print(f"numba field {report['numba_rhs_ns']:.0f} ns per evaluation")
-    except ImportError:  # numba is in the bench extra
-        report["numba_rhs_ns"] = None
     return report
 
 

@@ -14,6 +14,47 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "studies"))
 
 import lbcs_jax  # noqa: E402
 
+# The quick tier (README: `python -m pytest -q -m quick`): a few minutes on 2 cores for a newcomer's
+# "does it work here": the equations, labels, certificates, one small sweep, one tuning step and the CLI.
+# A file name maps to the tests of it in the tier (None: every test of the file); tests/test_docs.py
+# checks that every name here is a test of its file.
+QUICK = {
+    "test_equations.py": None,
+    "test_params.py": None,
+    "test_docs.py": None,
+    "test_simulate.py": [
+        "test_easy_start_converges_with_nonincreasing_",
+        "test_loose_tolerance_is_labelled_untrustworthy_not_converged",
+        "test_step_cap_is_labelled_max_steps",
+        "test_settings_check_themselves_when_built",
+        "test_bad_settings_are_refused",
+        "test_cli_simulate_writes_three_files",
+        "test_cli_help_and_errors",
+    ],
+    "test_certify.py": [
+        "test_certificate_of_scenario_1_settles_the_rest_claim",
+        "test_certify_refuses_bad_input",
+        "test_margin_floors_hold_on_random_states",
+        "test_questions_on_a_hand_labelled_batch",
+        "test_certify_cli_prints_and_writes_json",
+    ],
+    "test_sweep.py": [
+        "test_sweep_rows_equal_simulate_one_by_one",
+        "test_wilson_interval_known_values",
+        "test_cli_sweep_writes_its_files",
+    ],
+    "test_tune.py": ["test_pack_unpack_round_trip", "test_gradient_matches_finite_differences"],
+    "test_config_errors.py": ["test_usage_error_is_one_line", "test_help_documents_the_exit_codes"],
+    "test_reprs.py": ["test_trajectory_repr_is_short", "test_cli_version"],
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        names = QUICK.get(item.path.name, ())
+        if names is None or getattr(item, "originalname", item.name) in names:
+            item.add_marker(pytest.mark.quick)
+
 
 @pytest.fixture(scope="module", autouse=True)
 def _release_compiled_programs():

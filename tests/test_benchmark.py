@@ -13,6 +13,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import numba_baseline  # noqa: E402
 import throughput  # noqa: E402
 
+# `numba` marks the tests that use numba (the bench extra); CI runs them again after installing it (.ci/run).
 needs_numba = pytest.mark.skipif(numba_baseline.numba is None, reason="numba not installed (the bench extra)")
 
 
@@ -36,6 +37,7 @@ def test_numpy_baseline_is_the_closed_loop():
             np.testing.assert_allclose(fb(0.0, y), np.asarray(vf(y, p)), rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.numba
 def test_throughput_smoke(tmp_path):
     out = tmp_path / "b.json"
     throughput.main(["--n", "2", "--scipy-n", "2", "--batch-sizes", "1", "2", "--solver", "tsit5", "--json", str(out)])
@@ -107,6 +109,7 @@ def test_lane_step_ab_smoke(monkeypatch):
     assert r["speedup"] > 0 and r["unrolled_traj_per_s"] > 0 and r["diffrax_step_traj_per_s"] > 0
 
 
+@pytest.mark.numba
 @needs_numba
 def test_numba_field_is_the_tools_to_rounding():
     from conftest import random_states
@@ -134,6 +137,7 @@ def test_numba_field_is_the_tools_to_rounding():
             )
 
 
+@pytest.mark.numba
 @needs_numba
 def test_numba_dop853_is_scipys_dop853():
     from scipy.integrate import solve_ivp
@@ -155,6 +159,7 @@ def test_numba_dop853_is_scipys_dop853():
         np.testing.assert_allclose(y, sol.y[:, -1], rtol=1e-6, atol=1e-8)
 
 
+@pytest.mark.numba
 def test_rhs_layouts_field_is_the_tools_and_shows_the_copied_sines(monkeypatch, tmp_path):
     """benchmarks/rhs_layouts.py: its struct-of-arrays field (with and without fusion boundaries) is the
     tool's barrier field to rounding, the boundaries leave XLA fewer sines and cosines than the

@@ -30,13 +30,47 @@ def test_readme_api_block_runs(capsys):
     assert capsys.readouterr().out.startswith("converged")
 
 
-def test_readme_documents_every_outcome_and_the_test_command():
+def test_readme_documents_every_outcome():
     text = README.read_text()
     for label in lb.OUTCOMES:
         assert f"| `{label}` |" in text
-    ci = (ROOT / ".ci" / "run").read_text()
-    cmd = "python -m pytest -q -n 2 --dist loadfile"
-    assert f"```bash\n{cmd}\n```" in text and f"{cmd}\n" in ci
+
+
+def readme_commands(text: str) -> tuple[str, list[str]]:
+    """The README's install command (the first line of its first bash block) and its one-line test commands."""
+    blocks = re.findall(r"```bash\n(.*?)```", text, re.S)
+    install = blocks[0].splitlines()[0]
+    tests = [b.strip() for b in blocks if b.strip().startswith("python -m pytest") and "\n" not in b.strip()]
+    return install, tests
+
+
+def ci_disagreements(readme: str, ci: str) -> list[str]:
+    """Where .ci/run does not run the README's install line and full-suite command as written."""
+    install, tests = readme_commands(readme)
+    lines = [line.strip() for line in ci.splitlines() if line.strip() and not line.strip().startswith("#")]
+    found = []
+    if install not in lines:
+        found.append(f"the README's install line {install!r} is not a line of .ci/run")
+    full = tests[-1]
+    at = [i for i, line in enumerate(lines) if line == full or line.endswith(f" {full}")]
+    if not at:
+        found.append(f"the README's test command {full!r} is not a line of .ci/run")
+    elif any("pip install" in line and line != install for line in lines[: at[0]]):
+        found.append("an install beyond the README's comes before its test command")
+    return found
+
+
+def test_ci_runs_the_readmes_install_and_test_commands_as_written():
+    """A newcomer's two commands are CI's: .ci/run holds the README's install line and full-suite command
+    verbatim (planted: another extra in CI's install, the bench extra installed first, no test command)."""
+    readme, ci = README.read_text(), (ROOT / ".ci" / "run").read_text()
+    install, tests = readme_commands(readme)
+    assert install == "python3 -m venv .venv && . .venv/bin/activate && pip install -e '.[test]'"
+    assert tests == ["python -m pytest -q -m quick", "python -m pytest -q -n 2 --dist loadfile"]
+    assert ci_disagreements(readme, ci) == []
+    assert ci_disagreements(readme, ci.replace("'.[test]'", "'.[test,bench]'"))
+    assert ci_disagreements(readme, f"pip install -e '.[bench]'\n{ci}")
+    assert ci_disagreements(readme, ci.replace(tests[-1], "python -m pytest -q -m quick"))
 
 
 def test_guide_defines_every_outcome():
@@ -121,3 +155,15 @@ def test_docs_and_the_notebook_name_only_what_the_top_level_holds():
             assert name in lb.__all__ or name == "__version__", f"{path}: lb.{name} is not in lbcs_jax.__all__"
             if name == "paper" and sub is not None:
                 assert sub in lb.paper.__all__, f"{path}: lb.paper.{sub} is not in lbcs_jax.paper.__all__"
+
+
+def test_every_quick_tier_name_is_a_test_of_its_file():
+    """The quick tier (tests/conftest.py's QUICK) names only tests that exist: a renamed or deleted test
+    would otherwise leave the tier silently smaller."""
+    from conftest import QUICK
+
+    for name, tests in QUICK.items():
+        path = ROOT / "tests" / name
+        assert path.is_file(), f"QUICK names {name}, which is not a test file"
+        defined = set(re.findall(r"^def (test\w*)\(", path.read_text(), re.M))
+        assert not set(tests or ()) - defined, f"{name}: {sorted(set(tests or ()) - defined)} are not its tests"

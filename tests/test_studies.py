@@ -76,6 +76,7 @@ def test_tune_study_smoke(tmp_path):
     assert "| held-out loss |" in text and (tmp_path / "doc" / "tune_run" / "before_after.png").exists()
 
 
+@pytest.mark.numba
 def test_probe_crossing_smoke():
     pytest.importorskip("numba")
     import probe_crossing
