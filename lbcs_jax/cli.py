@@ -33,7 +33,7 @@ import numpy as np
 from .formulation import FORMULATIONS
 from .params import STATE_NAMES, scenario
 from .reproduce import REPRODUCE_SETTINGS
-from .simulate import LATERAL_MODES, OUTCOMES, SOLVER_NAMES, Settings, simulate
+from .simulate import LATERAL_MODES, OUTCOMES, SIMULATE_SETTINGS, SOLVER_NAMES, Settings, simulate
 from .store import atomic_savez, provenance
 from .sweep_config import (
     MAX_STEPS_MAX,
@@ -250,7 +250,7 @@ def _explain_label(traj, params) -> str:
 def cmd_simulate(args) -> int:
     _check_t1(args.t1)
     sc = scenario(args.scenario, t1=args.t1 if args.t1 is not None else 300.0)
-    settings = _settings_from(args, REPRODUCE_SETTINGS)  # lbcs simulate integrates as lbcs reproduce does
+    settings = _settings_from(args, SIMULATE_SETTINGS)  # lb.simulate's defaults
     out = _out_dir(args)
     print(f"simulating {sc.name} over [0, {sc.t1:g}] s with {settings.solver} (rtol={settings.rtol:g}) ...")
     t_start = time.perf_counter()
@@ -468,7 +468,7 @@ def _add_simulate(sub) -> None:
     p.add_argument("--scenario", type=int, choices=(1, 2), required=True, help="paper scenario (Table 1 or 2)")
     p.add_argument("--t1", type=float, default=None, help="horizon in s (default 300, as in the paper's figures)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
-    _add_settings_args(p, REPRODUCE_SETTINGS)
+    _add_settings_args(p, SIMULATE_SETTINGS)
     p.set_defaults(func=cmd_simulate)
 
 

@@ -25,29 +25,21 @@ from .mirror import mirror_check
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
 from .realizability import summarize_realizability
-from .simulate import Settings, Trajectory, _verify_jit, axis_parted_at, simulate, verification_partner
+from .simulate import (
+    SIMULATE_SETTINGS,
+    Settings,
+    Trajectory,
+    _verify_jit,
+    axis_parted_at,
+    simulate,
+    verification_partner,
+)
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 
-REPRODUCE_SETTINGS = Settings(
-    formulation="barrier",
-    solver="sundman_dp5",
-    rtol=1e-8,
-    atol=1e-10,
-    max_steps=60_000_000,
-    n_save=3001,
-    lateral="mirror",
-    verify_atol=1e-3,
-)
-"""Settings of ``lbcs reproduce`` (and ``lbcs simulate``): barrier coordinates with the crossing solver
-(:mod:`lbcs_jax.crossing`) and the mirror model inside 0.1 m of the target on vertical passages at the
-speed bound (docs/numerics.md, section 2): scenario 1 over 300 s in ≈ 2.5e5 steps, its vertical channel
-within 2e-13 m of an independent implementation of the model and of the full integration to the first
-turn-around (the full lateral relay costs ≈ 1e7 steps a crossing and, at ε = 1e-12, breaks the mirror law).
-Scenario 2 approaches along y (a lateral passage, across a relay): the model declines it and the full
-integration gets through (≈ 3.1e7 steps under this step cap). Runs are verified (``reproduce(verify=True)``)
-to 1 mm + 1e-6·|e| (``verify_atol``, ``verify_rtol``): the claims are decided at the metre scale (r_τ = 1 m),
-and scenario 2's verification partner parts from it after its crossing (by up to 100 m later)
-(docs/numerics.md, section 5)."""
+REPRODUCE_SETTINGS = SIMULATE_SETTINGS
+"""Settings of ``lbcs reproduce``: one run's defaults, :data:`~lbcs_jax.simulate.SIMULATE_SETTINGS`.
+Scenario 2 approaches along y (a lateral passage, across a relay): the mirror model declines it and the
+full integration gets through under this step cap (docs/numerics.md, section 5)."""
 
 PAPER_REACH_TIME = {1: 90.0, 2: 70.0}
 """t_τ claimed in the paper (Fig. 5 caption: hovering from t = 90; section VI-B: t_τ = 70)."""

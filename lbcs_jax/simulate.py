@@ -365,6 +365,53 @@ def _stop_condition(t, y, args, **kwargs):
 
 DEFAULT_SETTINGS = Settings()
 
+SIMULATE_SETTINGS = Settings(
+    formulation="barrier",
+    solver="sundman_dp5",
+    rtol=1e-8,
+    atol=1e-10,
+    max_steps=60_000_000,
+    n_save=3001,
+    lateral="mirror",
+    verify_atol=1e-3,
+)
+"""The defaults of one run: :func:`simulate` without ``settings``, ``lbcs simulate`` and ``lbcs reproduce``.
+
+Barrier coordinates with the crossing solver (:mod:`lbcs_jax.crossing`) and the mirror model inside
+``mirror_radius`` of the target on vertical passages at the speed bound (docs/numerics.md, section 2):
+the way through the paper's target crossings, where the full lateral relay needs orders of magnitude
+more steps; the step cap is a budget for one run over the paper's 300 s. :class:`Settings`' own field
+defaults (``lateral="full"``, 200 000 steps, 601 saved times) are a sweep's budget per sample.
+``verify_atol`` is 1 mm: the claims of one run are decided at the metre scale (r_τ = 1 m), and a
+partner that parts by less is no contradiction (docs/numerics.md, section 5). Overrides:
+:func:`run_settings`."""
+
+
+def run_settings(settings: Settings | None = None, **overrides) -> Settings:
+    """The settings of one run: ``settings`` (default :data:`SIMULATE_SETTINGS`) with ``overrides``.
+
+    With the defaults, overrides that name a solver or formulation the mirror model does not fit (a
+    diffrax solver, coordinates other than ``barrier``) and no ``lateral`` integrate the lateral motion
+    in full, as ``lbcs simulate --solver tsit5`` does; an explicit ``lateral="mirror"`` that does not fit
+    is refused by :class:`Settings`.
+
+    Raises:
+        ValueError: an unknown setting, a value :class:`Settings` refuses, or ``settings`` that is not
+            a :class:`Settings`.
+    """
+    bad = set(overrides) - set(Settings._fields)
+    if bad:
+        raise ValueError(f"unknown simulate setting(s) {sorted(bad)}; valid: {Settings._fields}")
+    if settings is None:
+        s = SIMULATE_SETTINGS._replace(lateral="full")._replace(**overrides)  # a Settings checks itself
+        if "lateral" not in overrides and s.solver in CROSSING_SOLVERS and s.formulation == "barrier":
+            s = s._replace(lateral=SIMULATE_SETTINGS.lateral)
+        return s
+    if not isinstance(settings, Settings):
+        raise ValueError(f"settings must be an lbcs_jax.Settings, got {type(settings).__name__}")
+    return settings._replace(**overrides)
+
+
 STIFF_STEP_CONTROL = MappingProxyType({"pcoeff": 0.3, "icoeff": 0.4, "newton_rtol": 1e-5, "newton_atol": 1e-7})
 """Kvaerno5 step control measured on Table 1's δ3 = 1000 (stiff) workloads: a PI controller and
 Newton tolerances looser than the step's — the implicit solvers' default (:func:`step_control`).
@@ -727,8 +774,9 @@ def simulate(
         params: :class:`~lbcs_jax.Params`, e.g. ``scenario(1).params``.
         t1: final time, s.
         t0: initial time, s.
-        settings: :class:`Settings`; keyword ``overrides`` replace single fields
-            (e.g. ``simulate(x0, p, rtol=1e-8, solver="tsit5")``).
+        settings: :class:`Settings`; default :data:`SIMULATE_SETTINGS` (``lbcs simulate``'s). Keyword
+            ``overrides`` replace single fields (e.g. ``simulate(x0, p, rtol=1e-8, solver="tsit5")``;
+            :func:`run_settings`).
         verify: ``True`` runs a second, independent integration
             (:func:`verification_partner`), or pass its :class:`Settings`; the result then
             carries ``parted_at``/``verify_max_diff``, and a ``converged`` or
@@ -743,13 +791,7 @@ def simulate(
             solver or setting.
     """
     require_x64()
-    s = settings or Settings()
-    bad = set(overrides) - set(Settings._fields)
-    if bad:
-        raise ValueError(f"unknown simulate setting(s) {sorted(bad)}; valid: {Settings._fields}")
-    if not isinstance(s, Settings):
-        raise ValueError(f"settings must be an lbcs_jax.Settings, got {type(s).__name__}")
-    s = s._replace(**overrides)  # a Settings checks itself
+    s = run_settings(settings, **overrides)
     validate_params(params)
     x0 = validate_state(x0, params)
     if np.ndim(x0) != 1:
