@@ -1,9 +1,9 @@
-"""The mirror model's pieces on hand-built states (the fifth mutation run, docs/testing.md): the ball
-geometry of lbcs_jax.mirror (approach, axial, across_amplitude, the masks), set_aside / put_back /
-d_over_g against formulas written out here, crossing._MirrorModel's entry/exit detection, switch and
-bookkeeping with a recording field, and how label_solution turns the model's record into labels and
-fields. No integration except one short run at the end; expectations never come from the code under
-test (numpy formulas, exact binary distances, thresholds hit exactly)."""
+"""The mirror model's pieces on hand-built states: the ball geometry of lbcs_jax.mirror (approach, axial,
+across_amplitude, the masks), set_aside / put_back / d_over_g against formulas written out here,
+crossing._MirrorModel's entry/exit detection, switch and bookkeeping with a recording field, and how
+label_solution turns the model's record into labels and fields. No integration except two short runs at
+the end; expectations never come from the code under test (numpy formulas, exact binary distances,
+thresholds hit exactly). Each test's docstring says first which wrong answer it catches."""
 
 from types import SimpleNamespace
 
@@ -92,7 +92,9 @@ def _G(y, p):
 
 
 def test_approach_distance_rate_axis_and_offset(p):
-    """|e| = 0.13 (3-4-12 triangle), axis = the largest |e_k| (negative z here), the offset across it
+    """Catches a wrong distance, axis (not the largest |e_k|), offset or rate, and a NaN rate at the target.
+
+    |e| = 0.13 (3-4-12 triangle), axis = the largest |e_k| (negative z here), the offset across it
     0.05, the rate e·vel/|e|; at the target the rate is 0, not NaN."""
     y = _y(e=(0.03, -0.04, -0.12), eta=(0.2, -0.3, 1.5, 0.1, 0.2, 0.3))
     d, rate, axis, across = approach(y, p, BAR)
@@ -120,6 +122,8 @@ def _identity_form(lyapunov=None):
 
 
 def test_axial_needs_z_a_narrow_offset_and_the_speed_bound_towards_the_target(p):
+    """Catches a passage called axial off z, with an offset over APPROACH_RTOL·R, below the speed bound, away from the
+    target, or with the speed read along another axis."""
     form = _identity_form()
     vz = APPROACH_SPEED_FRAC * 1.3  # exactly the threshold on vmax_z = 1.3
     below = _y(e=(0.0, 0.0, -0.1), eta=(0.7, 0.6, vz, 0.1, 0.2, 0.3))
@@ -141,6 +145,7 @@ def test_axial_needs_z_a_narrow_offset_and_the_speed_bound_towards_the_target(p)
 
 
 def test_across_amplitude_is_the_hand_formula(p):
+    """Catches an across amplitude other than sqrt(2·aside/(3 + B)), or nonzero for a part that carries nothing."""
     y = _y(e=(1e-3, -2e-3, -0.1), ang=(0.1, -0.2, 0.3), eta=(0.05, -0.04, 6.0, 0.3, -0.2, 0.1))
     S, D = _margins(y, p)
     B = np.sum(np.asarray(p.gains.xi) / S) + np.sum(np.asarray(p.gains.gamma) / D)
@@ -151,6 +156,7 @@ def test_across_amplitude_is_the_hand_formula(p):
 
 
 def test_lateral_mask_and_freeze_lateral():
+    """Catches a lateral mask or freeze on the wrong channels, or a freeze applied when it is off."""
     for axis, want in [(0, [0, 1, 1]), (1, [1, 0, 1]), (2, [1, 1, 0])]:
         np.testing.assert_array_equal(np.asarray(lateral_mask(axis)), [*want, 0, 0, 0, *want, 0, 0, 0])
     ydot = jnp.arange(1.0, 13.0)
@@ -171,12 +177,15 @@ def _d_over_g_by_hand(y, axis, p):
 
 
 def test_d_over_g_is_the_velocity_margin_over_G(p):
+    """Catches D_a/G with the wrong velocity margin or the wrong G."""
     y = _y(e=(0.03, -0.04, -0.12), ang=(0.1, 0.0, 0.0), eta=(0.2, -0.3, 1.5, 0.1, 0.2, 0.3))
     for axis in (0, 1, 2):
         assert float(d_over_g(y, axis, p, BAR)) == pytest.approx(_d_over_g_by_hand(y, axis, p), rel=1e-13)
 
 
 def test_set_aside_zeroes_the_channels_across_the_axis_and_returns_their_part_of_L(p):
+    """Catches set_aside zeroing the wrong channels, returning another part of L than theirs, or a c other than D/G of
+    the zeroed state."""
     y = _y(e=(2e-3, -3e-3, -0.1), ang=(0.01, -0.02, 0.03), eta=(0.3, -0.2, 6.0, 0.1, -0.1, 0.2))
     y0, lateral, aside, c = set_aside(y, 2, p, BAR)
     want0 = np.asarray(y).copy()
@@ -199,6 +208,8 @@ def _exit_state():
 
 
 def test_put_back_is_the_scaled_time_reversal_image_carrying_the_part(p):
+    """Catches put_back giving other than a scaled time-reversal image, or one that does not carry the part set
+    aside."""
     y = _y(e=(2e-3, -3e-3, -0.1), ang=(0.01, -0.02, 0.03), eta=(0.3, -0.2, 6.0, 0.1, -0.1, 0.2))
     _, lateral, aside, _ = set_aside(y, 2, p, BAR)
     ye = _exit_state()
@@ -214,7 +225,10 @@ def test_put_back_is_the_scaled_time_reversal_image_carrying_the_part(p):
 
 
 def test_put_back_on_a_quadratic_energy_and_where_nothing_can_be_carried(p):
-    """L = Σ w_i y_i²: the part of L of the image scaled by s is s²·Σ w_i image_i², so the scale is
+    """Catches a wrong scale on a quadratic energy, and "carried" said where there is no image or no positive part (or
+    not said where nothing was set aside).
+
+    L = Σ w_i y_i²: the part of L of the image scaled by s is s²·Σ w_i image_i², so the scale is
     sqrt(aside / that) exactly; nothing to put back is carried only where nothing was set aside."""
     w = jnp.arange(1.0, 13.0)
     form = _identity_form(lambda y, params: jnp.sum(w * y * y))
@@ -242,6 +256,8 @@ def test_put_back_on_a_quadratic_energy_and_where_nothing_can_be_carried(p):
 
 
 def test_put_back_falls_back_to_the_bare_image(p):
+    """Catches put_back returning a scaled image where the energy cannot be evaluated, or calling the bare image
+    carried."""
     w = jnp.arange(1.0, 13.0)
     lateral = jnp.zeros(12).at[0].set(0.5).at[6].set(0.25)
     # an energy that cannot be evaluated at the scale found (NaN past y_0 = 0.75; scale 2 is needed):
@@ -255,7 +271,9 @@ def test_put_back_falls_back_to_the_bare_image(p):
 
 @pytest.mark.parametrize("excess, carried", [(2.5e-6, True), (4e-6, False)])
 def test_put_back_energy_tolerance(p, excess, carried):
-    """An energy in which any nonzero image carries the same c (so the scale stays at its first guess):
+    """Catches an exit called carried beyond ENERGY_RTOL·|aside| + 1e-12·|L|, or not carried within it.
+
+    An energy in which any nonzero image carries the same c (so the scale stays at its first guess):
     the exit is carried where |c − aside| ≤ ENERGY_RTOL·|aside| + 1e-12·|L| — 3e-6 at aside = 2,
     L = 1e6."""
     assert mirror.ENERGY_RTOL == 1e-6
@@ -268,7 +286,9 @@ def test_put_back_energy_tolerance(p, excess, carried):
 
 
 def test_put_back_refines_a_first_guess_that_is_off(p):
-    """L = Σ w_i y_i² + c·y_0: the part the image carries at scale s is q s² + 0.5 c s (q = Σ w_i image_i²),
+    """Catches put_back stopping at its first guess instead of refining it to the root.
+
+    L = Σ w_i y_i² + c·y_0: the part the image carries at scale s is q s² + 0.5 c s (q = Σ w_i image_i²),
     so the first guess sqrt(aside/(f(1) + aside)) is not its root; the secant must reach the root of the
     quadratic."""
     w = jnp.arange(1.0, 13.0)
@@ -292,6 +312,8 @@ def _model(p):
 
 
 def test_initial_state_and_record(p):
+    """Catches an initial model state or record of the wrong shape, dtype or value (inside, a count, a first time other
+    than inf)."""
     m, rec = _model(p).initial(_y(), 6)
     assert all(isinstance(v, jax.Array) and v.shape == () for v in m if v is not m.lateral)  # a loop carry
     assert not bool(m.inside) and m.inside.dtype == bool and int(m.axis) == 2 and int(m.event) == 0
@@ -317,6 +339,7 @@ def _unpack(rec):
 
 
 def test_record_marks_the_saves_made_inside_a_ball(p):
+    """Catches the record marking saves not made in this pass, or saves made outside a ball."""
     model = _model(p)
     rec = _rec(aside=(9.0, 0, 0, 0, 0, 0), inside=(True, False, False, False, False, False), count=2, first=0.5)
     inside_ball = _ball(p, inside=True, aside=2.5)
@@ -329,6 +352,8 @@ def test_record_marks_the_saves_made_inside_a_ball(p):
 
 
 def test_time_to_exit(p):
+    """Catches a wrong time to exit, one not 0 past the exit distance, or a finite one outside a ball, moving in, or at
+    rest."""
     model = _model(p)
     y = _y(e=(0.0, 0.0, 0.05), eta=(0, 0, 0.5, 0, 0, 0))  # moving out along +z at 1.3·tanh(0.5) = 0.6 m/s
     rate = 1.3 * np.tanh(0.5)
@@ -341,6 +366,8 @@ def test_time_to_exit(p):
 
 
 def test_detect_entry_and_exit_at_their_boundaries(p):
+    """Catches an entry or exit detected one ulp off its boundary, on a rejected step, from on the sphere, below the
+    speed bound, with a wide offset, or twice."""
     model = _model(p)
     out, ok = jnp.asarray(True), jnp.asarray(True)
     y0 = _y(e=(0.0, 0.0, -0.25))
@@ -379,6 +406,8 @@ def _entry_state():
 
 
 def test_switch_on_entry_sets_the_lateral_part_aside(p):
+    """Catches an entry that zeroes the wrong channels, keeps the full field, stores the wrong ball (axis, r_in, aside,
+    c_in, i_in), or miscounts the entry."""
     model = _model(p)
     y = _entry_state()
     f, k = jnp.ones(12), jnp.asarray(0.7)
@@ -402,7 +431,9 @@ def test_switch_on_entry_sets_the_lateral_part_aside(p):
 
 
 def test_switch_declines_a_wide_swing(p):
-    """An entry whose lateral part can reach an offset > 0.1 R is not modelled: the state and the ball
+    """Catches an entry modelled although its lateral part can reach an offset over 0.1 R.
+
+    An entry whose lateral part can reach an offset > 0.1 R is not modelled: the state and the ball
     are left as they were (the full loop goes on)."""
     model = _model(p)
     y = _entry_state().at[6].set(1.2).at[7].set(-0.9)
@@ -420,7 +451,9 @@ def test_switch_declines_a_wide_swing(p):
 
 
 def test_switch_takes_a_swing_that_reaches_exactly_a_tenth_of_the_radius(p):
-    """A form in which B = 9 exactly (each ξ_i/S_i, γ_j/D_j is 1) and the part set aside is exactly the
+    """Catches ">=" for ">" at the wide-swing edge: a swing reaching exactly 0.1 R declined.
+
+    A form in which B = 9 exactly (each ξ_i/S_i, γ_j/D_j is 1) and the part set aside is exactly the
     L = a·η_v² chosen: sqrt(2a/12) = 0.1 R to the last bit for a = 6 (0.1 R)², and one ulp more is wide."""
     edge = APPROACH_RTOL * R
     a = 6.0 * edge * edge
@@ -449,6 +482,8 @@ def _inside_ball(p, i_in=2, c_factor=1.0):
 
 
 def test_switch_on_exit_puts_the_part_back(p):
+    """Catches an exit that does not put the part back, keeps the field used inside, or leaves the ball or record
+    wrong."""
     model = _model(p)
     ye = _exit_state()
     f, k = jnp.ones(12), jnp.asarray(0.7)
@@ -467,6 +502,7 @@ def test_switch_on_exit_puts_the_part_back(p):
 
 
 def test_switch_on_exit_marks_a_ball_passed_between_two_saves(p):
+    """Catches an exit that does not mark the next save as the first after a ball."""
     model = _model(p)
     ye = _exit_state()
     for i_next in (3, 5):
@@ -480,7 +516,9 @@ def test_switch_on_exit_marks_a_ball_passed_between_two_saves(p):
 
 @pytest.mark.parametrize("c_factor, broken", [(1.0, False), (1 / 1.005, False), (1 / 1.02, True), (1 / 0.98, True)])
 def test_switch_on_exit_checks_the_premise(p, c_factor, broken):
-    """D_z/G at the exit against its entry value: 0.5 % off is within PREMISE_RTOL (1 %), 2 % either
+    """Catches a premise check with the wrong tolerance or side, or an asymmetric record that resets.
+
+    D_z/G at the exit against its entry value: 0.5 % off is within PREMISE_RTOL (1 %), 2 % either
     way is not, and the run's record says so (asymmetric)."""
     assert PREMISE_RTOL == 0.01
     model = _model(p)
@@ -492,6 +530,7 @@ def test_switch_on_exit_checks_the_premise(p, c_factor, broken):
 
 
 def test_switch_on_exit_that_cannot_carry_the_part_breaks_the_premise(p):
+    """Catches an exit that cannot carry the part yet keeps the premise, or changes the state."""
     model = _model(p)
     m = _inside_ball(p)._replace(lateral=jnp.zeros(12))  # no image to scale
     y2, *_, rec2 = model.switch(_exit_state(), jnp.ones(12), 0.7, 1.1, m, _rec(), _recording_field, 4)
@@ -500,6 +539,7 @@ def test_switch_on_exit_that_cannot_carry_the_part_breaks_the_premise(p):
 
 
 def test_switch_does_nothing_without_an_event_or_after_the_last_save(p):
+    """Catches a switch that changes the state, field, ball or record without an event or after the last save."""
     model = _model(p)
     y, f, k = _entry_state(), jnp.arange(12.0), jnp.asarray(0.7)
     rec = _rec(count=1, first=0.5)
@@ -512,7 +552,9 @@ def test_switch_does_nothing_without_an_event_or_after_the_last_save(p):
 
 
 def test_result_says_whether_the_run_ends_inside_a_ball(p):
-    """``inside_end`` is the model's status after the last step (nothing is switched after the last save),
+    """Catches inside_end read from the record's last entry instead of the model's status.
+
+    ``inside_end`` is the model's status after the last step (nothing is switched after the last save),
     not the record's last entry, which also marks a ball passed between the last two saves."""
     model = _model(p)
     rec = _rec(aside=(0, 0, 0, 0, 1.5, 1.5), inside=(False,) * 4 + (True, True), count=2, first=0.9, asym=True)
@@ -527,9 +569,10 @@ def test_result_says_whether_the_run_ends_inside_a_ball(p):
 
 
 def test_a_ball_passed_between_the_last_two_saves_does_not_end_the_run_inside(p):
-    """n_save = 2: a ball entered and left between t0 and t1; the last save (outside) is marked as the
-    first after a ball, but the run did not end inside one (found by the fifth mutation run: it said so,
-    and a converged run became unresolved)."""
+    """Catches a run said to end inside a ball passed between its last two saves (a converged run made unresolved).
+
+    n_save = 2: a ball entered and left between t0 and t1; the last save (outside) is marked as the
+    first after a ball, but the run did not end inside one."""
     model = _model(p)
     y_in = jnp.zeros(12).at[0].set(1e-3).at[2].set(-0.1).at[6].set(0.05).at[8].set(6.0)  # entering at 1 m/s
     m, rec = model.initial(y_in, 2)
@@ -557,6 +600,8 @@ def _label(p, ys, mirrored, result=0, n_valid=5):
 
 
 def test_label_solution_adds_the_part_and_reports_the_passages():
+    """Catches L without the part set aside added back, modelled marks past the stop, wrong modelled_from or n_modelled,
+    or a rising part not labelled lyapunov_increase."""
     p = lb.scenario(1).params
     ys = jnp.zeros((5, 12)).at[:, 2].set(jnp.linspace(-0.5, -0.1, 5)).at[:, 8].set(6.0)  # rising at the bound
     aside = jnp.asarray([3.0, 2.0, 1.0, 0.5, 0.25])
@@ -586,7 +631,10 @@ def test_label_solution_adds_the_part_and_reports_the_passages():
 
 
 def test_label_solution_keeps_labels_that_are_no_answer():
-    """An asymmetric passage or an end inside a ball only doubts converged / not_converged."""
+    """Catches the model's doubt overriding a label that is no answer (max_steps), or changing a label it does not
+    doubt.
+
+    An asymmetric passage or an end inside a ball only doubts converged / not_converged."""
     p = lb.scenario(1).params
     ys = jnp.zeros((5, 12)).at[:, 2].set(jnp.linspace(-0.5, -0.1, 5)).at[:, 8].set(6.0)
     for asym, end in [(True, False), (False, True), (True, True)]:
@@ -603,7 +651,10 @@ def test_label_solution_keeps_labels_that_are_no_answer():
 
 
 def test_a_short_run_through_the_ball():
-    """Table 1, 1 m below the target at the speed bound, lateral offsets 1e-5 m, −2e-5 m (a small relay:
+    """Catches the traced model entering or leaving the ball at the wrong time, modelling the wrong saves, or L without
+    the part set aside.
+
+    Table 1, 1 m below the target at the speed bound, lateral offsets 1e-5 m, −2e-5 m (a small relay:
     ≈ 8e4 steps to 1.2 s): one ball, entered at |e| = 0.1 m (t = 0.9 s) and left at 0.1 m on the other
     side (t ≈ 1.1 s); the saves at 1.0 and 1.1 s are inside with the lateral part set aside, and L
     carries that part there (≈ the lateral energy 3e-7 s before the entry)."""
@@ -627,7 +678,9 @@ def test_a_short_run_through_the_ball():
 
 
 def test_a_ball_between_the_only_two_saves_through_the_solver():
-    """The traced path of the fix above: the 1 m start saved at t0 and t1 = 1.2 s only; the ball
+    """Catches crossing.solve saying a run ends inside a ball passed between its only two saves.
+
+    The traced path of the fix above: the 1 m start saved at t0 and t1 = 1.2 s only; the ball
     (0.9–1.1 s) lies between them, so the last save is marked as the first after a ball, and the run
     did not end inside one."""
     p = lb.scenario(1).params

@@ -1,12 +1,12 @@
-"""Tests that kill the mutants mutmut found surviving in lbcs_jax/certify.py (issue 20).
+"""Every bound of lbcs_jax.certify against its exact value, and the text of its reports.
 
-Each test names the mutants it was written against (``mutmut show lbcs_jax.certify.x_<name>__mutmut_<n>``).
 Every expectation is computed here by hand, in exact rational arithmetic (``Fraction``) from the
 formulas of docs/certificates.md and the module docstring, never by the code under test; the
 states' L(x0) comes from ``lyapunov`` (another module). The rounding rule is part of what is tested:
 "upper bounds are multiplied by 1 + 1e-12 and lower bounds by 1 − 1e-12" (``ROUNDING_SLACK``), so a
 bound must lie on the safe side of its exact value by at least that slack (``_lower``/``_upper``) and
-not be looser than a few dozen slacks. docs/testing.md ("Mutation testing") lists the verdicts.
+not be looser than a few dozen slacks. Each test's docstring says first which wrong answer it catches,
+then the mutants it was written against (``mutmut show lbcs_jax.certify.x_<name>__mutmut_<n>``).
 
 One parameter set, ``P``, has every limit, gain and length distinct and away from 0, 1 and 2, so that
 ``x**2``, ``x*2`` and ``x**3`` differ, and a small barrier floor (B_min ≈ 1.7), so that the rounding of
@@ -113,19 +113,25 @@ def settled_exact(r=RADIUS, s=0.05, w=0.05, f=0.5):
 
 
 def test_barrier_floor_is_the_exact_sum_rounded_down():
-    """barrier_floor 1–15: every term (2ξ/amax², 2γ/vmax²) and the downward rounding."""
+    """Catches a barrier floor with a wrong term, or rounded up past its exact value.
+
+    barrier_floor 1–15: every term (2ξ/amax², 2γ/vmax²) and the downward rounding."""
     _lower(barrier_floor(P), b_min(), k=4)
 
 
 def test_lyapunov_floor_is_eps_squared_times_the_rounded_barrier_floor_rounded_down():
-    """lyapunov_floor 1 (÷ (1 − 1e-12): the floor of a floor, so exact to rounding), 2–5."""
+    """Catches a Lyapunov floor other than ε²·B_min, or rounded up.
+
+    lyapunov_floor 1 (÷ (1 − 1e-12): the floor of a floor, so exact to rounding), 2–5."""
     _lower(lyapunov_floor(P), eps2() * b_min(), k=4)
     # its own slack on top of B_min's: two slacks below the exact ε²·B_min
     assert fr(lyapunov_floor(P)) <= eps2() * b_min() * (1 - 2 * S12 + TINY)
 
 
 def test_dissipation_rate_bound_is_sum_delta_vmax_squared_rounded_up():
-    """dissipation_rate_bound 1–5."""
+    """Catches a dissipation rate bound other than Σ δ·vmax², or rounded down below its exact value.
+
+    dissipation_rate_bound 1–5."""
     _upper(dissipation_rate_bound(P), rate(), k=4)
 
 
@@ -133,7 +139,9 @@ def test_dissipation_rate_bound_is_sum_delta_vmax_squared_rounded_up():
 
 
 def test_lyapunov_band_lower_edge_is_L0_minus_R_t_and_upper_edge_is_L0():
-    """lyapunov_band 1–16: max(L_inf, L0 − R·t) below, L0 above, broadcast over t."""
+    """Catches a band edge other than max(L_inf, L0 − R·t) below or L0 above, or not broadcast over t.
+
+    lyapunov_band 1–16: max(L_inf, L0 − R·t) below, L0 above, broadcast over t."""
     L0 = 100.0
     t = np.array([0.0, 1.5, 4.0])
     low, high = lyapunov_band(L0, t, P)
@@ -151,7 +159,9 @@ def test_lyapunov_band_lower_edge_is_L0_minus_R_t_and_upper_edge_is_L0():
 
 
 def test_trap_level_is_eps2_B_plus_one_plus_B_r2_over_two_rounded_down():
-    """trap_level 1–15: ε²·B_min + (1 + B_min)·r²/2; 3 (÷ (1 − 1e-12)) shows because B_min ≈ 1.7
+    """Catches a trap level with a wrong term, or rounded up.
+
+    trap_level 1–15: ε²·B_min + (1 + B_min)·r²/2; 3 (÷ (1 − 1e-12)) shows because B_min ≈ 1.7
     moves the exact value by less than the final slack."""
     for r in (RADIUS, 2.5):
         _lower(trap_level(r, P), eps2() * b_min() + (1 + b_min()) * fr(r) ** 2 / 2, k=6)
@@ -159,7 +169,10 @@ def test_trap_level_is_eps2_B_plus_one_plus_B_r2_over_two_rounded_down():
 
 
 def test_trap_radius_is_the_root_of_the_trap_level_rounded_up():
-    """trap_radius 1–19: sqrt(2·(c − ε²B_min)/(1 + B_min)), larger by at least one slack; the
+    """Catches a trap radius that is not the inverse of the trap level, is rounded down, or is not 0 at and below the
+    floor.
+
+    trap_radius 1–19: sqrt(2·(c − ε²B_min)/(1 + B_min)), larger by at least one slack; the
     inverse of trap_level; 0 at and below the floor (max(·, 0), not max(·, 1))."""
     for c in (5.0, 154.0):
         got = fr(trap_radius(c, P))
@@ -176,7 +189,9 @@ def test_trap_radius_is_the_root_of_the_trap_level_rounded_up():
 
 
 def test_margin_floors_are_the_sharpened_eqs_34_35_rounded_down():
-    """margin_floors 1, 2, 5–29: S_s ≥ ξ_s/(c/ε² − B_min + 2ξ_s/amax_s²), D_d likewise with γ_d, vmax_d.
+    """Catches margin floors with a wrong term, or rounded up.
+
+    margin_floors 1, 2, 5–29: S_s ≥ ξ_s/(c/ε² − B_min + 2ξ_s/amax_s²), D_d likewise with γ_d, vmax_d.
     c = 50·ε²·B_min so that the slack of c·(1 + 1e-12)/ε² dominates the one of B_min."""
     c = float(50 * eps2() * b_min())
     S, D = margin_floors(c, P)
@@ -189,7 +204,9 @@ def test_margin_floors_are_the_sharpened_eqs_34_35_rounded_down():
 
 
 def test_margin_floors_at_the_floor_are_the_half_squared_bounds():
-    """At c = inf L = ε²·B_min (x_e: zero angles and velocities) S_s = ½amax_s², D_d = ½vmax_d² are
+    """Catches margin floors above the values ½amax², ½vmax² attained at the floor of L (or far below them).
+
+    At c = inf L = ε²·B_min (x_e: zero angles and velocities) S_s = ½amax_s², D_d = ½vmax_d² are
     attained, so the floors may not exceed them (and are close to them)."""
     S, D = margin_floors(lyapunov_floor(P), P)
     half_a2 = np.asarray(AMAX) ** 2 / 2
@@ -202,7 +219,9 @@ def test_margin_floors_at_the_floor_are_the_half_squared_bounds():
 
 
 def test_settled_level_matches_the_term_by_term_bound():
-    """settled_level: the default tolerances (1–3), radius/speed/rate/angle used (4–23), every term
+    """Catches a settled level with a wrong tolerance, term or rounding direction.
+
+    settled_level: the default tolerances (1–3), radius/speed/rate/angle used (4–23), every term
     (S, D, B, V1, arms, V2, V3, level: 35–102) and the upward rounding."""
     _upper(settled_level(P), settled_exact(), k=4)  # defaults 0.05 m/s, 0.05 rad/s, 0.5·amax, r_τ
     _upper(
@@ -218,7 +237,9 @@ def test_settled_level_matches_the_term_by_term_bound():
 
 
 def test_settled_level_caps_each_arm_deviation_at_two():
-    """|R e_k − e_k| ≤ 2 (settled_level arm1/arm2 cap 2.0 → 3.0): angle bounds near π/2 at 0.9 of them."""
+    """Catches an arm deviation |R e_k − e_k| capped at other than 2.
+
+    |R e_k − e_k| ≤ 2 (settled_level arm1/arm2 cap 2.0 → 3.0): angle bounds near π/2 at 0.9 of them."""
     amax = (1.5, 1.45, 1.55)
     p = lb.make_params(
         l=ARM, angle_max=amax, vel_max=VMAX, tau=TAU, radius=RADIUS, xi=XI, gamma=GAMMA, delta=DELTA, eps=EPS
@@ -246,12 +267,16 @@ def test_settled_level_caps_each_arm_deviation_at_two():
     ],
 )
 def test_settled_level_is_inf_when_the_settled_set_leaves_D(tol):
-    """Σ not inside D(L): no bound (inf), whatever the other tolerances."""
+    """Catches a finite settled level where the settled set leaves D(L).
+
+    Σ not inside D(L): no bound (inf), whatever the other tolerances."""
     assert float(settled_level(P, **tol)) == math.inf
 
 
 def test_settled_level_just_inside_D_is_finite():
-    """Tolerances just below the bounds (0.99·min vmax, angle fraction 0.99): finite and as
+    """Catches a settled level refused (inf) or miscomputed just inside D(L).
+
+    Tolerances just below the bounds (0.99·min vmax, angle fraction 0.99): finite and as
     computed by hand (the conditions are strict inequalities on the tolerances only)."""
     tol = dict(speed_tol=0.69, rate_tol=0.59, angle_tol_frac=0.99)
     _upper(settled_level(P, **tol), settled_exact(RADIUS, 0.69, 0.59, 0.99), k=4)
@@ -261,7 +286,9 @@ def test_settled_level_just_inside_D_is_finite():
 
 
 def test_settle_time_bound_is_the_band_gap_over_the_rate():
-    """settle_time_bound: (L0 − L_Σ)/R from the rounded-up L_Σ and R, rounded down (1–23); 3
+    """Catches a settle-time bound other than (L0 − L_Σ)/R, or rounded up.
+
+    settle_time_bound: (L0 − L_Σ)/R from the rounded-up L_Σ and R, rounded down (1–23); 3
     (L0 ÷ (1 − 1e-12)) passes a plain window, so the near edge is the documented ingredients'."""
     for L0 in (154.0, 40.0):
         got = fr(settle_time_bound(L0, P))
@@ -277,7 +304,9 @@ def test_settle_time_bound_is_the_band_gap_over_the_rate():
 
 
 def test_settle_time_bound_is_zero_at_or_below_the_settled_level_and_without_a_bound():
-    """A start already at or below L_Σ rules out nothing (max(·, 0), not max(·, 1)); with no L_Σ
+    """Catches a nonzero settle-time bound from at or below L_Σ, or inf where there is no L_Σ.
+
+    A start already at or below L_Σ rules out nothing (max(·, 0), not max(·, 1)); with no L_Σ
     (Σ leaves D(L)) there is no bound either: 0, never inf (settle_time_bound 5–23)."""
     assert float(settle_time_bound(1.0, P)) == 0.0
     assert float(settle_time_bound(float(settled_exact()), P)) == 0.0
@@ -297,7 +326,9 @@ def _reach_exact(e, r=RADIUS):
 
 
 def test_reach_time_bound_per_axis_dominates():
-    """reach_time_bound 1–37 (per axis): max_i (|e_i| − r)/vmax_i, e from |x0 − τ| (signs mixed)."""
+    """Catches a per-axis reach-time bound with the wrong axis, sign, radius or velocity bound.
+
+    reach_time_bound 1–37 (per axis): max_i (|e_i| − r)/vmax_i, e from |x0 − τ| (signs mixed)."""
     e = np.array([3.0, -4.0, 6.0])
     x0 = np.r_[np.asarray(TAU) + e, np.zeros(9)]
     per_axis, _, _ = _reach_exact(e)
@@ -307,7 +338,9 @@ def test_reach_time_bound_per_axis_dominates():
 
 
 def test_reach_time_bound_euclidean_dominates():
-    """reach_time_bound (distance): e ∝ (vmax, wmax, umax), so (|e| − r)/|vmax_{1:3}| = 4 − r/|vmax|
+    """Catches a reach-time bound without its Euclidean-distance term.
+
+    reach_time_bound (distance): e ∝ (vmax, wmax, umax), so (|e| − r)/|vmax_{1:3}| = 4 − r/|vmax|
     beats every axis' 4 − r/vmax_i."""
     e = -4.0 * np.asarray(VMAX[:3])
     x0 = np.r_[np.asarray(TAU) + e, np.zeros(9)]
@@ -322,7 +355,9 @@ def test_reach_time_bound_euclidean_dominates():
 
 
 def test_reach_time_bound_is_zero_inside_the_radius():
-    """max(·, 0), not max(·, 1): from inside the sphere the centre can be there at once."""
+    """Catches a nonzero reach-time bound from inside the sphere.
+
+    max(·, 0), not max(·, 1): from inside the sphere the centre can be there at once."""
     x0 = np.r_[np.asarray(TAU) + np.array([0.3, -0.2, 0.1]), np.zeros(9)]
     assert float(reach_time_bound(x0, P)) == 0.0
     x0 = np.r_[np.asarray(TAU) + np.array([1.0, 0.0, 0.0]), np.zeros(9)]  # outside r_τ, inside 1.2 m
@@ -350,7 +385,9 @@ def _check_tbf(L0, t, r=None):
 
 
 def test_target_barrier_floor_is_the_band_minus_V_max_over_G_max():
-    """target_barrier_floor 1–47: B ≥ (L0 − R t − V_max)/G_max. Two starts: L0 ≈ 1.5·V_max (the
+    """Catches a target barrier floor with a wrong term, or rounded up.
+
+    target_barrier_floor 1–47: B ≥ (L0 − R t − V_max)/G_max. Two starts: L0 ≈ 1.5·V_max (the
     slack of V_max shows: vmax ÷ (1 + 1e-12)) and L0 ≫ V_max (the slack of G_max shows)."""
     assert 5.0 < float(_vmax_exact(RADIUS)) < 5.1
     _check_tbf(7.5, 0.0)
@@ -361,7 +398,9 @@ def test_target_barrier_floor_is_the_band_minus_V_max_over_G_max():
 
 
 def test_target_barrier_floor_is_zero_when_the_band_allows_V_max():
-    """max(·, 0), not max(·, 1): once L0 − R t ≤ V_max nothing is claimed."""
+    """Catches a nonzero target barrier floor once L0 − R·t ≤ V_max.
+
+    max(·, 0), not max(·, 1): once L0 − R t ≤ V_max nothing is claimed."""
     assert float(target_barrier_floor(5.0, 0.0, P)) == 0.0
     assert float(target_barrier_floor(1000.0, 100.0, P)) == 0.0
     assert float(target_barrier_floor(5.7, 0.0, P, radius=1.9)) == 0.0  # V_max(1.9) ≈ 11.4 > 5.7 > V_max(0.8)
@@ -407,7 +446,9 @@ def _check_fields(c, x0, t1=None, r=RADIUS, tol=None):
 
 
 def test_certify_fields_are_the_documented_bounds():
-    """certificate 1–124 / certify 1–65: every field of the Certificate, with and without t1, with
+    """Catches a Certificate field other than its documented bound, or computed with the wrong tolerances or horizon.
+
+    certificate 1–124 / certify 1–65: every field of the Certificate, with and without t1, with
     the default tolerances and with other ones (the radius reaches the trap level, the reach time
     and the barrier floor; the rest reach L_Σ and the settle time)."""
     _check_fields(lb.certify(X0, P), X0)
@@ -419,7 +460,9 @@ def test_certify_fields_are_the_documented_bounds():
 
 
 def test_certify_cannot_settle_by_t1_is_strict_and_needs_t1():
-    """cannot_settle_by_t1 = settle_time_bound > t1: False at t1 equal to the bound (> not ≥),
+    """Catches cannot_settle_by_t1 with >= for >, or True without a t1.
+
+    cannot_settle_by_t1 = settle_time_bound > t1: False at t1 equal to the bound (> not ≥),
     True just below it, False without t1 (has_t1 & …, not |)."""
     bound = float(lb.certify(X0, P).settle_time_bound)
     assert bound > 10
@@ -430,6 +473,8 @@ def test_certify_cannot_settle_by_t1_is_strict_and_needs_t1():
 
 
 def test_certify_of_a_batch_is_the_certificate_of_each_state():
+    """Catches a batch certificate whose rows differ from each state's own certificate, or fields returned as other than
+    numpy arrays."""
     x1 = X0.copy()
     x1[:3] = np.asarray(TAU) + np.array([0.2, -0.1, 0.3])
     batch = lb.certify(np.stack([X0, x1]), P, t1=1.5)
@@ -444,7 +489,9 @@ def test_certify_of_a_batch_is_the_certificate_of_each_state():
 
 
 def test_certify_accepts_the_edges_of_its_inputs():
-    """Zero tolerances, integer tolerances, t1 = 0 and t1 = 0.5 are valid (v < 0, not ≤ 0 or < 1;
+    """Catches valid edge inputs refused: zero or integer tolerances, t1 = 0 or 0.5, angle_tol_frac just below 1.
+
+    Zero tolerances, integer tolerances, t1 = 0 and t1 = 0.5 are valid (v < 0, not ≤ 0 or < 1;
     t1 < 0, not ≤ 0 or < 1); angle_tol_frac just below 1 is valid."""
     c = lb.certify(X0, P, t1=0.5, radius=2, speed_tol=0, rate_tol=0.5, angle_tol_frac=0.99)
     assert float(c.t1) == 0.5
@@ -472,11 +519,13 @@ def test_certify_accepts_the_edges_of_its_inputs():
     ],
 )
 def test_certify_refuses_bad_input_with_its_message(kw, msg):
+    """Catches a bad tolerance or horizon accepted, or refused with another message."""
     with pytest.raises(ValueError, match=msg):
         lb.certify(X0, P, **kw)
 
 
 def test_certify_validates_params_and_state():
+    """Catches certify accepting invalid parameters or a state outside D(L)."""
     bad = P._replace(gains=P.gains._replace(eps=jnp.asarray(-1.0)))
     with pytest.raises(ValueError):
         lb.certify(X0, bad)
@@ -511,7 +560,9 @@ def _hand_cert(t1=math.nan, cannot=False, L0=1234.5678):
 
 
 def test_certificate_repr_text():
-    """Certificate.__repr__ 1–25: every number in its place, the t1 tail only with t1."""
+    """Catches a Certificate repr with a number misplaced or misformatted, or the t1 tail shown without t1.
+
+    Certificate.__repr__ 1–25: every number in its place, the t1 tail only with t1."""
     assert repr(_hand_cert()) == (
         "Certificate(L0=1235, rate<=11.31/s, trap radius=10.71 m, settled-set L<=1.98, "
         "settle time>=13.47 s, reach time>=4.571 s)"
@@ -533,6 +584,7 @@ def test_certificate_repr_text():
 
 
 def test_certificate_as_dict():
+    """Catches as_dict with its fields out of order, NaN where None is documented, or arrays left unconverted."""
     d = _hand_cert().as_dict()
     assert list(d) == list(Certificate._fields)
     assert d["L0"] == 1234.5678 and d["L_lower_t1"] is None and d["t1"] is None
@@ -550,7 +602,9 @@ def _hand_modes():
 
 
 def test_certificate_report_text():
-    """certificate_report 1–44: each line and number, the t1 line and its verdict, the modes."""
+    """Catches a report line or number missing or wrong, a wrong t1 line or verdict, or the modes left out.
+
+    certificate_report 1–44: each line and number, the t1 line and its verdict, the modes."""
     head = [
         "  L(x0) = 1234.57; L >= 0.015 on D(L); -dL/dt < R = 11.307 /s",
         "  trap: |position - target| <= 10.7085 m for all t >= 0; L <= 1.0118 would trap it within r_tau",
@@ -583,7 +637,9 @@ def test_certificate_report_text():
 
 
 def test_modes_repr_and_as_dict():
-    """Modes.__repr__ 1–11, Modes.as_dict 1–16."""
+    """Catches a Modes repr or as_dict with an entry missing, misplaced or misformatted.
+
+    Modes.__repr__ 1–11, Modes.as_dict 1–16."""
     md = _hand_modes()
     assert repr(md) == (
         "Modes(slowest first)\n"
@@ -614,7 +670,10 @@ def _block_jacobian(blocks, couple=0.0):
 
 
 def test_match_channels_names_each_eigenvalue_after_its_block():
-    """_match_channels 1–28: the (k, k + 6) block, nearest unused block eigenvalue, greedy; two
+    """Catches an eigenvalue named after another than its nearest unused block eigenvalue, or identical blocks not given
+    two modes each.
+
+    _match_channels 1–28: the (k, k + 6) block, nearest unused block eigenvalue, greedy; two
     identical blocks (x and y) still get two modes each."""
     blocks = [(4.0, 0.1), (4.0, 0.1), (9.0, 5.0), (0.04, 0.5), (0.09, 2.0), (0.25, 7.0)]
     J = _block_jacobian(blocks, couple=1e-3)
@@ -633,7 +692,9 @@ def test_match_channels_names_each_eigenvalue_after_its_block():
 
 
 def test_match_channels_of_uncoupled_blocks_is_exact():
-    """Without couplings each eigenvalue is one of its block's; roll (k = 3) is named roll, not x."""
+    """Catches an eigenvalue of an uncoupled block named after another block.
+
+    Without couplings each eigenvalue is one of its block's; roll (k = 3) is named roll, not x."""
     blocks = [(4.0, 0.1), (1.0, 3.0), (9.0, 5.0), (0.04, 0.5), (0.09, 2.0), (0.25, 7.0)]
     J = _block_jacobian(blocks)
     lam = np.array([r for a, b in reversed(blocks) for r in np.roots([1.0, b, a])])
@@ -641,7 +702,9 @@ def test_match_channels_of_uncoupled_blocks_is_exact():
 
 
 def test_equilibrium_is_the_target_at_rest():
-    """equilibrium 1–3: (τ, 0 × 9), shape (12,)."""
+    """Catches an equilibrium other than (τ, 0 × 9), or of another shape.
+
+    equilibrium 1–3: (τ, 0 × 9), shape (12,)."""
     np.testing.assert_array_equal(np.asarray(equilibrium(P)), np.r_[TAU, np.zeros(9)])
 
 
@@ -651,7 +714,10 @@ def modes_P():
 
 
 def test_modes_are_sorted_slowest_first_with_damping_and_time_constants(modes_P):
-    """modes 1–71 on P: each eigenvalue λ of the Jacobian appears once, ζ = −Re λ/|λ|, |λ|,
+    """Catches modes missing an eigenvalue, with a wrong damping, frequency or time constant, sorted the other way, or
+    channels that are no pairing.
+
+    modes 1–71 on P: each eigenvalue λ of the Jacobian appears once, ζ = −Re λ/|λ|, |λ|,
     τ = 1/|Re λ|, sorted by τ descending, channel names a pairing of the 12 modes."""
     md = modes_P
     lam = np.asarray(md.eigenvalues)
@@ -672,7 +738,9 @@ def test_modes_are_sorted_slowest_first_with_damping_and_time_constants(modes_P)
 
 
 def test_certificate_horizon_is_a_float_whatever_it_is_given_as():
-    """certificate 8, 10: the pure core casts t1 to the float dtype (an integer horizon is a time, and
+    """Catches an integer horizon kept an integer in the pure core's Certificate (unlike certify's).
+
+    certificate 8, 10: the pure core casts t1 to the float dtype (an integer horizon is a time, and
     its Certificate matches certify's, which passes float(t1))."""
     c = certificate(jnp.asarray(X0), P, 3, **DEFAULT_TOLERANCES)
     assert c.t1.dtype == jnp.result_type(float) and float(c.t1) == 3.0
@@ -684,7 +752,9 @@ def test_certificate_horizon_is_a_float_whatever_it_is_given_as():
 
 
 def test_match_channels_uses_the_distance_between_eigenvalues():
-    """_match_channels 16 (|λ + μ|): block x has eigenvalues {1, −3} (λ² + 2λ − 3), block y {−1, −2};
+    """Catches eigenvalues matched by |λ + μ| instead of |λ − μ|.
+
+    _match_channels 16 (|λ + μ|): block x has eigenvalues {1, −3} (λ² + 2λ − 3), block y {−1, −2};
     λ = 1 is nearest to x's own 1 (distance 0), not to y's −1 (for which |λ + μ| = 0)."""
     blocks = [(-3.0, 2.0), (2.0, 3.0), (20.0, 9.0), (0.04, 0.5), (0.09, 2.0), (0.25, 7.0)]
     J = _block_jacobian(blocks)
@@ -694,7 +764,9 @@ def test_match_channels_uses_the_distance_between_eigenvalues():
 
 
 def test_match_channels_names_each_eigenvalue_once_when_two_blocks_are_equal():
-    """_match_channels 22, 27 (an eigenvalue renamed after its first match): y and z share their
+    """Catches an eigenvalue renamed after its first match when two blocks are equal.
+
+    _match_channels 22, 27 (an eigenvalue renamed after its first match): y and z share their
     block, so the greedy pass meets a taken block; every channel still names exactly two modes."""
     blocks = [(4.0, 0.1), (9.0, 0.3), (9.0, 0.3), (0.04, 0.5), (0.09, 2.0), (0.25, 7.0)]
     J = _block_jacobian(blocks)
@@ -710,7 +782,9 @@ def test_match_channels_names_each_eigenvalue_once_when_two_blocks_are_equal():
 
 
 def test_match_channels_is_a_matching_under_strong_couplings():
-    """_match_channels 22 (``or``: an eigenvalue renamed after a taken block): with couplings of order 1
+    """Catches a channel naming other than exactly two eigenvalues under strong couplings.
+
+    _match_channels 22 (``or``: an eigenvalue renamed after a taken block): with couplings of order 1
     between y/z and yaw/y the greedy pass meets taken blocks; still each block names exactly two
     eigenvalues (nearest *unused* block eigenvalue)."""
     blocks = [(4.0, 0.1), (9.0, 0.3), (2.0, 3.0), (0.04, 0.5), (0.09, 2.0), (0.25, 7.0)]
@@ -721,7 +795,9 @@ def test_match_channels_is_a_matching_under_strong_couplings():
 
 
 def test_modes_keep_each_complex_pair_in_the_order_of_the_eigenvalue_solver(modes_P):
-    """modes 56, 58 (argsort without kind="stable"): the two modes of a complex pair share their time
+    """Catches an unstable sort that swaps the two modes of a complex pair.
+
+    modes 56, 58 (argsort without kind="stable"): the two modes of a complex pair share their time
     constant; the stable sort keeps LAPACK's order (positive imaginary part first), numpy's default
     sort of 12 entries does not always (it swaps a pair for Table 2's gains on numpy 2.4)."""
     for md in (modes_P, modes(lb.scenario(2).params)):

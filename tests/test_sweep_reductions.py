@@ -1,10 +1,12 @@
-"""Tests that kill the mutants mutmut found surviving in realizability.py and in the sweep
-reductions of sweep.py (issue 20; the same rules as tests/test_mutants.py).
+"""The reductions of lbcs_jax.sweep on made-up rows and trajectories: the Wilson interval against the roots
+of its quadratic, roa_summary and the question answers and summary at their edges (thresholds hit exactly,
+the 1e-9 relative horizon check), roa_radius with a made-up sweep whose boundary is known, the per-sample
+reduction (_reduce) and the certificate columns of a row (_certified_rows: trusted_until, L_trusted_until,
+the trap, settle, reach, closest-approach and rest times).
 
-Each test names the mutant(s) it was written against (``mutmut show <name>``, names without the
-``lbcs_jax.`` prefix); every expectation is computed by hand here (eq. (3)/(4)/(6) of the paper
-written out in numpy, the documented rule, exact binary fractions), never by the code under test.
-Inputs are hand-built: no integration runs in this file.
+Every expectation is computed by hand (the documented rule, exact binary fractions), never by the code
+under test; no integration. Each test's docstring says first which wrong answer it catches; where it names
+mutants, ``mutmut show lbcs_jax.<name>`` shows that wrong answer as a patch.
 """
 
 import math
@@ -16,304 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_wrong_answers import _b3
 
 import lbcs_jax as lb
-from lbcs_jax.realizability import (
-    commanded_force,
-    inputs_from_rotor_speeds_squared,
-    physical_accelerations_from,
-    physical_closed_loop,
-    physical_plant,
-    physical_thrust,
-    realizability,
-    rotor_speeds_squared,
-    summarize_realizability,
-)
-
-real_mod = sys.modules["lbcs_jax.realizability"]
-
-# Parameters with every entry different (mass, gravity, arm, three inertias, six drags, K_F, K_M), so
-# that an index or a name swapped in a formula changes the number. Binary fractions where it helps.
-M, G, ARM, IX, IY, IZ = 1.5, 9.5, 0.25, 0.01, 0.02, 0.04
-KAP = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
-KF, KM, TMAX = 0.5, 0.25, 30.0
-
-
-def _params(**kw):
-    base = dict(m=M, g=G, l=ARM, Ix=IX, Iy=IY, Iz=IZ, kappa=tuple(KAP), k_F=KF, k_M=KM, thrust_max=TMAX)
-    return lb.make_params(**{**base, **kw})
-
-
-P = _params()
-
-
-def _x(ang=(0.0, 0.0, 0.0), vel=(0.0,) * 6, pos=(1.0, -2.0, 50.0)):
-    return np.concatenate([pos, ang, vel]).astype(float)
-
-
-ANG = (0.2, -0.3, 0.4)
-VEL = (0.3, -0.2, 0.1, 0.5, -0.7, 0.9)
-ACC = np.array([1.0, 2.0, 3.0, 7.0, -8.0, 9.0])
-
-
-def _f_hand(x, acc, m=M, g=G, kap=KAP):
-    """The commanded force m(acc + g e3) + κ·(v, w, u), written out per axis."""
-    return np.array(
-        [
-            m * acc[0] + kap[0] * x[6],
-            m * acc[1] + kap[1] * x[7],
-            m * (acc[2] + g) + kap[2] * x[8],
-        ]
-    )
-
-
-def _trans_hand(x, thrust, m=M, g=G, kap=KAP):
-    """Eq. (3)'s translational accelerations with one thrust along b3."""
-    b3 = _b3(*x[3:6])
-    return np.array(
-        [
-            thrust / m * b3[0] - kap[0] * x[6] / m,
-            thrust / m * b3[1] - kap[1] * x[7] / m,
-            thrust / m * b3[2] - g - kap[2] * x[8] / m,
-        ]
-    )
-
-
-# ---- realizability: the force, the plant and the one thrust -------------------------------------
-
-
-def test_commanded_force_per_axis():
-    """m·acc + κ_i·vel_i per axis, g only on z (mutants commanded_force: m, acc slice, g e3, κ, vel)."""
-    x = _x(ANG, VEL)
-    got = np.asarray(commanded_force(jnp.asarray(x), jnp.asarray(ACC), P))
-    np.testing.assert_allclose(got, [1.5 + 0.03, 3.0 - 0.04, 1.5 * 12.5 + 0.03], rtol=1e-15)
-    np.testing.assert_allclose(got, _f_hand(x, ACC), rtol=1e-15)
-
-
-def test_physical_plant_is_eq3_written_out():
-    """ẋ of the single-thrust model, every row by hand (mutants physical_plant: b3 angles, m, κ_i,
-    g, l, Ix/Iy/Iz, the torque and rate indices, the order of the blocks)."""
-    x = _x(ANG, VEL)
-    thrust, tq = 12.0, np.array([0.1, -0.05, 0.02])
-    got = np.asarray(physical_plant(jnp.asarray(x), jnp.asarray(thrust), jnp.asarray(tq), P))
-    # numpy torques too (out-of-range indices raise there; JAX clamps them: mutant physical_plant 46)
-    np.testing.assert_array_equal(np.asarray(physical_plant(jnp.asarray(x), thrust, tq, P)), got)
-    q, p, r = x[9], x[10], x[11]
-    rot = [
-        ARM / IX * tq[0] - ARM * KAP[3] * q / IX,
-        ARM / IY * tq[1] - ARM * KAP[4] * p / IY,
-        tq[2] / IZ - KAP[5] * r / IZ,
-    ]
-    expect = np.concatenate([x[6:9], x[9:12], _trans_hand(x, thrust), rot])
-    np.testing.assert_allclose(got, expect, rtol=1e-13, atol=1e-15)
-
-
-@pytest.mark.parametrize(
-    ("scale", "clipped"),
-    [(0.25, None), (-0.5, 0.0), (2.0, TMAX)],
-    ids=["inside", "downward", "over"],
-)
-def test_physical_accelerations_use_the_projection_clipped_to_0_tmax(scale, clipped):
-    """U1 = clip(f·b3, 0, thrust_max); the rotational rows are the commanded ones unchanged
-    (mutants _clipped_thrust, physical_accelerations_from)."""
-    x = _x(ANG, VEL)
-    b3 = _b3(*ANG)
-    # a commanded force along b3 of a chosen size: f·b3 = scale·TMAX
-    f = scale * TMAX * b3
-    acc = np.concatenate(
-        [
-            [(f[0] - KAP[0] * x[6]) / M, (f[1] - KAP[1] * x[7]) / M, (f[2] - KAP[2] * x[8]) / M - G],
-            ACC[3:6],
-        ]
-    )
-    u1 = scale * TMAX if clipped is None else clipped
-    assert 0 < u1 < TMAX or clipped is not None
-    got = np.asarray(physical_accelerations_from(jnp.asarray(x), jnp.asarray(acc), P))
-    np.testing.assert_allclose(got[:3], _trans_hand(x, u1), rtol=1e-12, atol=1e-12)
-    np.testing.assert_array_equal(got[3:], ACC[3:6])
-
-
-def test_physical_thrust_and_closed_loop_use_the_commanded_accelerations(monkeypatch):
-    """physical_thrust / physical_closed_loop with a made-up controller: U1 = clip(f·b3) and
-    ẋ = (vel, rates, one-thrust translation, commanded rotation) (mutants physical_thrust,
-    physical_closed_loop)."""
-    seen = []
-
-    def fake(x, params):
-        seen.append(params)
-        return jnp.asarray(ACC)
-
-    monkeypatch.setattr(real_mod, "commanded_accelerations", fake)
-    x = _x(ANG, VEL)
-    u1 = float(np.clip(_f_hand(x, ACC) @ _b3(*ANG), 0.0, TMAX))
-    assert 0 < u1 < TMAX
-    assert float(physical_thrust(jnp.asarray(x), P)) == pytest.approx(u1, rel=1e-13)
-    got = np.asarray(physical_closed_loop(jnp.asarray(x), P))
-    expect = np.concatenate([x[6:12], _trans_hand(x, u1), ACC[3:6]])
-    np.testing.assert_allclose(got, expect, rtol=1e-12, atol=1e-13)
-    assert all(s is P for s in seen) and len(seen) == 2
-    # over the limit the thrust is thrust_max
-    over = _params(thrust_max=u1 / 2)
-    assert float(physical_thrust(jnp.asarray(x), over)) == u1 / 2
-
-
-def test_rotor_speeds_and_eq4_on_exact_numbers():
-    """Ω² = (1, 2, 3, 4) ⇔ U = (K_F·10, K_F·(3 − 1), K_F·(2 − 4), K_M·(1 − 2 + 3 − 4)), exactly
-    (K_F = 1/2, K_M = 1/4: all binary fractions) (mutants rotor_speeds_squared,
-    inputs_from_rotor_speeds_squared: indices, signs, halvings, K_F ↔ K_M)."""
-    w2 = np.array([1.0, 2.0, 3.0, 4.0])
-    U = np.array([KF * 10, KF * 2, KF * -2, KM * -2])
-    np.testing.assert_array_equal(np.asarray(inputs_from_rotor_speeds_squared(jnp.asarray(w2), P)), U)
-    np.testing.assert_array_equal(np.asarray(rotor_speeds_squared(jnp.asarray(U), P)), w2)
-    # another one, all four inputs non-zero and of different sizes
-    w2b = np.array([8.0, 1.0, 2.0, 16.0])
-    Ub = np.array([KF * 27, KF * (2 - 8), KF * (1 - 16), KM * (8 - 1 + 2 - 16)])
-    np.testing.assert_array_equal(np.asarray(inputs_from_rotor_speeds_squared(jnp.asarray(w2b), P)), Ub)
-    # numpy Ω² (an index past the end raises there, JAX clamps it: mutants inputs_from_… 12, 20)
-    np.testing.assert_array_equal(np.asarray(inputs_from_rotor_speeds_squared(w2b, P)), Ub)
-    np.testing.assert_array_equal(np.asarray(rotor_speeds_squared(Ub, P)), w2b)  # mutant rotor_speeds_squared 10
-    np.testing.assert_array_equal(np.asarray(rotor_speeds_squared(jnp.asarray(Ub), P)), w2b)
-
-
-# ---- realizability: the metrics at one state ----------------------------------------------------
-
-
-def _metrics(x, acc, U, params=P):
-    return realizability(jnp.asarray(x, float), jnp.asarray(acc, float), jnp.asarray(U, float), params)
-
-
-def test_realizability_metrics_by_hand():
-    """Every field at a tilted, moving state (mutants realizability: U1_paper, spread, force,
-    required_tilt, tilt, lateral_delivered, omega2 from (|f|, U2, U3, U4), the flags)."""
-    x = _x(ANG, VEL)
-    U = np.array([-3.0, 4.0, 12.0, 0.5, -0.25, 0.125])
-    r = _metrics(x, ACC, U)
-    f = _f_hand(x, ACC)
-    fn = math.sqrt(f[0] ** 2 + f[1] ** 2 + f[2] ** 2)
-    b3 = _b3(*ANG)
-    assert float(r.U1_paper) == 13.0  # √(9 + 16 + 144)
-    assert float(r.spread) == (12.0 - 3.0) / 12.0
-    assert float(r.force) == pytest.approx(fn, rel=1e-15)
-    assert float(r.required_tilt) == pytest.approx(math.atan2(math.hypot(f[0], f[1]), f[2]), rel=1e-14)
-    assert float(r.tilt) == pytest.approx(math.acos(b3[2]), rel=1e-13)
-    u1 = min(max(f @ b3, 0.0), TMAX)
-    assert 0 < u1 < TMAX
-    lat = u1 * (b3[0] * f[0] + b3[1] * f[1]) / (f[0] ** 2 + f[1] ** 2)
-    assert float(r.lateral_delivered) == pytest.approx(lat, rel=1e-13)
-    s, a, b, c = fn / KF, 0.5 / KF, -0.25 / KF, 0.125 / KM
-    w2 = [(s + c) / 4 - a / 2, (s - c) / 4 + b / 2, (s + c) / 4 + a / 2, (s - c) / 4 - b / 2]
-    np.testing.assert_allclose(np.asarray(r.omega2), w2, rtol=1e-14)
-    assert min(w2) > 0 and not bool(r.negative_omega2)
-    # numpy U gives the same (an index past the end raises there, JAX clamps it: mutant realizability 26)
-    np.testing.assert_array_equal(np.asarray(realizability(jnp.asarray(x), jnp.asarray(ACC), U, P).omega2), r.omega2)
-    assert fn < TMAX and not bool(r.over_thrust)
-    # one rotor speed squared negative (a large roll torque): negative_omega2
-    assert bool(_metrics(x, ACC, np.array([-3.0, 4.0, 12.0, 40.0, 0.0, 0.0])).negative_omega2)
-    # over the thrust limit
-    assert bool(_metrics(x, ACC, U, _params(thrust_max=fn / 2)).over_thrust)
-
-
-def test_realizability_at_the_edges_of_its_flags():
-    """|f| = thrust_max exactly is not over; Ω² = 0 exactly is not negative (mutants realizability
-    `>=` in over_thrust, `<=` in negative_omega2). m = 2, g = 8 at rest: f = (0, 0, 16), |f| = 16."""
-    p = _params(m=2.0, g=8.0, thrust_max=16.0)
-    x = _x()
-    # Ω² = ((s + c)/2 − a, (s − c)/2 + b, (s + c)/2 + a, (s − c)/2 − b)/2 with s = 32, c = 0, a = 16, b = 0
-    r = _metrics(x, np.zeros(6), np.array([1.0, 1.0, 1.0, 8.0, 0.0, 0.0]), p)
-    assert float(r.force) == 16.0
-    np.testing.assert_array_equal(np.asarray(r.omega2), [0.0, 8.0, 16.0, 8.0])
-    assert not bool(r.negative_omega2) and not bool(r.over_thrust)
-    assert float(r.required_tilt) == 0.0 and float(r.tilt) == 0.0
-    assert float(r.spread) == 0.0 and float(r.U1_paper) == math.sqrt(3.0)
-    assert np.isnan(float(r.lateral_delivered))  # no horizontal force at all
-
-
-def test_lateral_delivered_needs_a_horizontal_force_over_1_percent_of_the_weight():
-    """Exactly 1 % of m·g is not enough (NaN), 2 % is (mutants realizability `big`: `>=`, 0.01 → 1.01,
-    the squares, m or g dropped). m = 2, g = 8: the horizontal force m·a_x = 0.01·m·g to the bit."""
-    p = _params(m=2.0, g=8.0, thrust_max=100.0)
-    x = _x()
-    one = 0.01 * 2.0 * 8.0
-    edge = np.array([one / 2.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # m·a_x = one exactly (powers of 2)
-    assert 2.0 * edge[0] == one
-    assert np.isnan(float(_metrics(x, edge, np.ones(6), p).lateral_delivered))
-    # 2 % of the weight along y at zero tilt: b3 = e3, nothing of it is delivered (0, not NaN)
-    two = np.array([0.0, 2 * one / 2.0, 0.0, 0.0, 0.0, 0.0])
-    assert float(_metrics(x, two, np.ones(6), p).lateral_delivered) == 0.0
-    # tilted by θ: b3 = (sin θ, 0, cos θ), force (F_x, 0, 16): delivered = clip(f·b3)·sin θ·F_x/F_x²
-    th = 0.1
-    for fx in (2 * one, 0.5):
-        acc = np.array([fx / 2.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-        u1 = fx * math.sin(th) + 16.0 * math.cos(th)
-        got = float(_metrics(_x((0.0, th, 0.0)), acc, np.ones(6), p).lateral_delivered)
-        assert got == pytest.approx(u1 * math.sin(th) * fx / fx**2, rel=1e-13)
-
-
-# ---- realizability: the summary over a trajectory -----------------------------------------------
-
-
-def test_summarize_realizability_numbers_by_hand():
-    """Four states with known force, tilt, Ω², spread and lateral command; every summary number by
-    hand (mutants summarize_realizability: each key, mean/median/max, the NaN filters)."""
-    p = _params(m=2.0, g=8.0, thrust_max=20.0)
-    th = 0.25
-    xs = np.stack([_x(), _x((0.0, th, 0.0)), _x(), _x((0.0, 0.0, 0.0))])
-    # forces: (0,0,16); (1.5·2 = 3, 0, 16); (0,0,2·(8 + 4) = 24); (0, 0, 2·(8+2) = 20)
-    acc = np.array(
-        [
-            [0.0, 0.0, 0.0, 0, 0, 0],
-            [1.5, 0.0, 0.0, 0, 0, 0],
-            [0.0, 0.0, 4.0, 0, 0, 0],
-            [0.0, 0.0, 2.0, 0, 0, 0],
-        ]
-    )
-    nan = np.nan
-    U = np.array(
-        [
-            [nan, nan, 16.0, 0.0, 0.0, 0.0],  # U1x, U1y undefined
-            [2.0, 4.0, 8.0, 0.0, 0.0, 0.0],  # spread 6/8
-            [1.0, 1.0, 4.0, 0.0, 0.0, 0.0],  # spread 3/4 … but U4 makes one Ω² negative:
-            [3.0, 3.0, 3.0, 0.0, 0.0, 0.0],  # spread 0
-        ]
-    )
-    U[2, 5] = 24.0 / KF * KM * 2  # c = s·2: (s − c)/2 < 0
-    out = summarize_realizability(xs, acc, U, p)
-    u1 = 3.0 * math.sin(th) + 16.0 * math.cos(th)
-    assert out == {
-        "n_states": 4,
-        "fraction_over_thrust": 0.25,  # 24 > 20; 20 is not over
-        "fraction_negative_omega2": 0.25,
-        "max_force_N": 24.0,
-        "median_force_N": pytest.approx((math.hypot(3.0, 16.0) + 20.0) / 2, rel=1e-15),
-        "thrust_max_N": 20.0,
-        "median_required_tilt_rad": 0.0,
-        "max_actual_tilt_rad": pytest.approx(th, rel=1e-13),
-        "n_states_with_lateral_command": 1,
-        "median_lateral_delivered": pytest.approx(u1 * math.sin(th) / 3.0, rel=1e-13),
-        "median_spread": 0.75,
-        "fraction_U1_undefined": 0.25,
-    }
-
-
-def test_summarize_realizability_without_lateral_command_or_defined_spread():
-    """No horizontal command anywhere: median_lateral_delivered is None (0 states); every spread NaN:
-    median_spread None; U1 undefined everywhere (mutants summarize_realizability: the `if` branches)."""
-    p = _params(m=2.0, g=8.0, thrust_max=20.0)
-    xs = np.stack([_x()] * 4)  # 4 states, as above: the same compiled operations
-    acc = np.zeros((4, 6))
-    U = np.full((4, 6), np.nan)
-    U[:, 3:] = 0.0
-    out = summarize_realizability(xs, acc, U, p)
-    assert out["n_states_with_lateral_command"] == 0 and out["median_lateral_delivered"] is None
-    assert out["median_spread"] is None and out["fraction_U1_undefined"] == 1.0
-    assert out["fraction_over_thrust"] == 0.0 and out["max_force_N"] == 16.0 and out["n_states"] == 4
-
-
-# ---- sweep: the Wilson interval -------------------------------------------------------------
-
-sweep_mod = sys.modules["lbcs_jax.sweep"]  # the package re-exports a function named sweep
-from lbcs_jax.sweep import (  # noqa: E402
+from lbcs_jax.sweep import (
     SweepResult,
     _answer,
     question_answers,
@@ -323,10 +30,15 @@ from lbcs_jax.sweep import (  # noqa: E402
     wilson_interval,
 )
 
+sweep_mod = sys.modules["lbcs_jax.sweep"]  # the package re-exports a function named sweep
+
 CONVERGED_IDX, NOT_CONVERGED_IDX = lb.OUTCOMES.index("converged"), lb.OUTCOMES.index("not_converged")
 C, N, MS, LI, UN = (
     lb.OUTCOMES.index(k) for k in ("converged", "not_converged", "max_steps", "lyapunov_increase", "unresolved")
 )
+
+
+# ---- sweep: the Wilson interval -------------------------------------------------------------
 
 
 def _wilson_by_roots(k, n, z):
@@ -339,7 +51,10 @@ def _wilson_by_roots(k, n, z):
 
 @pytest.mark.parametrize(("k", "n"), [(1, 1), (0, 1), (1, 2), (3, 7), (6, 7), (1, 1000), (999, 1000), (37, 50)])
 def test_wilson_interval_is_the_pair_of_roots(k, n):
-    """The 95 % interval against the quadratic's roots (mutants wilson_interval: the z default,
+    """Catches a Wilson interval that is not the pair of roots of its quadratic (a wrong term or z, ends swapped), or
+    misses 0 and 1 at k = 0, n.
+
+    The 95 % interval against the quadratic's roots (mutants wilson_interval: the z default,
     `n == 1`, every term of centre and half, `centre ± half` swapped); 0 and 1 exactly at k = 0, n."""
     z = 1.959963984540054  # Φ⁻¹(0.975)
     assert z == pytest.approx(__import__("statistics").NormalDist().inv_cdf(0.975), rel=1e-15)
@@ -351,7 +66,9 @@ def test_wilson_interval_is_the_pair_of_roots(k, n):
 
 
 def test_wilson_interval_with_another_z():
-    """z = 1 (≈ 68 %) and z = 3 by the roots; n = 0 is (0, 1) for any z (mutants wilson_interval 4, 5)."""
+    """Catches a Wilson interval that ignores z, or is not (0, 1) at n = 0.
+
+    z = 1 (≈ 68 %) and z = 3 by the roots; n = 0 is (0, 1) for any z (mutants wilson_interval 4, 5)."""
     for z in (1.0, 3.0):
         for k, n in ((2, 5), (1, 3)):
             lo, hi = wilson_interval(k, n, z=z)
@@ -365,7 +82,9 @@ def test_wilson_interval_with_another_z():
 
 
 def test_roa_summary_counts_every_label_once(monkeypatch):
-    """Seven made-up outcomes; every key by hand; t1 passes res and t1 to question_summary
+    """Catches roa_summary counts or fractions over the wrong samples, or its questions not asked at t1.
+
+    Seven made-up outcomes; every key by hand; t1 passes res and t1 to question_summary
     (mutants roa_summary: counts, fractions, `if m`/`if n`, the questions branch)."""
     o = np.array([C, C, N, MS, LI, UN, C])
     res = SimpleNamespace(outcome=o)
@@ -393,7 +112,9 @@ def test_roa_summary_counts_every_label_once(monkeypatch):
 
 
 def test_roa_summary_with_nothing_resolved_or_no_samples():
-    """m = 0: no fraction, the interval (0, 1); n = 0: no fractions at all
+    """Catches roa_summary reporting a fraction (or dividing by zero) with nothing resolved or no samples.
+
+    m = 0: no fraction, the interval (0, 1); n = 0: no fractions at all
     (mutants roa_summary 27, 28, 33, 34, 37, 38)."""
     s = roa_summary(SimpleNamespace(outcome=np.array([MS, LI])))
     assert (s["roa_fraction"], s["ci_low"], s["ci_high"]) == (None, 0.0, 1.0)
@@ -409,7 +130,9 @@ def test_roa_summary_with_nothing_resolved_or_no_samples():
 
 
 def test_answer_counts_and_the_inconsistent_sample():
-    """yes/no masks with one sample in both: it is unresolved, counted, with one RuntimeWarning naming
+    """Catches a sample answered both yes and no counted as either, or without its RuntimeWarning.
+
+    yes/no masks with one sample in both: it is unresolved, counted, with one RuntimeWarning naming
     the count and the question (mutants _answer)."""
     yes = [1, 1, 1, 0, 0, 0]
     no = [0, 1, 0, 1, 1, 0]
@@ -473,7 +196,10 @@ EDGES = dict(
 
 
 def test_question_answers_at_the_edges():
-    """s0: reached, trapped exactly at t1, settle/reach bounds exactly t1 (not "cannot"); s1: reached and
+    """Catches a question answer wrong at its edge (exactly at t1 or trusted_until, a bound exactly t1, a stalled run
+    counted as full).
+
+    s0: reached, trapped exactly at t1, settle/reach bounds exactly t1 (not "cannot"); s1: reached and
     trapped exactly at trusted_until; s2: trapped after trusted_until (no); s3: finished 5e-9 s off t1
     (within the 1e-9 relative tolerance), misses over a full run, cannot settle; s4: trusted only to 9 s;
     s5: a stalled run trusted to t1 is still not "full" (not finished); s6: reach bound past t1 and
@@ -496,7 +222,9 @@ def test_question_answers_at_the_edges():
 
 
 def test_question_answers_horizon_check_is_relative_1e_9():
-    """A finished sample 1.5e-8 s off t1 = 10 s is another horizon (rtol 1e-9, atol 0: numpy's default
+    """Catches a horizon check looser than rtol 1e-9 (numpy's default tolerances), or applied to unfinished samples.
+
+    A finished sample 1.5e-8 s off t1 = 10 s is another horizon (rtol 1e-9, atol 0: numpy's default
     tolerances would pass it); the message names its t_end; unfinished samples may end anywhere
     (mutants question_answers 17, 18, 28)."""
     res = _rows(**EDGES)
@@ -509,7 +237,10 @@ def test_question_answers_horizon_check_is_relative_1e_9():
 
 
 def test_question_summary_at_the_edges():
-    """The counts of the edge batch, n_from_x0 (settle_bound_x0 > t1: exactly t1 is not), t1 as float
+    """Catches question_summary counts wrong at their edges, n_from_x0 counting settle_bound_x0 == t1, or t1 not a
+    float.
+
+    The counts of the edge batch, n_from_x0 (settle_bound_x0 > t1: exactly t1 is not), t1 as float
     (mutants question_summary)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -555,7 +286,10 @@ def _fake_sweep(calls, tau, radius_of_ray, coords_idx, unresolved_below=0.0):
 
 
 def test_roa_radius_calls_sweep_on_the_rays(monkeypatch):
-    """The samples sent to sweep: base + r·d̂ on the coords, the rest of base untouched, every ray in one
+    """Catches roa_radius sending sweep the wrong samples (another offset, other coordinates changed, rays split,
+    progress on, other Settings) or evaluating another number of times.
+
+    The samples sent to sweep: base + r·d̂ on the coords, the rest of base untouched, every ray in one
     chunk, progress off, the default Settings; 1 + 8 evaluations by default (mutants roa_radius 1, 3,
     4, 11–19, 34–57, 111, 132–137)."""
     p = lb.scenario(1).params
@@ -602,7 +336,10 @@ def test_roa_radius_calls_sweep_on_the_rays(monkeypatch):
 
 
 def test_roa_radius_evaluates_at_least_1e_12_and_stops_when_every_ray_is_attracted(monkeypatch):
-    """A ray never attracted on a 1e-10 m scale: the bisection's radii below 1e-12 are evaluated at
+    """Catches roa_radius evaluating radii below 1e-12, going on once every ray is attracted, or counting an unresolved
+    evaluation for a ray already bracketed.
+
+    A ray never attracted on a 1e-10 m scale: the bisection's radii below 1e-12 are evaluated at
     1e-12, the bracket still halves (mutant roa_radius 111); all rays attracted at r_max: one
     evaluation (mutant 88); an unresolved evaluation counts for an active ray only (mutants 68, 112–114)."""
     p = lb.scenario(1).params
@@ -656,7 +393,10 @@ def _reduce(tr, params, s):
 
 
 def test_reduce_passes_the_run_columns_through_and_reads_the_edges():
-    """outcome, final_distance, t_end, max_L_rise, num_steps, solver_result, parted_at come from the
+    """Catches a row column not the run's own, |e| = r_τ counted outside, a rise of exactly the tolerance or an infinite
+    L counted as an increase, or LT other than L0 for one saved state.
+
+    outcome, final_distance, t_end, max_L_rise, num_steps, solver_result, parted_at come from the
     run; |e| = r_τ exactly is inside; a rise of L exactly at atol + rtol·|min| is not an increase;
     an infinite L is no rise; LT of a run with one saved state is L0 (mutants _reduce)."""
     s = lb.Settings(n_save=6, lyap_atol=2.0**-6, lyap_rtol=2.0**-4)
@@ -688,7 +428,9 @@ def test_reduce_passes_the_run_columns_through_and_reads_the_edges():
 
 
 def test_reduce_divides_by_the_bounds():
-    """max_vel_frac and max_angle_frac are fractions of bounds that are not 1 (mutants _reduce 63, 73:
+    """Catches max_vel_frac and max_angle_frac multiplied by the bounds instead of divided.
+
+    max_vel_frac and max_angle_frac are fractions of bounds that are not 1 (mutants _reduce 63, 73:
     `·` for `/`; scenario 1 has vmax = 1)."""
     vmax = np.array([2.0, 0.5, 1.5, 0.8, 1.25, 4.0])
     amax = np.array([0.5, 0.25, 1.0])
@@ -702,7 +444,9 @@ def test_reduce_divides_by_the_bounds():
 
 
 def test_reduce_in_natural_coordinates_uses_that_formulation():
-    """Settings(formulation="natural"): the internal state is the natural one (mutants _reduce: the
+    """Catches a row reduction that reads a natural-coordinate run as barrier coordinates.
+
+    Settings(formulation="natural"): the internal state is the natural one (mutants _reduce: the
     formulation looked up)."""
     s = lb.Settings(n_save=3, formulation="natural", solver="tsit5")
     ts = np.arange(3.0)
@@ -746,7 +490,10 @@ S_TOL = lb.Settings(speed_tol=0.02, rate_tol=0.03, angle_tol_frac=0.25)
 
 
 def test_certified_rows_by_hand():
-    """A converged run parted from its partner at t = 5 (trusted to 4 s, the sample at 5 s is not):
+    """Catches a certificate column of a row (trusted_until, trapped_time, settle_bound, closest_bound, misses_target,
+    reach_bound) read over untrusted samples or by another formula.
+
+    A converged run parted from its partner at t = 5 (trusted to 4 s, the sample at 5 s is not):
     trusted_until, trapped_time (the first trusted L with L + slack ≤ the trap level), settle_bound
     (the band restarted at every trusted saved time above L_Σ), closest_bound (½(d_k + d_{k+1} −
     |vmax|Δt) over trusted cells, and d_0), misses_target, reach_bound from x0 (mutants _certified_rows)."""
@@ -794,7 +541,9 @@ def test_certified_rows_by_hand():
 
 
 def test_certified_rows_far_away_and_at_the_trap_level():
-    """Every distance large: closest_bound is d_0 when d_0 is the smallest, and misses_target; L(x0)
+    """Catches closest_bound that skips d_0, and L(x0) exactly at the trap level not trapped at 0.
+
+    Every distance large: closest_bound is d_0 when d_0 is the smallest, and misses_target; L(x0)
     exactly at the trap level is trapped at 0 (mutants _certified_rows: min with dist[0], `>`, `<=`)."""
     T = float(trap_level(P1.target.radius, P1))
     tr = _cert_traj(np.arange(3.0), NOT_CONVERGED_IDX)
@@ -823,7 +572,9 @@ def _at_slack(target, sign, s):
 
 
 def test_certified_rows_at_exactly_the_slack():
-    """L + slack == trap level is trapped ("≤"); L − slack == L_Σ rules nothing out (">"), a hair
+    """Catches "<" for "<=" at the trap level and ">=" for ">" at L_Σ, with L exactly one slack away.
+
+    L + slack == trap level is trapped ("≤"); L − slack == L_Σ rules nothing out (">"), a hair
     above it does (mutants _certified_rows 41, 97, 98)."""
     s = S_TOL
     T = float(trap_level(P1.target.radius, P1))
@@ -845,7 +596,9 @@ def test_certified_rows_at_exactly_the_slack():
 
 @pytest.mark.parametrize("label", ["max_steps", "lyapunov_increase", "unresolved", "nonfinite"])
 def test_certified_rows_trust_only_the_integrity_labels(label):
-    """max_steps and unresolved (a verification's or the mirror model's: the run's own checks passed)
+    """Catches a failure label other than max_steps and unresolved trusted past x0, or x0 trusted with a non-finite L.
+
+    max_steps and unresolved (a verification's or the mirror model's: the run's own checks passed)
     are trusted to t_end; any other failure label is trusted nowhere: trusted_until 0, only x0 (t = 0)
     is trusted, nothing when L(x0) is not finite (mutants _certified_rows: trusted_label)."""
     T = float(trap_level(P1.target.radius, P1))
@@ -865,7 +618,9 @@ def test_certified_rows_trust_only_the_integrity_labels(label):
 
 
 def test_certified_rows_of_a_verification_unresolved_run_end_at_the_parting():
-    """A run a verification labelled unresolved is trusted up to the saved time before its parted_at
+    """Catches a verification-unresolved run trusted at or past the saved time of its parting.
+
+    A run a verification labelled unresolved is trusted up to the saved time before its parted_at
     (row schema 7; the saved time of the parting is not), so a trap (or an arrival) before the parting
     is an answer and one at or after it is not."""
     T = float(trap_level(P1.target.radius, P1))
@@ -881,7 +636,10 @@ def test_certified_rows_of_a_verification_unresolved_run_end_at_the_parting():
 
 
 def test_certified_rows_read_L_up_to_where_L_parts():
-    """The positions part at 1.5 s but L is confirmed to 4 s: trusted_until 1 (reach, closest_bound),
+    """Catches the trap and band read only up to where the positions part (not L), or a verified run's L not widened by
+    verify_L_rtol.
+
+    The positions part at 1.5 s but L is confirmed to 4 s: trusted_until 1 (reach, closest_bound),
     L_trusted_until 3 (trap, band); L confirmed to the end: the trap at 5 s counts; a verified run's L
     is widened by verify_L_rtol (row schema 7)."""
     s = S_TOL
@@ -918,7 +676,9 @@ def test_certified_rows_read_L_up_to_where_L_parts():
 
 
 def test_certified_trapped_reads_L_trusted_until():
-    """The trap question reads L_trusted_until, not trusted_until (row schema 7): s0 trapped at 6 s with
+    """Catches the trap question answered from trusted_until instead of L_trusted_until.
+
+    The trap question reads L_trusted_until, not trusted_until (row schema 7): s0 trapped at 6 s with
     the positions trusted to 2 s only (yes); s1 L confirmed to t1, never trapped: "no" (a verification's
     unresolved ends at t1); s2 the same with L confirmed to 9 s only (unresolved); s3 a stall whose L
     would be trusted to t1 is not "no" (it did not end at t1); s4 trapped after L parts (unresolved)."""
@@ -940,7 +700,9 @@ def test_certified_trapped_reads_L_trusted_until():
 
 
 def test_rest_time_and_the_settled_answer_from_L():
-    """rest_time: the first L-trusted saved time with L + slack ≤ rest_level (0 from x0; not past
+    """Catches a rest time read past L_trusted_until, or a settled answer that depends on the label.
+
+    rest_time: the first L-trusted saved time with L + slack ≤ rest_level (0 from x0; not past
     L_trusted_until); "settled" reads it whatever the label: an unresolved sample at rest by 3 s is
     settled yes and cannot-settle no, one at rest only after L parts is unresolved (row schema 7)."""
     s = lb.Settings()

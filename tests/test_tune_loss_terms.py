@@ -1,4 +1,5 @@
-"""Mutation-driven tests of tune.py's loss terms and their reductions (issue 20, fourth run).
+"""The loss terms of lbcs_jax.tune and their reductions (trusted, trajectory_loss_terms, batch_loss,
+_summary, evaluate) on made-up trajectories.
 
 Every expectation is computed here, independently of the code under test: the loss terms by a
 plain trapezoid loop in numpy over made-up trajectories (the integrand, the window, the cells
@@ -6,7 +7,8 @@ whose both ends count), the margin barrier's soft maximum from its formula (and 
 hand value, log(((4/3)^β + 8)/9)/β), reach and entry times read off the saved distances by the
 docstring's rules (distances are exact binary fractions, so the comparisons at the thresholds
 are exact). :func:`batch_loss` runs on made-up trajectories too: ``simulate_batchable`` is
-replaced by a table lookup, so no ODE is solved and nothing is compiled.
+replaced by a table lookup, so no ODE is solved and nothing is compiled. Each test's docstring
+says first which wrong answer it catches.
 """
 
 import math
@@ -108,6 +110,7 @@ def want_terms(p, xs, ok, *, floor2=0.0, beta=10.0, ref=None):
 
 def test_trusted_is_exactly_converged_and_not_converged():
     # trusted 1–5
+    """Catches trusted() trusting another label than converged and not_converged, or not both."""
     got = np.asarray(trusted(jnp.arange(len(lb.OUTCOMES))))
     np.testing.assert_array_equal(got, [name in ("converged", "not_converged") for name in lb.OUTCOMES])
     assert bool(trusted(OUT["not_converged"])) and not bool(trusted(OUT["max_steps"]))
@@ -118,6 +121,8 @@ def test_trusted_is_exactly_converged_and_not_converged():
     ["whole run", "early stop, a window with a hole, floor, reference", "one row"],
 )
 def test_terms_against_a_plain_trapezoid_loop(p, case):
+    """Catches a loss term other than the plain trapezoid and soft maximum: a wrong integrand, a cell with an untrusted
+    end counted, the window, floor or reference ignored."""
     d = np.array([3.0, 2.5, 2.0, 1.5, 0.75, 0.5, 0.25, 0.125, 0.5, 1.0, 0.0625])
     xs = states(p, d, seed=1)
     valid, window, floor2, beta, ref = None, None, 0.0, 10.0, None
@@ -152,6 +157,7 @@ def test_terms_against_a_plain_trapezoid_loop(p, case):
 
 
 def test_terms_default_sharpness_is_ten_and_barrier_coordinates_agree(p):
+    """Catches a default sharpness other than 10, or loss terms that differ in barrier coordinates."""
     d = np.array([1.0, 0.5, 0.25, 0.75, 2.0, 1.5, 0.5, 0.25, 0.125, 0.0625, 0.0])
     xs = states(p, d, seed=2)
     want = want_terms(p, xs, np.ones(N, bool), beta=10.0)
@@ -165,6 +171,7 @@ def test_terms_default_sharpness_is_ten_and_barrier_coordinates_agree(p):
 def test_margin_term_of_half_a_bound_is_the_hand_value(p, k):
     # One coordinate at half its bound, all others 0: that barrier is −log(1 − 1/4) = log(4/3),
     # the other 8 are 0, so the soft max is log(((4/3)^β + 8)/9)/β at every saved time.
+    """Catches a margin barrier against the wrong bound or normalisation, or a soft maximum with the wrong mean or β."""
     x = np.zeros(12)
     x[:3] = np.asarray(p.target.tau)
     bound = np.r_[np.asarray(p.limits.angle_max), np.asarray(p.limits.vel_max)]
@@ -176,6 +183,8 @@ def test_margin_term_of_half_a_bound_is_the_hand_value(p, k):
 
 
 def test_terms_at_rest_on_the_target_are_zero_and_a_constant_state_gives_its_integrands(p):
+    """Catches nonzero terms at rest on the target, or a constant state whose terms are not its integrands (a wrong 1/T
+    or weight)."""
     x = np.zeros(12)
     x[:3] = np.asarray(p.target.tau)
     rest = np.asarray(trajectory_loss_terms(traj(p, np.tile(x, (N, 1))), p, T, natural()))
@@ -190,6 +199,7 @@ def test_a_state_on_a_bound_gives_a_large_finite_margin_term(p):
     # The barrier's argument is floored at 1e-300 (the module docstring: → ∞ at a bound; the terms
     # stay finite): a saved state with |φ| = φmax exactly has S1 = 0, barrier −log(1e-300) ≈ 690.8,
     # and at β = 1 the soft maximum over the 9 barriers is log((e^690.8 + 8)/9) ≈ 690.8 − log 9.
+    """Catches an infinite (or wrongly floored) margin term for a state on a bound."""
     x = np.zeros(12)
     x[:3] = np.asarray(p.target.tau)
     x[3] = float(p.limits.angle_max[0])
@@ -321,6 +331,8 @@ def check(r, want, batch):
 
 
 def test_batch_loss_terms_times_and_masked_mean_on_made_up_trajectories(p, monkeypatch):
+    """Catches batch_loss terms, reach or entry times or masked mean off the hand values, or the simulator asked for the
+    wrong horizon, settings or gains."""
     names = ["A", "B", "C", "D", "E", "F", "G"]
     rng = np.random.default_rng(5)
     ref = rng.normal(0.0, 0.5, (len(names), N, 12))
@@ -340,6 +352,8 @@ def test_batch_loss_to_entry_window_floor_and_stall(p, monkeypatch):
     # to_entry = 1: terms up to the first saved time within r_τ (inclusive), |e|² − r² clipped,
     # a max_steps run that entered before it stalled is trusted; one that never entered keeps its
     # whole run in the window (and the floor).
+    """Catches to_entry with the wrong window (the entry excluded, a run that never entered cut short), no floor, or a
+    stall that entered left untrusted."""
     names = ["A", "E", "G", "D", "B", "C", "F"]
     r, _, _, batch, want = run_batch(p, monkeypatch, names, W._replace(to_entry=1.0, reference=0.0))
     np.testing.assert_array_equal(want["ok"], [True, True, True, False, True, True, True])
@@ -348,6 +362,7 @@ def test_batch_loss_to_entry_window_floor_and_stall(p, monkeypatch):
 
 
 def test_batch_loss_reach_tol_and_groups(p, monkeypatch):
+    """Catches reach_tol ignored or made strict, or the gains of another group tuned."""
     names = ["B", "D", "A", "F", "C", "G", "H"]
     r, fake, theta, batch, want = run_batch(p, monkeypatch, names, W, groups=("xi",), reach_tol=0.375)
     assert want["reach"][0] == 3.5  # B: last |e| > 0.375 at 3.0 s (0.4375); 0.375 at 3.5 s is inside
@@ -360,6 +375,7 @@ def test_batch_loss_reach_tol_and_groups(p, monkeypatch):
 
 @pytest.mark.parametrize("names", [["D", "E", "D", "E", "A", "D", "E"], ["D", "E"] * 3 + ["D"]])
 def test_batch_loss_mean_over_one_or_no_trusted_sample(p, monkeypatch, names):
+    """Catches a mean over the wrong count with one trusted sample, or a loss other than 0 with none."""
     r, _, _, batch, want = run_batch(p, monkeypatch, names, W, seed=3)
     assert int(r.n_trusted) == names.count("A")
     if "A" not in names:
@@ -400,6 +416,7 @@ def hand_batch(to_entry_stall=True):
 
 
 def test_summary_of_a_hand_batch():
+    """Catches a summary number over the wrong samples (trusted, resolved, reached) or under another key."""
     s = tune._summary(hand_batch())
     # 3 converged of the 4 resolved, as roa_summary counts (the trusted stall is not resolved; evaluate's
     # docstring says 'over the trusted samples', 5 here: the code is pinned, the mismatch reported)
@@ -432,6 +449,7 @@ def test_summary_of_a_hand_batch():
 
 
 def test_summary_without_trusted_or_reached_samples():
+    """Catches a summary reporting numbers (not None) where no sample is trusted or reached."""
     b = hand_batch(False)
     nan6 = np.full(6, np.nan)
     b = b._replace(
@@ -452,6 +470,8 @@ def test_summary_without_trusted_or_reached_samples():
 
 
 def test_evaluate_passes_its_arguments_and_summarises(p, monkeypatch):
+    """Catches evaluate passing the wrong θ, dtype, horizon, settings, weights, groups or reach_tol, other defaults, or
+    a bad shape or t1 accepted."""
     seen = []
 
     def fake_eval(theta, x0s, params, t1, settings, weights, groups, reach_tol=0.05, ref_xs=None):
