@@ -29,7 +29,9 @@ def one_metre_start(eps, offset=(1e-3, -2e-3)):
 
 def run(eps, solver, rtol, *, offset=(1e-3, -2e-3), max_steps=60_000_000) -> dict:
     p, x0 = one_metre_start(eps, offset)
-    tr = lb.simulate(x0, p, 2.0, solver=solver, rtol=rtol, atol=rtol, n_save=21, max_steps=max_steps)
+    tr = lb.simulate(
+        x0, p, 2.0, solver=solver, rtol=rtol, atol=rtol, n_save=21, max_steps=max_steps, settings=lb.Settings()
+    )
     ys = np.asarray(tr.ys)
     e_before, e_after = (np.asarray(lateral_energies(jnp.asarray(ys[k]), p)) for k in (5, 15))
     checks = mirror_check(tr, p)

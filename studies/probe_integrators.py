@@ -40,9 +40,9 @@ def probe(n: int, t1: float, max_steps: int, configs=CONFIGS, formulation: str =
     rows = []
     for cfg in configs:
         kw = dict(max_steps=max_steps, formulation=formulation, **cfg)
-        lb.simulate(sc.x0, sc.params, min(t1, 1e-3), **kw).outcome.block_until_ready()
+        lb.simulate(sc.x0, sc.params, min(t1, 1e-3), **kw, settings=lb.Settings()).outcome.block_until_ready()
         t = time.perf_counter()
-        tr = lb.simulate(sc.x0, sc.params, t1, **kw)
+        tr = lb.simulate(sc.x0, sc.params, t1, **kw, settings=lb.Settings())
         jax.block_until_ready(tr)
         wall = time.perf_counter() - t
         v = np.asarray(tr.valid)

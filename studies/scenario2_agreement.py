@@ -40,6 +40,7 @@ def run_one(solver: str, rtol: float, *, t1: float, n_save: int, max_steps: int)
         n_save=n_save,
         max_steps=max_steps,
         lateral="full",
+        settings=lb.Settings(),
     )
     jax.block_until_ready(tr)
     wall = time.perf_counter() - t

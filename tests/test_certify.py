@@ -481,13 +481,15 @@ def test_converged_needs_the_attitude_tolerance(sc1):
     p = sc1.params
     x0 = np.r_[np.asarray(p.target.tau), 0.0, 0.0, 0.0, np.zeros(6)]
     amax = float(p.limits.angle_max[0])
-    ok = lb.simulate(np.r_[x0[:3], 0.4 * amax, x0[4:]], p, 0.01, solver="tsit5", n_save=3)
-    tilted = lb.simulate(np.r_[x0[:3], 0.6 * amax, x0[4:]], p, 0.01, solver="tsit5", n_save=3)
+    ok = lb.simulate(np.r_[x0[:3], 0.4 * amax, x0[4:]], p, 0.01, solver="tsit5", n_save=3, settings=lb.Settings())
+    tilted = lb.simulate(np.r_[x0[:3], 0.6 * amax, x0[4:]], p, 0.01, solver="tsit5", n_save=3, settings=lb.Settings())
     assert ok.label == "converged" and tilted.label == "not_converged"
-    loose = lb.simulate(np.r_[x0[:3], 0.6 * amax, x0[4:]], p, 0.01, solver="tsit5", n_save=3, angle_tol_frac=0.7)
+    loose = lb.simulate(
+        np.r_[x0[:3], 0.6 * amax, x0[4:]], p, 0.01, solver="tsit5", n_save=3, angle_tol_frac=0.7, settings=lb.Settings()
+    )
     assert loose.label == "converged"
     with pytest.raises(ValueError, match="angle_tol_frac"):
-        lb.simulate(x0, p, 0.01, angle_tol_frac=1.0)
+        lb.simulate(x0, p, 0.01, angle_tol_frac=1.0, settings=lb.Settings())
 
 
 def test_certify_cli_prints_and_writes_json(tmp_path, capsys):

@@ -84,8 +84,18 @@ def test_agrees_with_dopri8_on_the_benign_workload_and_labels_unchanged(solver):
     params, x0s = _benign_starts()
     tight = dict(rtol=1e-12, atol=1e-12, n_save=11, max_steps=2_000_000)
     for x0 in x0s:
-        a = lb.simulate(x0, params, 10.0, solver=solver, rtol=1e-11, atol=1e-11, n_save=11, max_steps=2_000_000)
-        b = lb.simulate(x0, params, 10.0, solver="dopri8", **tight)
+        a = lb.simulate(
+            x0,
+            params,
+            10.0,
+            solver=solver,
+            rtol=1e-11,
+            atol=1e-11,
+            n_save=11,
+            max_steps=2_000_000,
+            settings=lb.Settings(),
+        )
+        b = lb.simulate(x0, params, 10.0, solver="dopri8", **tight, settings=lb.Settings())
         assert a.label == b.label
         # saved states (interpolated in s at the exact times) and the end. The lateral motion that l
         # couples in through the crossing (up to 5e-4 m) is the sensitive part: DP5 1e-5 m apart at
@@ -111,7 +121,7 @@ def test_the_vertical_start_follows_the_mpmath_reference_to_300_s():
     x0 = np.asarray(sc.x0).copy()
     x0[6] = x0[7] = 0.0
     s = dict(solver="sundman_dp5", rtol=1e-11, atol=1e-11, n_save=31, max_steps=20_000_000)
-    tr = lb.simulate(x0, sc.params, 300.0, **s)
+    tr = lb.simulate(x0, sc.params, 300.0, **s, settings=lb.Settings())
     assert tr.label == "not_converged" and float(tr.max_L_rise) == 0.0
     ts, z = np.asarray(tr.ts), np.asarray(tr.xs)[:, 2] - 85.0
     for t, e in ref.items():
@@ -129,7 +139,17 @@ def near_crossing():
     x0 = np.zeros(12)
     x0[0:3] = np.asarray(sc.params.target.tau) + np.array([1e-3, -2e-3, -1.0])
     x0[8] = 1.0 - 1e-13
-    tr = lb.simulate(x0, sc.params, 2.0, solver="sundman_dp5", rtol=1e-6, atol=1e-9, n_save=21, max_steps=20_000_000)
+    tr = lb.simulate(
+        x0,
+        sc.params,
+        2.0,
+        solver="sundman_dp5",
+        rtol=1e-6,
+        atol=1e-9,
+        n_save=21,
+        max_steps=20_000_000,
+        settings=lb.Settings(),
+    )
     return sc.params, x0, tr
 
 
@@ -177,7 +197,14 @@ def test_the_crossing_keeps_the_vertical_invariant(near_crossing):
 
 def test_crossing_solver_settings_partner_and_sweep():
     with pytest.raises(ValueError, match="needs error coordinates"):
-        lb.simulate(np.zeros(12), lb.scenario(1).params, 1.0, solver="sundman_dp5", formulation="natural")
+        lb.simulate(
+            np.zeros(12),
+            lb.scenario(1).params,
+            1.0,
+            solver="sundman_dp5",
+            formulation="natural",
+            settings=lb.Settings(),
+        )
     s = lb.Settings(solver="sundman_dp5", rtol=1e-8, atol=1e-9)
     from lbcs_jax.simulate import verification_partner
 

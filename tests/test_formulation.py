@@ -58,8 +58,8 @@ def test_two_formulations_agree_before_the_arrival(which, t1):
     # 1e-6 relative in position (the issue's bar).
     sc = lb.scenario(which)
     s = dict(solver="tsit5", rtol=1e-10, atol=1e-12, n_save=41, max_steps=400_000)
-    a = lb.simulate(sc.x0, sc.params, t1, formulation="natural", **s)
-    b = lb.simulate(sc.x0, sc.params, t1, formulation="barrier", **s)
+    a = lb.simulate(sc.x0, sc.params, t1, formulation="natural", **s, settings=lb.Settings())
+    b = lb.simulate(sc.x0, sc.params, t1, formulation="barrier", **s, settings=lb.Settings())
     assert a.label == b.label == "not_converged"
     pa, pb = np.asarray(a.xs)[:, :3], np.asarray(b.xs)[:, :3]
     scale = np.maximum(np.linalg.norm(pa, axis=1), 1.0)
@@ -92,7 +92,9 @@ def test_barrier_default_matches_the_mpmath_reference_through_arrival(vertical_r
     p, ref = vertical_reference
     x0 = np.zeros(12)
     x0[2] = float(p.target.tau[2]) - 5.0
-    tr = lb.simulate(x0, p, 8.0, n_save=81)  # default settings: barrier, the crossing solver, rtol 1e-8
+    tr = lb.simulate(
+        x0, p, 8.0, n_save=81, settings=lb.Settings()
+    )  # Settings' defaults: barrier, the crossing solver, rtol 1e-8
     assert tr.label == "not_converged"  # it is still swinging between the bounds at t = 8 s
     ts, ys = np.asarray(tr.ts), np.asarray(tr.ys)
     L = np.asarray(tr.L)
@@ -115,14 +117,16 @@ def test_natural_coordinates_fail_that_reference_honestly(vertical_reference):
     p, _ = vertical_reference
     x0 = np.zeros(12)
     x0[2] = float(p.target.tau[2]) - 5.0
-    tr = lb.simulate(x0, p, 8.0, n_save=81, formulation="natural", solver="tsit5", rtol=1e-10, atol=1e-12)
+    tr = lb.simulate(
+        x0, p, 8.0, n_save=81, formulation="natural", solver="tsit5", rtol=1e-10, atol=1e-12, settings=lb.Settings()
+    )
     assert tr.label in ("left_domain", "max_steps", "lyapunov_increase")
     # At atol 1e-10 the same run passes every check and says `converged` 1e-4 m from the target at
     # 8 s, where the true state is 1 m past it at the speed bound: a wrong answer that only a second
     # integration reveals. verify=True (Kvaerno5 at 10x tighter) parts from it after the crossing.
     loose = dict(n_save=81, formulation="natural", solver="tsit5", rtol=1e-10, atol=1e-10)
-    assert lb.simulate(x0, p, 8.0, **loose).label == "converged"
-    checked = lb.simulate(x0, p, 8.0, **loose, verify=True)
+    assert lb.simulate(x0, p, 8.0, **loose, settings=lb.Settings()).label == "converged"
+    checked = lb.simulate(x0, p, 8.0, **loose, verify=True, settings=lb.Settings())
     assert checked.label == "unresolved" and 5.0 < float(checked.parted_at) < 5.5
 
 

@@ -43,7 +43,9 @@ def converged_crossing(request):
     """ε = 1e-3: the crossing is resolved (both pairs, rtol 1e-8 and 1e-10: energies within 3 % of the
     mirror; the lateral phase after it differs between them)."""
     p, x0 = _one_metre_start(1e-3)
-    tr = lb.simulate(x0, p, 2.0, solver=request.param, rtol=1e-8, atol=1e-8, n_save=21, max_steps=5_000_000)
+    tr = lb.simulate(
+        x0, p, 2.0, solver=request.param, rtol=1e-8, atol=1e-8, n_save=21, max_steps=5_000_000, settings=lb.Settings()
+    )
     return p, tr
 
 

@@ -32,7 +32,7 @@ def _one_metre_start(offsets=(1e-3, -2e-3)):
 @pytest.fixture(scope="module")
 def modelled():
     p, x0 = _one_metre_start()
-    return p, x0, lb.simulate(x0, p, 2.0, lateral="mirror", n_save=21, max_steps=2_000_000)
+    return p, x0, lb.simulate(x0, p, 2.0, lateral="mirror", n_save=21, max_steps=2_000_000, settings=lb.Settings())
 
 
 def test_the_mode_goes_through_the_crossing_with_the_reference_vertical_channel(modelled):
@@ -108,12 +108,12 @@ def test_the_model_is_declined_where_its_premise_fails():
     p = lb.make_params()
     x0 = np.zeros(12)
     x0[0:3] = np.asarray(p.target.tau) + np.array([0.0, 0.0, -0.5])
-    full = lb.simulate(x0, p, 30.0, n_save=31)
-    mode = lb.simulate(x0, p, 30.0, n_save=31, lateral="mirror")
+    full = lb.simulate(x0, p, 30.0, n_save=31, settings=lb.Settings())
+    mode = lb.simulate(x0, p, 30.0, n_save=31, lateral="mirror", settings=lb.Settings())
     assert mode.label == full.label == "converged" and int(mode.n_modelled) == 0 and np.isnan(mode.modelled_from)
     np.testing.assert_array_equal(np.asarray(mode.ys), np.asarray(full.ys))
     p1, x1 = _one_metre_start((0.3, 0.0))
-    off = lb.simulate(x1, p1, 2.0, n_save=21, lateral="mirror", max_steps=30_000)
+    off = lb.simulate(x1, p1, 2.0, n_save=21, lateral="mirror", max_steps=30_000, settings=lb.Settings())
     assert int(off.n_modelled) == 0
 
 
@@ -246,7 +246,7 @@ def test_a_run_that_ends_inside_a_ball_says_so():
     """t1 inside the ball: the last saved state is the set-aside one (marked modelled); moving at the
     speed bound it is ``not_converged`` whatever the lateral state, so the label stands."""
     p, x0 = _one_metre_start()
-    tr = lb.simulate(x0, p, 1.0, lateral="mirror", n_save=11, max_steps=2_000_000)
+    tr = lb.simulate(x0, p, 1.0, lateral="mirror", n_save=11, max_steps=2_000_000, settings=lb.Settings())
     assert int(tr.n_modelled) == 1 and bool(tr.modelled[-1]) and not bool(tr.modelled[-2])
     assert np.all(np.asarray(tr.ys)[-1, [0, 1, 6, 7]] == 0.0)
     assert tr.label == "not_converged"
@@ -259,7 +259,7 @@ def test_only_vertical_passages_are_modelled():
     x0 = np.zeros(12)
     x0[0:3] = np.asarray(p.target.tau) + np.array([-1.0, 1e-3, -2e-3])
     x0[6] = 1.0 - 1e-13
-    tr = lb.simulate(x0, p, 2.0, lateral="mirror", n_save=21, max_steps=30_000)
+    tr = lb.simulate(x0, p, 2.0, lateral="mirror", n_save=21, max_steps=30_000, settings=lb.Settings())
     assert int(tr.n_modelled) == 0
 
 
@@ -296,6 +296,7 @@ def test_scenario_1_over_300_s_agrees_across_solver_families_to_the_stated_sprea
             atol=rtol / 100,
             lateral="mirror",
             max_steps=10**6,
+            settings=lb.Settings(),
         )
         for solver, rtol in (("sundman_dp5", 1e-8), ("sundman_dp8", 1e-10))
     ]

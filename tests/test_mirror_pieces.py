@@ -662,7 +662,7 @@ def test_a_short_run_through_the_ball():
     x0 = np.zeros(12)
     x0[0:3] = np.asarray(p.target.tau) + np.array([1e-5, -2e-5, -1.0])
     x0[8] = 1.0 - 1e-13
-    tr = lb.simulate(x0, p, 1.2, lateral="mirror", n_save=13, max_steps=400_000)
+    tr = lb.simulate(x0, p, 1.2, lateral="mirror", n_save=13, max_steps=400_000, settings=lb.Settings())
     assert tr.label == "not_converged" and int(tr.n_modelled) == 1 and float(tr.max_L_rise) == 0.0
     assert float(tr.modelled_from) == pytest.approx(0.9, abs=1e-6)
     assert int(tr.num_steps) < 150_000, int(tr.num_steps)  # measured 81 350

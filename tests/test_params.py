@@ -89,7 +89,7 @@ def test_initial_state_outside_domain_is_refused(sc1, index, value, pattern):
     with pytest.raises(ValueError, match=pattern):
         lb.params.validate_state(x0, sc1.params)
     with pytest.raises(ValueError, match=pattern):
-        lb.simulate(x0, sc1.params, 1.0)
+        lb.simulate(x0, sc1.params, 1.0, settings=lb.Settings())
 
 
 def test_wrong_state_shape(sc1):
@@ -100,7 +100,7 @@ def test_wrong_state_shape(sc1):
 def test_float32_is_refused(sc1):
     x32 = np.asarray(sc1.x0, dtype=np.float32)
     with pytest.raises(TypeError, match="float64"):
-        lb.simulate(x32, sc1.params, 1.0)
+        lb.simulate(x32, sc1.params, 1.0, settings=lb.Settings())
     with pytest.raises(TypeError, match="float64"):
         lb.make_params(delta=np.ones(6, np.float32))
 
@@ -109,6 +109,6 @@ def test_disabling_x64_fails_loudly(sc1):
     jax.config.update("jax_enable_x64", False)
     try:
         with pytest.raises(RuntimeError, match="jax_enable_x64"):
-            lb.simulate(sc1.x0, sc1.params, 1.0)
+            lb.simulate(sc1.x0, sc1.params, 1.0, settings=lb.Settings())
     finally:
         jax.config.update("jax_enable_x64", True)

@@ -20,7 +20,7 @@ def easy_start(params):
 
 
 def test_easy_start_converges_with_nonincreasing_L(sc1):
-    tr = lb.simulate(easy_start(sc1.params), sc1.params, 60.0)  # default settings
+    tr = lb.simulate(easy_start(sc1.params), sc1.params, 60.0, settings=lb.Settings())  # Settings' defaults
     assert tr.label == "converged"
     L = np.asarray(tr.L)[np.asarray(tr.valid)]
     assert np.all(np.isfinite(L)) and len(L) == lb.Settings().n_save
@@ -34,15 +34,17 @@ def test_easy_start_converges_with_nonincreasing_L(sc1):
 
 def test_explicit_and_implicit_solvers_agree_on_the_easy_start(sc1):
     x0 = easy_start(sc1.params)
-    a = lb.simulate(x0, sc1.params, 20.0, **TSIT, rtol=1e-11, atol=1e-12)
-    b = lb.simulate(x0, sc1.params, 20.0, rtol=1e-11, atol=1e-12)
+    a = lb.simulate(x0, sc1.params, 20.0, **TSIT, rtol=1e-11, atol=1e-12, settings=lb.Settings())
+    b = lb.simulate(x0, sc1.params, 20.0, rtol=1e-11, atol=1e-12, settings=lb.Settings())
     np.testing.assert_allclose(np.asarray(a.xs), np.asarray(b.xs), atol=1e-7)
 
 
 def test_loose_tolerance_is_labelled_untrustworthy_not_converged(sc1):
     # Natural coordinates: rtol 1e-3 steps the vertical velocity across its bound (|u| > umax)
     # in the first milliseconds.
-    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, formulation="natural")
+    tr = lb.simulate(
+        sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, formulation="natural", settings=lb.Settings()
+    )
     assert tr.label == "left_domain"
     assert float(tr.event_time) < 5.0
     assert float(tr.min_margin) < 0 or not bool(lb.paper.in_domain(tr.x_end, sc1.params))
@@ -51,14 +53,14 @@ def test_loose_tolerance_is_labelled_untrustworthy_not_converged(sc1):
     # cap) or L rises there first — which of the two is decided by rounding (L rose by 7e2 in the
     # last 0.5 s before the stall with XLA's sin, cos and tanh, not with elementary.py's).
     partner = lb.Settings(solver="dopri5", rtol=1e-8, atol=1e-10, max_steps=20_000)  # cheap, independent
-    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, verify=partner)
+    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, rtol=1e-3, atol=1e-6, verify=partner, settings=lb.Settings())
     assert tr.label in ("lyapunov_increase", "max_steps")
     assert tr.label == "max_steps" or float(tr.max_L_rise) > 1.0
     assert float(tr.parted_at) < 10.0
 
 
 def test_step_cap_is_labelled_max_steps(sc1):
-    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, max_steps=50)
+    tr = lb.simulate(sc1.x0, sc1.params, 300.0, **TSIT, max_steps=50, settings=lb.Settings())
     assert tr.label == "max_steps"
     assert float(tr.t_end) < 300.0 and float(tr.event_time) == float(tr.t_end)
     v = np.asarray(tr.valid)
@@ -67,7 +69,7 @@ def test_step_cap_is_labelled_max_steps(sc1):
 
 
 def test_short_horizon_is_not_converged(sc1):
-    tr = lb.simulate(sc1.x0, sc1.params, 5.0, **TSIT)
+    tr = lb.simulate(sc1.x0, sc1.params, 5.0, **TSIT, settings=lb.Settings())
     assert tr.label == "not_converged"
     L = np.asarray(tr.L)
     assert np.all(np.diff(L) <= 0)
@@ -113,11 +115,11 @@ def test_simulate_is_vmappable_with_per_sample_params(sc1, sc2):
 
 def test_bad_settings_are_refused(sc1):
     with pytest.raises(ValueError, match="unknown simulate setting"):
-        lb.simulate(sc1.x0, sc1.params, 1.0, rtoll=1e-3)
+        lb.simulate(sc1.x0, sc1.params, 1.0, rtoll=1e-3, settings=lb.Settings())
     with pytest.raises(ValueError, match="solver must be one of"):
-        lb.simulate(sc1.x0, sc1.params, 1.0, solver="euler")
+        lb.simulate(sc1.x0, sc1.params, 1.0, solver="euler", settings=lb.Settings())
     with pytest.raises(ValueError, match="t1 must be > t0"):
-        lb.simulate(sc1.x0, sc1.params, 0.0)
+        lb.simulate(sc1.x0, sc1.params, 0.0, settings=lb.Settings())
     for bad, msg in (
         ({"pcoeff": -0.1}, "pcoeff"),
         ({"icoeff": 0.0}, "icoeff must be > 0"),
@@ -125,7 +127,7 @@ def test_bad_settings_are_refused(sc1):
         ({"newton_atol": "1e-7"}, "newton_atol"),
     ):
         with pytest.raises(ValueError, match=msg):
-            lb.simulate(sc1.x0, sc1.params, 1.0, **bad)
+            lb.simulate(sc1.x0, sc1.params, 1.0, **bad, settings=lb.Settings())
     with pytest.raises(ValueError, match="solver must be one of"):
         lb.sweep(np.asarray(sc1.x0)[None], sc1.params, 1.0, settings=lb.Settings(solver="euler"), progress=False)
 
@@ -181,13 +183,24 @@ def test_pi_control_and_loose_newton_cut_kvaerno5_steps_at_equal_accuracy():
     x0 = np.zeros(12)
     x0[:3] = np.asarray(sc.params.target.tau) + np.array([0.0, 0.0, 0.7])
     base = dict(rtol=1e-8, atol=1e-10, n_save=11, max_steps=50_000)
-    ref = lb.simulate(x0, sc.params, 10.0, solver="dopri8", rtol=1e-12, atol=1e-14, n_save=11)
+    ref = lb.simulate(x0, sc.params, 10.0, solver="dopri8", rtol=1e-12, atol=1e-14, n_save=11, settings=lb.Settings())
     # diffrax's defaults: the integral controller, Newton at the step's own tolerances
     plain = lb.simulate(
-        x0, sc.params, 10.0, solver="kvaerno5", pcoeff=0.0, icoeff=1.0, newton_rtol=1e-8, newton_atol=1e-10, **base
+        x0,
+        sc.params,
+        10.0,
+        solver="kvaerno5",
+        pcoeff=0.0,
+        icoeff=1.0,
+        newton_rtol=1e-8,
+        newton_atol=1e-10,
+        **base,
+        settings=lb.Settings(),
     )
-    tuned = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **STIFF_STEP_CONTROL, **base)
-    default = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **base)  # STIFF_STEP_CONTROL is Kvaerno5's default
+    tuned = lb.simulate(x0, sc.params, 10.0, solver="kvaerno5", **STIFF_STEP_CONTROL, **base, settings=lb.Settings())
+    default = lb.simulate(
+        x0, sc.params, 10.0, solver="kvaerno5", **base, settings=lb.Settings()
+    )  # STIFF_STEP_CONTROL is Kvaerno5's default
     assert int(default.num_steps) == int(tuned.num_steps)
     assert ref.label == plain.label == tuned.label
     err = {k: float(np.max(np.abs(np.asarray(t.ys) - np.asarray(ref.ys)))) for k, t in (("p", plain), ("t", tuned))}
@@ -227,12 +240,12 @@ def test_cli_help_and_errors(capsys):
 
 def test_verify_confirms_a_good_run_and_flags_a_disputed_one(sc1):
     x0 = easy_start(sc1.params)
-    tr = lb.simulate(x0, sc1.params, 30.0, verify=True)
+    tr = lb.simulate(x0, sc1.params, 30.0, verify=True, settings=lb.Settings())
     assert tr.label == "converged"
     assert np.isnan(float(tr.parted_at)) and float(tr.verify_max_diff) < 1e-6
     # A partner far too loose to be right: the answer can no longer be confirmed.
     loose = lb.Settings(solver="tsit5", rtol=1e-3, atol=1e-6)
-    tr = lb.simulate(sc1.x0, sc1.params, 20.0, **TSIT, verify=loose)
+    tr = lb.simulate(sc1.x0, sc1.params, 20.0, **TSIT, verify=loose, settings=lb.Settings())
     assert tr.label == "unresolved"
     assert 0 < float(tr.parted_at) <= 20.0 and float(tr.verify_max_diff) > 1e-6
 
@@ -272,3 +285,28 @@ def test_cli_reproduce_short_run(tmp_path):
             assert (tmp_path / f"scenario{n}_{kind}.png").stat().st_size > 10_000
     md = (tmp_path / "claims.md").read_text()
     assert "| 1 | hovering |" in md and "**reproduced**" in md
+
+
+def test_one_set_of_single_run_defaults_shared_by_the_api_and_the_cli(sc1, tmp_path):
+    """Catches two sets of defaults: lb.simulate without settings integrates as `lbcs simulate` does
+    (SIMULATE_SETTINGS, with the same fall-back to the full lateral motion for a diffrax solver), and
+    scenario 1's vertical start gets through the paper's 300 s (Settings()' per-sample budget of a
+    sweep stopped it with max_steps at 85 s)."""
+    import json
+
+    from lbcs_jax.simulate import SIMULATE_SETTINGS, run_settings
+
+    def cli(name, *extra):
+        assert main(["simulate", "--scenario", "1", "--t1", "0.5", "--out", str(tmp_path / name), *extra]) == 0
+        return lb.Settings(**json.loads((tmp_path / name / "summary.json").read_text())["settings"])
+
+    assert run_settings() == SIMULATE_SETTINGS == cli("default")
+    assert run_settings(solver="tsit5") == cli("tsit5", "--solver", "tsit5")
+    assert run_settings(solver="tsit5").lateral == "full" and run_settings(rtol=1e-9).lateral == "mirror"
+    with pytest.raises(ValueError, match="needs a crossing solver"):
+        run_settings(solver="tsit5", lateral="mirror")
+    x0 = np.asarray(sc1.x0).copy()
+    x0[[0, 1, 6, 7]] = 0.0  # on the vertical line through the target
+    tr = lb.simulate(x0, sc1.params, 300.0)
+    assert tr.label == "not_converged" and float(tr.t_end) == 300.0
+    assert lb.simulate(x0, sc1.params, 300.0, settings=lb.Settings()).label == "max_steps"

@@ -114,18 +114,18 @@ def test_simulate_verify_true_integrates_the_partner(monkeypatch, sc1):
         return make_traj(params, ts, np.tile(state(params), (len(ts), 1)))
 
     monkeypatch.setattr(sim_mod, "_simulate_jit", fake)
-    tr = lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True, solver="kvaerno5")
+    tr = lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True, solver="kvaerno5", settings=lb.Settings())
     assert len(calls) == 2 and calls[1] != calls[0]
     assert _implicit(calls[1].solver) != _implicit(calls[0].solver) and calls[1].rtol < calls[0].rtol
     assert tr.label == "converged" and float(tr.verify_max_diff) == 0.0
     # A crossing solver's partner is sundman_dp5 at 10x tighter tolerances (the diffrax families stall at
     # the crossing): for the default solver itself a convergence check, still a second integration.
     calls.clear()
-    lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True)
+    lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True, settings=lb.Settings())
     assert len(calls) == 2 and calls[0].solver == calls[1].solver == "sundman_dp5"
     assert calls[1].rtol == pytest.approx(calls[0].rtol / 10) and calls[1].atol == pytest.approx(calls[0].atol / 10)
     calls.clear()
-    lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True, solver="sundman_dp8")
+    lb.simulate(sc1.x0, sc1.params, 5.0, n_save=5, verify=True, solver="sundman_dp8", settings=lb.Settings())
     assert (calls[0].solver, calls[1].solver) == ("sundman_dp8", "sundman_dp5")
 
 
