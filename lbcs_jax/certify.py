@@ -32,7 +32,7 @@ import numpy as np
 
 from .controller import closed_loop
 from .lyapunov import lyapunov
-from .params import Params, validate_params, validate_state
+from .params import Params, require_one_set, validate_params, validate_state
 from .store import jsonable
 
 ROUNDING_SLACK = 1e-12
@@ -319,9 +319,11 @@ def certify(x0, params: Params, t1: float | None = None, **tolerances) -> Certif
         :class:`Certificate` (numpy arrays; a leading batch axis for a batch of states).
 
     Raises:
-        ValueError: invalid params or states, an unknown or negative tolerance, or t1 < 0.
+        ValueError: invalid params or states, a batch of parameter sets, an unknown or negative
+            tolerance, or t1 < 0.
     """
     validate_params(params)
+    require_one_set(params, "certify")
     x0 = validate_state(x0, params)
     tol = dict(DEFAULT_TOLERANCES)
     for k, v in tolerances.items():
@@ -444,7 +446,13 @@ def modes(params: Params) -> Modes:
     x channel, for example, is λ² + (δ1/f4)·λ + (3 + B_min)/f4 ≈ 0 up to them (docs/certificates.md).
     """
     validate_params(params)
+    require_one_set(params, "modes")
     J = np.asarray(linearize(equilibrium(params), params))
+    if not np.isfinite(J).all():  # np.linalg.eigvals would say only "Array must not contain infs or NaNs"
+        raise ValueError(
+            "the closed loop's linearization at the target is not finite: its terms overflow float64 "
+            "(a limit or gain too far from 1)"
+        )
     lam = np.linalg.eigvals(J)
     ch = tuple(CHANNELS[k] for k in _match_channels(J, lam))
     mag = np.abs(lam)

@@ -13,7 +13,9 @@ Every expected error is one line on stderr, ``lbcs: error: ...``, and a distinct
   ``complete: false``, is written; rerunning the same command resumes);
 - 4: OS error: the output folder cannot be created or written (checked with a probe file before
   any integration), a file cannot be written, out of memory;
-- 130: interrupted (Ctrl-C); finished sweep chunks and tuning checkpoints are kept.
+- 130: interrupted (Ctrl-C); finished sweep chunks and tuning checkpoints are kept;
+- 143: terminated (SIGTERM: what SLURM sends on ``scancel`` and at the time limit), kept as for
+  Ctrl-C; rerunning the same command resumes.
 
 Numeric options must be finite (``--t1 inf`` is refused). A folder this run created is removed again
 when the run fails and leaves it empty. JSON files (``summary.json``, ``certificate.json``,
@@ -23,7 +25,9 @@ file is written atomically (a temporary file, then ``os.replace``).
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -49,12 +53,13 @@ from .sweep_config import (
 _DEF = Settings()
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL, EXIT_OS_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+EXIT_TERMINATED = 128 + signal.SIGTERM  # 143, the status a shell reports for a process SIGTERM ended
 _EPILOG = (
     "exit status: 0 success; 1 'tune --check-grad' disagreement; 2 bad input (option, config file, value; "
     "'merge': folders that are not the shards of one sweep); "
     "3 partial result ('sweep' computed only some samples: rerun to resume); 4 OS error (output folder not "
-    "writable, a file cannot be written, out of memory); 130 interrupted. Errors are one line 'lbcs: error: "
-    "...'. JSON output is strict: NaN and infinities are written as null."
+    "writable, a file cannot be written, out of memory); 130 interrupted; 143 terminated (SIGTERM). Errors are "
+    "one line 'lbcs: error: ...'. JSON output is strict: NaN and infinities are written as null."
 )
 
 
@@ -311,7 +316,13 @@ def cmd_certify(args) -> int:
     sc = scenario(args.scenario, t1=args.t1, **kw)
     out = None if args.out is None else _out_dir(args)
     cert = certify(sc.x0, sc.params, t1=sc.t1)
-    md = modes(sc.params)
+    try:
+        md = modes(sc.params)
+    except ValueError as exc:
+        if args.angle_max is None:
+            raise
+        # the barrier terms grow as the limits shrink: the smallest one is what overflows
+        raise ValueError(f"option '--angle-max': {min(args.angle_max):g} rad is too small: {exc}") from None
     print(f"{sc.name}: what L proves for every trajectory from the paper's initial state (no integration)")
     print(certificate_report(cert, md))
     if out is not None:
@@ -666,6 +677,15 @@ def enable_compile_cache() -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread on SIGTERM while :func:`main` runs: unwinds as Ctrl-C does."""
+
+
+def _on_sigterm(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a second SIGTERM ends the process at once
+    raise Terminated
+
+
 def main(argv=None) -> int:
     """Run the CLI; return the exit status (see the module docstring). Expected errors are one line."""
     parser = build_parser()
@@ -673,13 +693,20 @@ def main(argv=None) -> int:
     enable_compile_cache()
     args._created = []  # output folders this run created: removed again if the run fails and they stay empty
     rc = EXIT_BAD_INPUT
+    # SIGTERM (scancel, a batch system's time limit) ends the run as Ctrl-C does: one line, files kept
+    handler = (
+        signal.signal(signal.SIGTERM, _on_sigterm) if threading.current_thread() is threading.main_thread() else None
+    )
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warning
             rc = args.func(args)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         resume = "; rerun the same command to resume" if args.command in ("sweep", "tune") else ""
-        rc = _error("interrupted" + resume, EXIT_INTERRUPTED)
+        if isinstance(exc, Terminated):
+            rc = _error("terminated (SIGTERM)" + resume, EXIT_TERMINATED)
+        else:
+            rc = _error("interrupted" + resume, EXIT_INTERRUPTED)
     except ValueError as exc:  # invalid user input (tomllib errors are ValueErrors too)
         rc = _error(str(exc) or type(exc).__name__, EXIT_BAD_INPUT)
     except OSError as exc:  # the file system: folder not writable, an existing file, disk full, ...
@@ -687,6 +714,8 @@ def main(argv=None) -> int:
     except MemoryError:
         rc = _error("out of memory", EXIT_OS_ERROR)
     finally:
+        if handler is not None:
+            signal.signal(signal.SIGTERM, handler)
         if rc != EXIT_OK:
             remove_empty_dirs(args._created)
     return rc

@@ -235,6 +235,20 @@ def validate_params(params: Params) -> Params:
     return params
 
 
+def require_one_set(params: Params, func: str) -> None:
+    """Refuse a batch of parameter sets (leaves with a leading batch axis) for ``func``, which takes one.
+
+    Raises:
+        ValueError: naming ``func``, the batch shape and what takes a batch.
+    """
+    batch = np.shape(params.gains.eps)
+    if batch:
+        raise ValueError(
+            f"{func} takes one parameter set, got a batch of shape {batch} (params.gains.eps); for one "
+            "parameter set per start use lbcs_jax.sweep or jax.vmap(lbcs_jax.simulate_batchable)"
+        )
+
+
 def validate_state(x0, params: Params, *, name: str = "x0") -> jax.Array:
     """Check that ``x0`` (..., 12) is finite and strictly inside D(L); return it as float64.
 
@@ -242,8 +256,19 @@ def validate_state(x0, params: Params, *, name: str = "x0") -> jax.Array:
     |angle_i| < angle_max_i and |velocity_i| < vel_max_i.
 
     Raises:
+        TypeError: complex or non-numeric entries (a cast would drop the imaginary part silently),
+            or float32 and narrower.
         ValueError: wrong shape, non-finite entry, or a bound violated (named).
     """
+    dtype = getattr(x0, "dtype", None)
+    if dtype is None:
+        try:
+            dtype = np.asarray(x0).dtype
+        except (TypeError, ValueError):  # e.g. a list of tracers: as_f64 decides
+            dtype = np.float64
+    real = jnp.issubdtype(dtype, jnp.bool_) or jnp.issubdtype(dtype, jnp.integer) or jnp.issubdtype(dtype, jnp.floating)
+    if not real:  # complex, strings, objects: a cast to float64 would drop or garble them
+        raise TypeError(f"{name} has dtype {jnp.dtype(dtype)}; states are real numbers (float64)")
     x0 = as_f64(x0, name)
     if not _is_concrete(x0) or not _is_concrete(params):
         return x0

@@ -175,6 +175,11 @@ def load_shard(folder) -> dict:
     if not d.is_dir():
         raise ValueError(f"{str(folder)!r} is not a shard folder (no such folder)")
     f = d / SHARD_FILE
+    if not f.is_file() and (d / "samples.npz").is_file():
+        raise ValueError(
+            f"{d} holds a whole sweep's result (samples.npz), not a shard (no {SHARD_FILE}): there is nothing "
+            "to merge; 'lbcs merge' joins the folders of the runs of one sweep with --shard"
+        )
     if not f.is_file():
         raise ValueError(
             f"{d} holds no finished shard (no {SHARD_FILE}): run its 'lbcs sweep CONFIG --shard K/N --out {d}' "
@@ -233,6 +238,26 @@ def _check_one_split(shards: list) -> None:
         raise ValueError(f"missing shard(s) {shown}: {len(seen)} of the sweep's {n_shards} shards given")
 
 
+def _check_merge_target(out: Path, fp: str) -> None:
+    """Refuse an output folder that holds another sweep's files: a sweep run's ``chunks/``, or
+    ``samples.npz``/``summary.json`` that are not an earlier merge of this sweep (fingerprint ``fp``).
+    A merge would leave such a folder mixed (and a rerun of the other sweep would rewrite it)."""
+    found = [name for name in ("chunks", "samples.npz", "summary.json") if (out / name).exists()]
+    if not found:
+        return
+    if "chunks" not in found:
+        try:
+            merged = json.loads((out / "summary.json").read_text()).get("merged") or {}
+        except (OSError, ValueError, AttributeError):
+            merged = {}
+        if merged.get("sweep_fingerprint") == fp:
+            return  # this sweep merged before: the same files again
+    raise ValueError(
+        f"the output folder {str(out)!r} holds another sweep's files ({', '.join(found)}): merge into a new "
+        "or empty folder"
+    )
+
+
 def merge_shards(dirs, out_dir) -> dict:
     """Merge the N shard folders ``dirs`` of one sweep into ``out_dir``, as a single run would write it.
 
@@ -247,8 +272,9 @@ def merge_shards(dirs, out_dir) -> dict:
     Raises:
         ValueError: one line: no folders, a folder without a finished shard, a damaged shard file
             (:class:`~lbcs_jax.store.StoredFileError`), shards of different sweeps or splits, a shard
-            given twice, missing shards, ``out_dir`` a shard folder, or inputs that this installation
-            rebuilds differently from the shards' (fingerprint).
+            given twice, missing shards, ``out_dir`` a shard folder or a folder of another sweep
+            (:func:`_check_merge_target`), or inputs that this installation rebuilds differently from
+            the shards' (fingerprint).
         OSError: ``out_dir`` cannot be created or written.
     """
     dirs = list(dirs)
@@ -277,6 +303,7 @@ def merge_shards(dirs, out_dir) -> dict:
             f"the shards' inputs are rebuilt differently here (fingerprint {fp} != {first['fingerprint']}): "
             "merge with the lbcs_jax and JAX versions that computed the shards"
         )
+    _check_merge_target(Path(out_dir), fp)
     infos = [s["info"] for s in shards]
     versions = {tuple((p, (i.get("provenance") or {}).get(p)) for p in _VERSIONS) for i in infos}
     if len(versions) > 1:

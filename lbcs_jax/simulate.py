@@ -20,7 +20,7 @@ from . import crossing
 from ._precision import as_f64, require_x64
 from .formulation import FORMULATIONS
 from .mirror import DEFAULT_RADIUS
-from .params import Params, validate_params, validate_state
+from .params import Params, require_one_set, validate_params, validate_state
 
 LATERAL_MODES = ("full", "mirror")
 """Values of ``Settings.lateral``: the full lateral motion, or the mirror model inside the crossings."""
@@ -114,10 +114,9 @@ def _check_settings(s) -> None:
         "verify_L_rtol",
     ):
         v = getattr(s, k)
-        if not _is_number(v) or not v >= 0:
-            raise ValueError(f"{k} must be a number >= 0, got {v!r}")
-    if not (s.rtol > 0 and s.atol > 0):
-        raise ValueError("rtol and atol must be > 0")
+        positive = k in ("rtol", "atol")  # the step control divides by them
+        if not _is_number(v) or not (v > 0 if positive else v >= 0):
+            raise ValueError(f"{k} must be a number {'>' if positive else '>='} 0, got {v!r}")
     if not _is_number(s.angle_tol_frac) or not 0 <= s.angle_tol_frac < 1:
         raise ValueError(f"angle_tol_frac must be a number in [0, 1), got {s.angle_tol_frac!r}")
     for k in ("pcoeff", "icoeff"):
@@ -739,8 +738,9 @@ def simulate(
         :class:`Trajectory`; ``traj.label`` is the outcome string.
 
     Raises:
-        ValueError: invalid parameters, ``x0`` outside D(L), ``t1 <= t0``, unknown
-            solver or setting.
+        ValueError: invalid parameters, a batch of parameter sets, ``x0`` outside D(L),
+            ``t1 <= t0``, unknown solver or setting.
+        TypeError: a complex, non-numeric or float32 ``x0``.
     """
     require_x64()
     s = settings or Settings()
@@ -751,6 +751,7 @@ def simulate(
         raise ValueError(f"settings must be an lbcs_jax.Settings, got {type(s).__name__}")
     s = s._replace(**overrides)  # a Settings checks itself
     validate_params(params)
+    require_one_set(params, "simulate")
     x0 = validate_state(x0, params)
     if np.ndim(x0) != 1:
         raise ValueError(f"x0 must have shape (12,), got {np.shape(x0)}; use jax.vmap(simulate_batchable) for batches")

@@ -42,19 +42,26 @@ def fingerprint(meta, *arrays) -> str:
 
 def _atomic_write(path, mode: str, write) -> None:
     """Call ``write(f)`` on a unique temporary file in ``path``'s folder (0644, like a file written in
-    place), fsync it and move it over ``path`` with ``os.replace``; the temporary never outlives the call."""
+    place), fsync it and move it over ``path`` with ``os.replace``; the temporary never outlives the call.
+    An ``OSError`` (disk full, permissions) is raised again, of its type and errno, naming ``path``."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")  # no two writers share one
-    os.fchmod(fd, 0o644)
-    tmp = Path(tmp)
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")  # no two share one
+        os.fchmod(fd, 0o644)
+        tmp = Path(tmp)
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as exc:  # e.g. disk full: name the file, which "[Errno 28] ..." does not
+        err = type(exc)(f"cannot write {path}: {exc.strerror or exc}")
+        err.errno = exc.errno
+        raise err from None
     finally:
-        tmp.unlink(missing_ok=True)
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
 
 
 def atomic_savez(path, **arrays) -> None:

@@ -537,6 +537,8 @@ def sweep(
     if out_dir is None:
         return _sweep_in(job, None, progress, max_chunks, workers, timing)
     chunk_dir = Path(out_dir) / "chunks"
+    if chunk_dir.exists() and not chunk_dir.is_dir():  # mkdir would say only "File exists"
+        raise NotADirectoryError(f"cannot keep the sweep's chunks in {chunk_dir}: it exists and is not a folder")
     chunk_dir.mkdir(parents=True, exist_ok=True)
     with FolderLock(chunk_dir):
         return _sweep_in(job, chunk_dir, progress, max_chunks, workers, timing)
@@ -544,6 +546,12 @@ def sweep(
 
 def _validated(x0s, params, t1, settings, verify, chunk_size, lanes, workers):
     """Checked and normalised inputs of :func:`sweep` (raises ``ValueError`` naming the bad one)."""
+    batch, shape = np.shape(getattr(getattr(params, "gains", None), "eps", None)), np.shape(x0s)
+    if batch and len(shape) == 2 and batch != shape[:1]:  # before JAX's "operands could not be broadcast"
+        raise ValueError(
+            f"params is a batch of shape {batch} but x0s has {shape[0]} starts: give one parameter set "
+            f"(shared) or a batch of {shape[0]}, one per start"
+        )
     x0s = validate_state(x0s, params, name="x0s")
     x0s = np.asarray(x0s)
     if x0s.ndim != 2:

@@ -24,6 +24,7 @@ is ``null`` where ``r_max`` itself was attracted (``inf`` in :func:`~lbcs_jax.sw
 """
 
 import csv
+import errno
 import io
 import math
 import os
@@ -145,6 +146,11 @@ def check_int(v, key, *, gt=None, ge=None, lt=None, le=None, label: str = "confi
     """``v`` must be an integer (not a boolean, not a float such as ``1e9`` or ``64.0``) within the bounds
     (and within int64)."""
     ok = not isinstance(v, bool) and isinstance(v, int | np.integer)
+    if not ok and isinstance(v, float | np.floating) and math.isfinite(v) and float(v).is_integer():
+        # e.g. 1e3 or 64.0: the value may be in range, the type is what is wrong
+        _fail(
+            key, f"must be an integer, got the float {_show(v)} (write it without a decimal point or exponent)", label
+        )
     too_big = ok and le is None and int(v) > _INT_MAX
     if not ok or too_big or not _in_bounds(int(v), gt, ge, lt, le):
         b = _bounds_text(gt, ge, lt, _INT_MAX if too_big else le)
@@ -233,12 +239,12 @@ def sweep_memory_bytes(n: int, k: int, chunk_size: int, n_save: int, verify: boo
 
 
 def read_toml(path) -> dict:
-    """Parse a TOML file; a syntax or encoding error is a one-line ``ValueError`` naming the file
-    (``OSError`` such as ``FileNotFoundError`` propagates unchanged)."""
+    """Parse a TOML file (a leading UTF-8 byte-order mark is ignored); a syntax or encoding error is a
+    one-line ``ValueError`` naming the file (``OSError`` such as ``FileNotFoundError`` propagates unchanged)."""
     with open(path, "rb") as f:
         data = f.read()
-    try:
-        return tomllib.loads(data.decode("utf-8"))
+    try:  # "utf-8-sig": a byte-order mark, as some Windows editors write, is dropped
+        return tomllib.loads(data.decode("utf-8-sig"))
     except UnicodeDecodeError:
         raise ValueError(f"{path}: not a UTF-8 text file") from None
     except tomllib.TOMLDecodeError as exc:
@@ -320,7 +326,8 @@ def prepare_out_dir(path, created: list | None = None) -> Path:
 
     Raises:
         ValueError: ``path`` is empty.
-        OSError: it cannot be created (an existing file, a read-only place, permissions) or written.
+        OSError: it cannot be created (an existing file, a read-only place, permissions, a symbolic
+            link to nowhere: :func:`broken_symlink`) or written.
     """
     if not str(path).strip():
         raise ValueError("the output folder must be named (got an empty path)")
@@ -334,6 +341,9 @@ def prepare_out_dir(path, created: list | None = None) -> Path:
         created.extend(missing)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"cannot use {str(path)!r} as the output folder: it exists and is not a folder")
+    broken = broken_symlink(out)
+    if broken is not None:
+        raise FileNotFoundError(f"cannot create the output folder {str(path)!r}: {broken}")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -345,6 +355,23 @@ def prepare_out_dir(path, created: list | None = None) -> Path:
     except OSError as exc:
         raise type(exc)(f"cannot write to the output folder {str(path)!r}: {exc.strerror or exc}") from None
     return out
+
+
+def broken_symlink(path) -> str | None:
+    """Why ``path`` cannot be created as a folder because it, or a folder above it, is a symbolic
+    link that leads nowhere (``"'L' is a symbolic link to 'T', which does not exist"`` or ``"... that
+    loops"``); None when there is no such link."""
+    p = Path(path).absolute()
+    for q in (p, *p.parents):
+        if not q.is_symlink() or q.exists():
+            continue
+        try:
+            q.stat()
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                return f"{str(q)!r} is a symbolic link that loops (to {os.readlink(q)!r})"
+        return f"{str(q)!r} is a symbolic link to {os.readlink(q)!r}, which does not exist"
+    return None
 
 
 def remove_empty_dirs(created) -> None:

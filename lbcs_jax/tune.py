@@ -59,7 +59,7 @@ from ._precision import require_x64
 from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
 from .simulate import MAX_STEPS, OUTCOMES, Settings, simulate_batchable
-from .store import StoredFileError, atomic_savez, atomic_write_text, load_npz
+from .store import FolderLock, StoredFileError, atomic_savez, atomic_write_text, load_npz
 from .sweep import RESOLVED, roa_summary
 
 TUNABLE_GROUPS = ("xi", "gamma", "delta")
@@ -501,6 +501,28 @@ def check_gradient(
     }
 
 
+MAX_LOG_STEP = math.log(np.finfo(np.float64).max)
+"""The largest log gain float64 holds (about 709.8): a step in θ = log(gains) of this size or more
+overflows a gain to inf (or underflows it to 0) from any starting gain near 1."""
+
+
+def check_learning_rate(learning_rate, name: str = "adam") -> float:
+    """``learning_rate`` as a float: a finite number > 0 and, for ``adam``/``adamw``, < :data:`MAX_LOG_STEP`.
+
+    Raises:
+        ValueError: one line saying why.
+    """
+    ok = not isinstance(learning_rate, bool) and isinstance(learning_rate, int | float | np.integer | np.floating)
+    if not ok or not (math.isfinite(learning_rate) and learning_rate > 0):
+        raise ValueError(f"learning_rate must be a finite number > 0, got {learning_rate!r}")
+    if name in ("adam", "adamw") and learning_rate >= MAX_LOG_STEP:
+        raise ValueError(
+            f"learning_rate must be < {MAX_LOG_STEP:.1f} for {name}, got {learning_rate:g}: each step moves every "
+            "log gain by about the learning rate, and a gain of exp(709.8) or more overflows float64"
+        )
+    return float(learning_rate)
+
+
 def make_optimizer(
     name: str = "adam", *, learning_rate: float = 0.1, schedule: str = "constant", steps: int = 30, clip=None
 ):
@@ -513,7 +535,13 @@ def make_optimizer(
         schedule: ``constant``, ``cosine`` (decay to 0 over ``steps``) or ``exponential``
             (×0.1 over ``steps``).
         clip: clip the global gradient norm to this value first (None: no clipping).
+
+    Raises:
+        ValueError: a learning rate that is not a finite number > 0 or, for ``adam``/``adamw``
+            (whose first step moves each log gain by about the learning rate), one of
+            :data:`MAX_LOG_STEP` or more, which overflows the gains in one step.
     """
+    check_learning_rate(learning_rate, name)
     if schedule == "constant":
         lr = learning_rate
     elif schedule == "cosine":
@@ -645,7 +673,7 @@ def tune(
             copy) every ``checkpoint_every`` steps and at the end, and resume from it when it
             matches this problem (another problem raises ``ValueError``). A finished run is
             returned as it is, except that one which used up its steps continues when asked
-            for more.
+            for more. The folder is claimed for this run (:class:`~lbcs_jax.store.FolderLock`).
         progress: show a tqdm bar with the losses.
         callback: called as ``callback(row)`` after each history row.
         train_ref, val_ref: reference trajectories (n, n_save, 12) for the ``reference``
@@ -663,6 +691,11 @@ def tune(
 
     The best row is the one with the fewest masked held-out samples, then the lowest held-out
     loss (improvement > ``min_delta``).
+
+    Raises:
+        ValueError: invalid inputs, a checkpoint of another problem, a checkpoint folder in use by
+            another run (:class:`~lbcs_jax.store.StoredFileError`), or an update that took a gain
+            out of float64's range (exp(θ) inf or 0: the learning rate is too large).
     """
     t_start = time.perf_counter()
     train, val, groups = _check_tune_inputs(
@@ -689,10 +722,21 @@ def tune(
         checkpoint_every=checkpoint_every,
         fingerprint=_fingerprint((params, train_ref, val_ref), train, val, meta),
     )
+    if job.ckpt is None:
+        return _tune_in(job, optimizer, t_start, progress, callback)
+    if job.ckpt.exists() and not job.ckpt.is_dir():
+        raise NotADirectoryError(f"cannot keep the tuning checkpoint in {job.ckpt}: it exists and is not a folder")
+    job.ckpt.mkdir(parents=True, exist_ok=True)
+    with FolderLock(job.ckpt):  # one run per checkpoint folder, as sweep claims its chunks folder
+        return _tune_in(job, optimizer, t_start, progress, callback)
+
+
+def _tune_in(job: "_TuneJob", optimizer, t_start: float, progress, callback) -> TuneResult:
+    """The body of :func:`tune` once its inputs are checked (and its checkpoint folder claimed)."""
     theta, opt_state, history = _start_or_resume(job, optimizer)
     if history:  # wall time accumulates across resumes (up to the last checkpointed row)
         t_start -= history[-1]["wall_s"]
-    stopped = _resumed_stop(history, steps)
+    stopped = _resumed_stop(history, job.steps)
     if stopped is None:
         stopped = _run_steps(job, optimizer, theta, opt_state, history, t_start, progress, callback)
     return _tune_result(job, history, stopped, t_start)
@@ -857,6 +901,7 @@ def _run_steps(job: _TuneJob, optimizer, theta, opt_state, history: list, t_star
         if n_trusted > 0 and finite:
             updates, opt_state = optimizer.update(jnp.asarray(g), opt_state, theta)
             theta = optax.apply_updates(theta, updates)
+            _check_gains(theta, job.groups, k)
         if stopped is not None:
             row["stopped"] = stopped
         if job.ckpt is not None and (stopped is not None or (k + 1) % job.checkpoint_every == 0):
@@ -866,6 +911,21 @@ def _run_steps(job: _TuneJob, optimizer, theta, opt_state, history: list, t_star
     if bar is not None:
         bar.close()
     return stopped
+
+
+def _check_gains(theta, groups, k: int) -> None:
+    """Refuse an update that took a gain out of float64's positive range (exp(θ) inf or 0): stop the
+    run in one line instead of going on with, and writing, gains of inf or 0."""
+    th = np.asarray(theta)
+    with np.errstate(over="ignore"):
+        gains = np.exp(np.where(np.isfinite(th), th, np.inf))
+    bad = ~(np.isfinite(gains) & (gains > 0))
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(
+            f"step {k}'s update took {parameter_names(groups)[i]} to exp({th[i]:.6g}), out of float64's range: "
+            "the learning rate is too large for this problem; lower it (optimizer.learning_rate)"
+        )
 
 
 def _tune_result(job: _TuneJob, history: list, stopped: str | None, t_start: float) -> TuneResult:

@@ -55,6 +55,7 @@ from .tune import (
     TUNE_SETTINGS,
     LossWeights,
     check_gradient,
+    check_learning_rate,
     make_optimizer,
     parameter_names,
     tune,
@@ -133,6 +134,10 @@ def validate_tune_config(cfg: dict) -> dict:
     o = {**_OPT_DEFAULTS, **opt}
     o["name"] = check_str(o["name"], "optimizer.name", ("adam", "sgd", "adamw"))
     o["learning_rate"] = check_number(o["learning_rate"], "optimizer.learning_rate", gt=0)
+    try:  # adam's step is about the learning rate in log gain: 1e300 would overflow every gain at once
+        check_learning_rate(o["learning_rate"], o["name"])
+    except ValueError as exc:
+        raise ValueError(f"config key 'optimizer.learning_rate': {exc}") from None
     o["schedule"] = check_str(o["schedule"], "optimizer.schedule", ("constant", "cosine", "exponential"))
     if o["clip"] is not None:
         o["clip"] = check_number(o["clip"], "optimizer.clip", gt=0)

@@ -564,3 +564,94 @@ def test_set_solver_or_formulation_without_lateral_falls_back_to_full_as_the_fla
     ):
         with pytest.raises(ValueError, match="needs a crossing solver"):
             settings(*flags)
+
+
+# ---- issue 37: messages that name the file, option or value and the real reason ------------------
+
+
+def test_set_a_float_for_an_integer_setting_says_integer_not_the_bound(tmp_path, capsys):
+    rc = main(["simulate", "--scenario", "1", "--out", str(tmp_path / "o"), "--set", "max_steps=1e3"])
+    line = one_line_error(capsys, rc, 2, "option '--set max_steps'", "must be an integer", "1000.0")
+    assert "<=" not in line and "decimal point or exponent" in line
+
+
+@pytest.mark.parametrize("value", ["-1", "0"])
+def test_set_rtol_not_positive_says_greater_than_zero(value, tmp_path, capsys):
+    rc = main(["simulate", "--scenario", "1", "--out", str(tmp_path / "o"), "--set", f"rtol={value}"])
+    line = one_line_error(capsys, rc, 2, "rtol must be a number > 0")
+    assert ">= 0" not in line
+
+
+def test_certify_with_an_angle_limit_so_small_it_overflows_names_the_value(tmp_path, capsys):
+    rc = main(["certify", "--scenario", "1", "--angle-max", "1e-300", "0.5", "0.5"])
+    line = one_line_error(capsys, rc, 2, "option '--angle-max'", "1e-300", "overflow")
+    assert "infs or NaNs" not in line
+
+
+def test_a_utf8_bom_in_a_config_is_stripped(tmp_path):
+    from lbcs_jax.sweep_config import load_config
+    from lbcs_jax.tune_config import load_tune_config
+
+    for text, load in ((GOOD_SWEEP, load_config), (GOOD_TUNE, load_tune_config)):
+        plain, bom = tmp_path / "plain.toml", tmp_path / "bom.toml"
+        plain.write_text(text)
+        bom.write_bytes(b"\xef\xbb\xbf" + text.encode())
+        assert load(bom) == load(plain)
+
+
+def test_merge_of_a_finished_unsharded_folder_does_not_advise_shard_k_n(tmp_path, capsys):
+    d = tmp_path / "whole"
+    d.mkdir()
+    atomic_npz = d / "samples.npz"
+    np.savez(atomic_npz, outcome=np.zeros(2))
+    write_json(d / "summary.json", {"complete": True, "n": 2})
+    rc = main(["merge", str(d), "--out", str(tmp_path / "m")])
+    line = one_line_error(capsys, rc, 2, str(d), "not a shard", "nothing to merge")
+    assert "--shard K/N" not in line
+    assert not (tmp_path / "m").exists()
+
+
+def test_disk_full_names_the_file_being_written(good_sweep, tmp_path, capsys, monkeypatch):
+    import errno
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", full)
+    out = tmp_path / "o"
+    rc = main(["sweep", str(good_sweep), "--out", str(out), "--no-progress"])
+    line = one_line_error(capsys, rc, 4, str(out / "chunks" / "inputs.npz"), "No space left on device")
+    assert "[Errno" not in line
+    assert not [p for p in (out / "chunks").iterdir() if p.name != ".lock"]  # no temporary left
+
+
+def test_chunks_a_plain_file_is_named(good_sweep, tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "chunks").write_text("not a folder")
+    rc = main(["sweep", str(good_sweep), "--out", str(out), "--no-progress"])
+    line = one_line_error(capsys, rc, 4, str(out / "chunks"), "not a folder")
+    assert "File exists" not in line
+    assert (out / "chunks").read_text() == "not a folder"
+
+
+@pytest.mark.parametrize("kind", ["dangling", "looping", "dangling parent"])
+def test_a_broken_symlink_as_out_is_named_with_the_reason(kind, good_sweep, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sc_mod, "run_config", _no_run)
+    link = tmp_path / "link"
+    if kind == "looping":
+        link.symlink_to(link)
+    else:
+        link.symlink_to(tmp_path / "nowhere")
+    out = link / "sub" if kind == "dangling parent" else link
+    rc = main(["sweep", str(good_sweep), "--out", str(out), "--no-progress"])
+    why = "loops" if kind == "looping" else "does not exist"
+    line = one_line_error(capsys, rc, 4, str(link), "symbolic link", why)
+    assert "File exists" not in line
+    assert link.is_symlink() and not (tmp_path / "nowhere").exists()
+
+
+def test_tune_learning_rate_that_overflows_the_gains_is_refused_up_front(tmp_path, capsys):
+    text = tune_toml(optimizer={"learning_rate": "1e300"})
+    line = run_config_case(tmp_path, capsys, "tune", text, "optimizer.learning_rate")
+    assert "must be < 709.8 for adam" in line and "overflows float64" in line

@@ -254,3 +254,122 @@ def test_the_cli_reports_a_recomputed_chunk_in_one_line(tmp_path, capsys):
     assert main(args) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("lbcs: warning: ") and "chunk_00000.npz cannot be read" in err[0]
+
+
+# ---- issue 37 -----------------------------------------------------------------------------------
+
+_CONFIG = textwrap.dedent(
+    """
+    t1 = 0.5
+    n = 4
+    chunk_size = 2
+    lanes = 2
+    [sampler]
+    coords = ["x", "y", "z"]
+    low = [-1.0, -1.0, -1.0]
+    high = [1.0, 1.0, 1.0]
+    [settings]
+    solver = "tsit5"
+    rtol = 1e-6
+    atol = 1e-8
+    n_save = 11
+    max_steps = 3000
+    """
+)
+
+# SIGTERM (what SLURM's scancel and time limit send) right after chunk 0 is in place (the 2nd write)
+_TERMINATOR = textwrap.dedent(
+    """
+    import os, signal, sys
+    import lbcs_jax.store as store
+    calls = {"n": 0}
+    real_replace = store.os.replace
+
+    def replace(src, dst):
+        real_replace(src, dst)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    store.os.replace = replace
+    from lbcs_jax.cli import main
+    sys.exit(main(sys.argv[1:]))
+    """
+)
+
+
+def test_sigterm_ends_a_sweep_in_one_line_with_status_143_and_the_rerun_resumes(tmp_path, capsys):
+    from lbcs_jax.cli import EXIT_TERMINATED, main
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(_CONFIG)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    args = ["sweep", str(cfg), "--out", str(tmp_path / "d"), "--no-progress", "--workers", "1"]
+    p = subprocess.run([sys.executable, "-c", _TERMINATOR, *args], env=env, capture_output=True, text=True)
+    assert EXIT_TERMINATED == 143 and p.returncode == 143, p.stderr[-2000:]
+    assert p.stderr.strip().splitlines() == ["lbcs: error: terminated (SIGTERM); rerun the same command to resume"], (
+        p.stderr[-2000:]
+    )
+    assert (tmp_path / "d" / "chunks" / "chunk_00000.npz").exists()
+    assert not (tmp_path / "d" / "samples.npz").exists()
+    capsys.readouterr()
+    assert main(args) == 0
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "clean"), "--no-progress", "--workers", "1"]) == 0
+    a, b = np.load(tmp_path / "d" / "samples.npz"), np.load(tmp_path / "clean" / "samples.npz")
+    for f in SweepResult._fields:
+        np.testing.assert_array_equal(a[f], b[f], err_msg=f)
+
+
+def test_sigterm_handler_is_restored_after_main(tmp_path, capsys):
+    import signal
+
+    from lbcs_jax.cli import main
+
+    before = signal.getsignal(signal.SIGTERM)
+    main(["certify", "--scenario", "1"])
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_two_tuning_runs_cannot_share_a_folder(tmp_path, capsys):
+    from lbcs_jax.cli import main
+
+    cfg = tmp_path / "t.toml"
+    cfg.write_text(
+        't1 = 1.0\n[sampler]\ncoords = ["x"]\nlow = [-1.0]\nhigh = [1.0]\n[train]\nn = 2\n[heldout]\nn = 2\n'
+    )
+    out = tmp_path / "o"
+    (out / "checkpoint").mkdir(parents=True)
+    script = (
+        "import sys, time; from lbcs_jax.store import FolderLock; FolderLock(sys.argv[1]).__enter__(); "
+        "print('held', flush=True); time.sleep(120)"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", script, str(out / "checkpoint")], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "held", "the holder never took the claim"
+        capsys.readouterr()
+        rc = main(["tune", str(cfg), "--out", str(out), "--no-progress", "--steps", "1"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1, err
+        assert f"{out / 'checkpoint'} is in use by another run (pid {holder.pid} on " in err[0], err
+    finally:
+        holder.kill()
+        holder.wait()
+        holder.stdout.close()
+    assert not (out / "result.json").exists()
+
+
+def test_a_resume_with_one_gain_changed_is_refused_or_recomputed_never_mixed(sc1, ref, tmp_path):
+    other = sc1.params._replace(gains=sc1.params.gains._replace(delta=sc1.params.gains.delta.at[0].set(0.02)))
+    d = tmp_path / "d"
+    _run(sc1, d, 0)
+    with pytest.raises(ValueError, match="holds chunks of a different sweep"):  # same starts, one gain changed
+        lb.sweep(_starts(sc1.params, 0), other, T1, settings=S, out_dir=d, **KW)
+    (d / "chunks" / "inputs.npz").unlink()  # then only the chunks' own fingerprints can tell
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = lb.sweep(_starts(sc1.params, 0), other, T1, settings=S, out_dir=d, **KW)
+    warned = [str(x.message) for x in w if issubclass(x.category, StoredFileWarning)]
+    assert len(warned) == 2 and all("belongs to other inputs" in m for m in warned)
+    _same(res, lb.sweep(_starts(sc1.params, 0), other, T1, settings=S, **KW))

@@ -112,3 +112,70 @@ def test_disabling_x64_fails_loudly(sc1):
             lb.simulate(sc1.x0, sc1.params, 1.0)
     finally:
         jax.config.update("jax_enable_x64", True)
+
+
+# ---- issue 37: every Table 1 value against the paper, and the API's batch and dtype checks ---------
+
+# Table 1 of the paper (docs/paper-notes.md reads its κ entry: κ1..κ3 = 0.01, κ4..κ6 = 0.012), written out
+# here independently of params.py: each field of the default Params and state, one by one.
+TABLE_1 = {
+    "physical.m": 2.0,
+    "physical.l": 0.2,
+    "physical.g": 9.8,
+    "physical.Ix": 4.856e-3,
+    "physical.Iy": 4.856e-3,
+    "physical.Iz": 4.856e-2,
+    "physical.kappa": [0.01, 0.01, 0.01, 0.012, 0.012, 0.012],
+    "limits.vel_max": [1.0] * 6,
+    "target.tau": [0.0, 0.0, 85.0],
+    "gains.xi": [50.0, 50.0, 50.0],
+    "gains.gamma": [0.5, 0.5, 1e-6, 50.0, 50.0, 50.0],
+    "gains.delta": [0.01, 0.05, 1000.0, 2.0, 1.0, 5.0],
+    "gains.eps": 1e-12,
+}
+
+
+@pytest.mark.parametrize("field", list(TABLE_1))
+def test_every_table_1_value_is_the_papers(field, sc1):
+    group, name = field.split(".")
+    for p in (sc1.params, lb.make_params()):
+        got = np.asarray(getattr(getattr(p, group), name))
+        np.testing.assert_array_equal(got, np.asarray(TABLE_1[field]), err_msg=field)
+
+
+def test_table_1_lists_every_field_the_paper_gives():
+    # the fields the paper does not give (docs/paper-notes.md) are the only ones not pinned above
+    not_in_paper = {"physical.k_F", "physical.k_M", "physical.thrust_max", "limits.angle_max", "target.radius"}
+    groups = lb.Params.__annotations__
+    fields = {f"{g}.{n}" for g, cls in groups.items() for n in cls._fields}
+    assert fields - not_in_paper == set(TABLE_1)
+
+
+def test_table_1_initial_state(sc1):
+    # (x, y, z) = 0, φ = θ = ψ = 0, v = w = u = 0.5 m/s, q = p = r = 0 rad/s
+    np.testing.assert_array_equal(np.asarray(sc1.x0), [0, 0, 0, 0, 0, 0, 0.5, 0.5, 0.5, 0, 0, 0])
+
+
+def test_simulate_and_certify_refuse_a_batch_of_parameter_sets(sc1):
+    batch = jax.tree_util.tree_map(lambda a: jnp.stack([a, a, a]), sc1.params)
+    for call, name in (
+        (lambda: lb.simulate(sc1.x0, batch, 1.0), "simulate"),
+        (lambda: lb.certify(sc1.x0, batch), "certify"),
+    ):
+        with pytest.raises(ValueError, match=rf"^{name} takes one parameter set, got a batch of shape \(3,\)") as e:
+            call()
+        assert "lbcs_jax.sweep" in str(e.value) and "simulate_batchable" in str(e.value)
+        assert "\n" not in str(e.value)
+
+
+def test_a_complex_state_is_refused_not_cast(sc1):
+    x0 = np.asarray(sc1.x0).astype(complex)
+    x0[0] += 1e-3j
+    with pytest.raises(TypeError, match="x0 has dtype complex128; states are real numbers"):
+        lb.simulate(x0, sc1.params, 1.0)
+    with pytest.raises(TypeError, match="complex128"):
+        lb.certify(x0, sc1.params)
+    with pytest.raises(TypeError, match="x0s has dtype complex128"):
+        lb.sweep(np.stack([x0, x0]), sc1.params, 1.0, progress=False)
+    with pytest.raises(TypeError, match="complex"):
+        lb.params.validate_state(list(x0), sc1.params)

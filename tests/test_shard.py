@@ -323,3 +323,31 @@ def test_run_configs_raises_a_write_error_and_a_sweep_error_with_the_pending_wri
     with pytest.raises(RuntimeError, match="sweep failed") as err:
         list(sc.run_configs(jobs))
     assert err.value.__notes__ == ["writing a run's files failed too: cannot write bad-write"]
+
+
+def test_merge_refuses_an_out_folder_of_another_sweep_and_leaves_it_untouched(study, tmp_path, capsys):
+    d, _ = study
+    shards = [str(d / f"s{k}") for k in (1, 2, 3)]
+    other = tmp_path / "other"
+    run_config(load_config(d / "c1.toml"), other, progress=False, workers=1)  # a finished run of another sweep
+    before = {p.relative_to(other): p.read_bytes() for p in sorted(other.rglob("*")) if p.is_file()}
+    _refused(["merge", *shards, "--out", str(other)], capsys, r"other' holds another sweep's files \(chunks, samples")
+    assert {p.relative_to(other): p.read_bytes() for p in sorted(other.rglob("*")) if p.is_file()} == before
+    # a folder this sweep was merged into before may be merged into again
+    assert main(["merge", *shards, "--out", str(tmp_path / "m")]) == 0
+    assert main(["merge", *shards, "--out", str(tmp_path / "m")]) == 0
+    _same_files(d / "single" / "samples.npz", tmp_path / "m" / "samples.npz")
+
+
+def test_merge_refuses_a_shard_of_the_same_starts_with_one_gain_changed(study, tmp_path, capsys):
+    d, _ = study
+    (tmp_path / "g.toml").write_text(CONFIG.format(seed=0) + "[params]\ndelta = [0.02, 0.05, 1000.0, 2.0, 1.0, 5.0]\n")
+    run_shard(load_config(tmp_path / "g.toml"), tmp_path / "g1", shard=(1, 3), progress=False, workers=1)
+    args = ["merge", str(tmp_path / "g1"), str(d / "s2"), str(d / "s3"), "--out", str(tmp_path / "m")]
+    _refused(args, capsys, r"g1 and .*s2 belong to different sweeps")
+    # the shard folder itself refuses the other gains' chunks
+    _refused(
+        ["sweep", str(tmp_path / "g.toml"), "--shard", "1/3", "--out", str(d / "s1"), "--no-progress"],
+        capsys,
+        r"different sweep",
+    )

@@ -328,3 +328,13 @@ def test_default_chunks_use_every_worker_resume_any_folder_and_give_the_same_row
     assert_rows_equal(again, ref)
     with pytest.raises(ValueError, match="chunk_size must be a positive integer"):
         sweep(x0s, sc1.params, 2.0, chunk_size=0, **kw)
+
+
+def test_a_params_batch_of_another_size_than_the_starts_is_one_line(sc1):
+    from lbcs_jax.sweep import broadcast_params
+
+    x0s = vertical_starts(sc1.params, [1.0, 2.0])
+    batch = broadcast_params(sc1.params, 3)
+    with pytest.raises(ValueError, match=r"^params is a batch of shape \(3,\) but x0s has 2 starts") as e:
+        lb.sweep(x0s, batch, 1.0, progress=False)
+    assert "\n" not in str(e.value)

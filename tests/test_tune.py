@@ -342,3 +342,50 @@ def test_to_entry_window_trusts_stalls_after_the_entry_and_integrates_up_to_it(s
     np.testing.assert_allclose(terms[1], want_tilt, rtol=1e-9)
     everything = np.asarray(trajectory_loss_terms(tr, p, 3.0, s))
     assert everything[0] > 1.05 * terms[0]  # the window does cut the run short
+
+
+# ---- issue 37 -----------------------------------------------------------------------------------
+
+
+def test_one_tuning_step_descends_the_training_loss(benign):
+    tr = starts(2, 0, benign)
+    res = lb.tune(
+        benign,
+        tr,
+        tr,
+        T,
+        settings=SETTINGS,
+        optimizer=make_optimizer("adam", learning_rate=0.01),
+        steps=1,
+        progress=False,
+    )
+    h0, h1 = res.history
+    g = np.asarray(h0["grad"])
+    step = np.asarray(h1["theta"]) - np.asarray(h0["theta"])
+    assert np.all(g != 0) and np.all(np.sign(step) == -np.sign(g)), (g, step)  # against the gradient
+    assert h1["train"]["n_masked"] == h0["train"]["n_masked"] == 0
+    assert h1["train"]["loss"] < h0["train"]["loss"], (h0["train"]["loss"], h1["train"]["loss"])
+
+
+def test_a_learning_rate_that_overflows_the_gains_is_refused_in_one_line(benign, tmp_path):
+    with pytest.raises(ValueError, match=r"learning_rate must be < 709\.8 for adam, got 1e\+300"):
+        make_optimizer("adam", learning_rate=1e300)
+    for bad in (0.0, -1.0, float("inf"), float("nan"), True):
+        with pytest.raises(ValueError, match="learning_rate must be a finite number > 0"):
+            make_optimizer("sgd", learning_rate=bad)
+    tr = starts(2, 0, benign)
+    ck = tmp_path / "ck"
+    with pytest.raises(ValueError, match=r"^step 0's update took delta\[\d\] to exp\(.*out of float64's range") as e:
+        lb.tune(
+            benign,
+            tr,
+            tr,
+            T,
+            settings=SETTINGS,
+            optimizer=make_optimizer("sgd", learning_rate=1e300),
+            steps=2,
+            progress=False,
+            checkpoint_dir=ck,
+        )
+    assert "\n" not in str(e.value) and "learning rate is too large" in str(e.value)
+    assert not (ck / "checkpoint.npz").exists()  # no "final" gains of inf or 0 written
