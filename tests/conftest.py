@@ -43,7 +43,11 @@ QUICK = {
         "test_wilson_interval_known_values",
         "test_cli_sweep_writes_its_files",
     ],
-    "test_tune.py": ["test_pack_unpack_round_trip", "test_gradient_matches_finite_differences"],
+    "test_tune.py": [
+        "test_pack_unpack_round_trip",
+        "test_gradient_matches_finite_differences",
+        "test_one_tuning_step_descends_the_training_loss",
+    ],
     "test_config_errors.py": ["test_usage_error_is_one_line", "test_help_documents_the_exit_codes"],
     "test_reprs.py": ["test_trajectory_repr_is_short", "test_cli_version"],
 }
