@@ -22,9 +22,9 @@ QUICK = {
     "test_equations.py": None,
     "test_params.py": None,
     "test_docs.py": None,
+    "test_simulate_labels.py": None,
     "test_simulate.py": [
-        "test_easy_start_converges_with_nonincreasing_",
-        "test_loose_tolerance_is_labelled_untrustworthy_not_converged",
+        "test_easy_start_converges_with_nonincreasing_L",
         "test_step_cap_is_labelled_max_steps",
         "test_settings_check_themselves_when_built",
         "test_bad_settings_are_refused",
@@ -45,7 +45,6 @@ QUICK = {
     ],
     "test_tune.py": [
         "test_pack_unpack_round_trip",
-        "test_gradient_matches_finite_differences",
         "test_one_tuning_step_descends_the_training_loss",
     ],
     "test_config_errors.py": ["test_usage_error_is_one_line", "test_help_documents_the_exit_codes"],
