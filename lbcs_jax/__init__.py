@@ -13,7 +13,9 @@ module that defines it, e.g. ``from lbcs_jax.sweep import roa_summary, wilson_in
 
 from . import paper
 from .certify import Certificate, certify
+from .implementation import Implementation
 from .params import Params, make_params, scenario
+from .sampled import simulate_implemented
 from .simulate import OUTCOMES, Settings, Trajectory, simulate, simulate_batchable
 from .sweep import SweepResult, place, roa_summary, sample_box, sweep
 from .tune import TuneResult, tune
@@ -22,6 +24,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Certificate",
+    "Implementation",
     "OUTCOMES",
     "Params",
     "Settings",
@@ -37,6 +40,7 @@ __all__ = [
     "scenario",
     "simulate",
     "simulate_batchable",
+    "simulate_implemented",
     "sweep",
     "tune",
 ]
