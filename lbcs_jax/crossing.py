@@ -236,8 +236,8 @@ def solve(
     """
     n_save = ts.shape[0]
     model = None if mirror_radius is None else _MirrorModel(params, form, mirror_radius)
-    field = _sundman_field(params, form, g_ref, model)
-    step = _stepper(field, params, form, ts, tableau, rtol, atol, model)
+    field = sundman_field(params, form, g_ref, model)
+    step = stepper(field, params, form, ts, tableau, rtol, atol, model)
 
     # Two loops, so that the hot one carries no save buffers: the inner one steps until an accepted
     # step passes the next save time (or the run ends, or a ball is entered or left); the outer one
@@ -247,7 +247,7 @@ def solve(
     # bytes; docs/performance.md).
     def outer_cond(c):
         tally, i = c[1], c[2]
-        return (i < n_save) & _running(tally, max_steps)
+        return (i < n_save) & running(tally, max_steps)
 
     def outer_body(c):
         z, tally, i, ys_saved, ts_saved, m, rec = c
@@ -256,7 +256,7 @@ def solve(
         t, tc, k, h, y, f = _unpack(z)
         i_new, ys_saved, ts_saved = jax.lax.cond(
             tally[3] != 0,  # crossed a save time
-            lambda: _save_from(ts, before, z, h_use, i, ys_saved, ts_saved),
+            lambda: save_from(ts, before, z, h_use, i, ys_saved, ts_saved),
             lambda: (i, ys_saved, ts_saved),
         )
         if model is not None:
@@ -265,17 +265,17 @@ def solve(
             z = _pack(t, tc, k, h, y, f)
         return z, tally, i_new, ys_saved, ts_saved, m, rec
 
-    z0, ys_saved, ts_saved = _start(y0, field, ts, h0)
+    z0, ys_saved, ts_saved = start_run(y0, field, ts, h0)
     m0, rec0 = ((), ()) if model is None else model.initial(y0, n_save)
     init = (z0, jnp.zeros(4, int), 1, ys_saved, ts_saved, m0, rec0)
     z, tally, i, ys_saved, ts_saved, m, rec = jax.lax.while_loop(outer_cond, outer_body, init)
     acc, rej = tally[0], tally[1]
-    t_end, y_end, code = _end_of_run(ts, i, tally[2], z[0], z[_Y], ys_saved)
+    t_end, y_end, code = end_of_run(ts, i, tally[2], z[0], z[Y_PART], ys_saved)
     mirrored = None if model is None else model.result(m, rec)
     return ts_saved, ys_saved, t_end, y_end, code, (acc + rej, acc, rej), mirrored
 
 
-def _sundman_field(params, form, g_ref, model=None):
+def sundman_field(params, form, g_ref, model=None):
     """The field in Sundman time, ``field(y, inside=False, axis=2) -> (κ·F(y), κ)``; with the mirror
     model the lateral part is held inside a ball (:func:`mirror.freeze_lateral`)."""
 
@@ -287,7 +287,7 @@ def _sundman_field(params, form, g_ref, model=None):
     return field
 
 
-def _start(y0, field, ts, h0):
+def start_run(y0, field, ts, h0):
     """A run's first packed floats and its save buffers ((n_save, 12), (n_save,)) holding y0 at ts[0]."""
     f0, k0 = field(y0)
     z0 = _pack(ts[0], 0.0 * ts[0], k0, jnp.asarray(h0, y0.dtype), y0, f0)
@@ -296,19 +296,19 @@ def _start(y0, field, ts, h0):
     return z0, ys_saved, ts_saved
 
 
-def _running(tally, max_steps):
+def running(tally, max_steps):
     """Steps left and no failure, from tally = (accepted, rejected, code, crossed) (..., 4)."""
     return (tally[..., 0] + tally[..., 1] < max_steps) & (tally[..., 2] == 0)
 
 
-def _save_from(ts, before, z, h_use, i, ys_saved, ts_saved):
+def save_from(ts, before, z, h_use, i, ys_saved, ts_saved):
     """:func:`_save_until` for the step from the packed ``before`` to ``z``, taken with ``h_use``."""
     t, tc, k, h, y, f = _unpack(z)
     t_lo, tc_lo, k_lo, _, y_lo, f_lo = _unpack(before)
     return _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t, y, f, k, h_use, i, ys_saved, ts_saved)
 
 
-def _end_of_run(ts, i, code, t, y, ys_saved):
+def end_of_run(ts, i, code, t, y, ys_saved):
     """``(t_end, y_end, code)`` of a run whose next save index is ``i``, its tally code ``code`` and its
     state (t, y): t1 and the last saved state with code 0 where every save time was reached, else
     where it stopped with code 2 (left D(L) or non-finite) or 1 (max_steps)."""
@@ -337,12 +337,13 @@ def _save_until(ts, t_lo, tc_lo, y_lo, f_lo, k_lo, t_hi, y_hi, f_hi, k_hi, h, i,
     return jax.lax.while_loop(cond, body, (i, ys_saved, ts_saved))
 
 
-# _sundman_field, _start, _stepper, _running, _save_from, _end_of_run and _pack/_unpack are also the
-# steps of lbcs_jax.crossing_lanes, which must stay the same loop sample by sample. The loops carry the
+# sundman_field, start_run, stepper, running, save_from and end_of_run (public) are also the steps of
+# lbcs_jax.crossing_lanes, which must stay the same loop sample by sample. The loops carry the
 # floats of a step as one vector, z = (t, tc, k, h, y, f), and the integers as one, tally = (accepted,
 # rejected, code, crossed): XLA writes every carry entry with a kernel of its own each step, so this way
 # one select keeps an accepted step, one add counts it, and one copy keeps its start.
-_Y, _F = slice(4, 16), slice(16, 28)
+Y_PART, _F = slice(4, 16), slice(16, 28)
+"""``Y_PART``: where the packed floats z of a step hold the state y."""
 
 
 def _pack(t, tc, k, h, y, f):
@@ -350,7 +351,7 @@ def _pack(t, tc, k, h, y, f):
 
 
 def _unpack(z):
-    return z[0], z[1], z[2], z[3], z[_Y], z[_F]
+    return z[0], z[1], z[2], z[3], z[Y_PART], z[_F]
 
 
 def _stepping(max_steps, model):
@@ -358,7 +359,7 @@ def _stepping(max_steps, model):
 
     def go(s):
         _, tally, _, _, m = s
-        on = _running(tally, max_steps) & (tally[3] == 0)
+        on = running(tally, max_steps) & (tally[3] == 0)
         return on if model is None else on & (m.event == 0)
 
     return go
@@ -371,7 +372,7 @@ def _in_domain(y1, r, form, params):
     return (jnp.min(margins) > 0) & jnp.isfinite(r)
 
 
-def _stepper(field, params, form, ts, tableau, rtol, atol, model):
+def stepper(field, params, form, ts, tableau, rtol, atol, model):
     """The attempted-step function of :func:`solve`'s inner loop: ``step(carry, i) -> carry`` with
     carry = (z, tally, before, h_use, m): z and before the packed floats (:func:`_pack`) after and at
     the start of the step, h_use the size it was taken with, tally = (accepted, rejected, code, crossed)."""

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from . import crossing
 from .formulation import FORMULATIONS
-from .lanes import _idle_beyond, _refill
+from .lanes import idle_beyond, refill
 from .params import Params
 from .simulate import CROSSING_SOLVERS, crossing_options, crossing_results, label_solution
 
@@ -75,16 +75,16 @@ def _lane_ops(x0s, params_batch: Params, ts, form, *, tableau, rtol, atol, g_ref
     def start(j):
         p = jax.tree_util.tree_map(lambda a: a[jnp.clip(j, 0, n - 1)], params_batch)
         y0 = form.to_internal(x0s[jnp.clip(j, 0, n - 1)], p)
-        z0, ys, tsv = crossing._start(y0, crossing._sundman_field(p, form, g_ref), ts, h0)
+        z0, ys, tsv = crossing.start_run(y0, crossing.sundman_field(p, form, g_ref), ts, h0)
         return _Lane(z0, jnp.zeros(4, int), jnp.asarray(1), tsv, ys, jnp.asarray(j), p)
 
     def step(c, i, p):
         z, tally, before, h_use = c
-        stepper = crossing._stepper(crossing._sundman_field(p, form, g_ref), p, form, ts, tableau, rtol, atol, None)
+        stepper = crossing.stepper(crossing.sundman_field(p, form, g_ref), p, form, ts, tableau, rtol, atol, None)
         return stepper((z, tally, before, h_use, ()), i)[:4]
 
     def save(before, z, h_use, i, ys_saved, ts_saved):
-        return crossing._save_from(ts, before, z, h_use, i, ys_saved, ts_saved)
+        return crossing.save_from(ts, before, z, h_use, i, ys_saved, ts_saved)
 
     return _Ops(start, step, save)
 
@@ -94,8 +94,8 @@ def _finish(lane: _Lane, done, out: dict, ts, idle: int) -> dict:
     ``t_end`` (n+1,), ``y_end`` (n+1, 12), ``code`` (n+1,), ``stats`` (n+1, 3); row n is the scratch
     row of the lanes not done) as :func:`crossing.solve` returns them; returns ``out``."""
     acc, rej = lane.tally[:, 0], lane.tally[:, 1]
-    end = jax.vmap(crossing._end_of_run, (None, 0, 0, 0, 0, 0))
-    t_end, y_end, code = end(ts, lane.i, lane.tally[:, 2], lane.z[:, 0], lane.z[:, crossing._Y], lane.ys_saved)
+    end = jax.vmap(crossing.end_of_run, (None, 0, 0, 0, 0, 0))
+    t_end, y_end, code = end(ts, lane.i, lane.tally[:, 2], lane.z[:, 0], lane.z[:, crossing.Y_PART], lane.ys_saved)
     row = jnp.where(done, lane.sample, idle)
     return dict(
         out,
@@ -117,7 +117,7 @@ def _run(lane: _Lane, ptr, out: dict, ops: _Ops, ts, *, n_valid, max_steps, idle
     n_save = ts.shape[0]
 
     def going(tally, active):
-        return jnp.all((crossing._running(tally, max_steps) & (tally[:, 3] == 0)) | ~active)
+        return jnp.all((crossing.running(tally, max_steps) & (tally[:, 3] == 0)) | ~active)
 
     def body(c):
         lane, ptr, out = c
@@ -135,12 +135,12 @@ def _run(lane: _Lane, ptr, out: dict, ops: _Ops, ts, *, n_valid, max_steps, idle
             lambda: (lane.i, lane.ys_saved, lane.ts_saved),
         )
         lane = lane._replace(z=z, tally=tally.at[:, 3].set(0), i=i, ys_saved=ys, ts_saved=tsv)
-        done = active & ~((i < n_save) & crossing._running(tally, max_steps))
+        done = active & ~((i < n_save) & crossing.running(tally, max_steps))
 
         def finish(a):
             lane, ptr, out = a
             out = _finish(lane, done, out, ts, idle)
-            return (*_refill(lane, ptr, done, start_v, n_valid, idle), out)
+            return (*refill(lane, ptr, done, start_v, n_valid, idle), out)
 
         return jax.lax.cond(jnp.any(done), finish, lambda a: a, (lane, ptr, out))
 
@@ -159,7 +159,7 @@ def _narrow(lane: _Lane, width: int, n_valid, idle: int) -> _Lane:
     """The active lanes (at most ``width``) moved, unchanged, into ``width`` lanes; the rest idle."""
     active = lane.sample < n_valid
     order = jnp.argsort(~active, stable=True)[:width]
-    return _idle_beyond(jax.tree_util.tree_map(lambda a: a[order], lane), n_valid, idle)
+    return idle_beyond(jax.tree_util.tree_map(lambda a: a[order], lane), n_valid, idle)
 
 
 class LaneCarry(NamedTuple):
@@ -195,7 +195,7 @@ def _first_carry(ops: _Ops, x0s, ts, width: int, n_valid) -> LaneCarry:
         "code": jnp.ones(n + 1, int),
         "stats": jnp.zeros((n + 1, 3), int),  # the dtype of crossing.solve's tally
     }
-    lane = _idle_beyond(jax.vmap(ops.start)(jnp.arange(width)), n_valid, n)
+    lane = idle_beyond(jax.vmap(ops.start)(jnp.arange(width)), n_valid, n)
     return LaneCarry(lane, jnp.asarray(width), out)
 
 

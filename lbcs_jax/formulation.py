@@ -30,6 +30,7 @@ from .controller import closed_loop, commanded_accelerations, partials_from_part
 from .elementary import tanh_from_exp
 from .lyapunov import domain_margins, lyapunov, lyapunov_from_parts, target_error
 from .params import Params
+from .realizability import physical_accelerations_from
 
 
 class Formulation(NamedTuple):
@@ -130,8 +131,6 @@ def barrier_accelerations(y: jax.Array, params: Params) -> jax.Array:
 
 
 def _physical_barrier_accelerations(y, params):
-    from .realizability import physical_accelerations_from
-
     return physical_accelerations_from(from_barrier(y, params), barrier_accelerations(y, params), params)
 
 

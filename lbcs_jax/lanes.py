@@ -34,54 +34,22 @@ import jax
 import jax.numpy as jnp
 
 from .formulation import FORMULATIONS
+from .outcomes import EVENT_OCCURRED, MAX_STEPS_REACHED, SUCCESSFUL, result_code
 from .params import Params
 from .simulate import (
-    _EVENT_OCCURRED,
-    _MAX_STEPS_REACHED,
-    _SUCCESSFUL,
     Settings,
     Trajectory,
-    _stop_condition,
-    _vector_field,
     label_solution,
     make_controller,
     make_solver,
+    stop_condition,
+    vector_field,
 )
 
-
-class _WrapTerm(diffrax.AbstractTerm):
-    """What ``diffeqsolve`` wraps its terms in for the direction of time (not re-exported by diffrax).
-
-    Vendored from diffrax 0.7.2, ``diffrax/_term.py`` (``class WrapTerm``, Apache-2.0), with
-    ``equinox.internal.ω`` written out as ``tree_map``. Being no ``ODETerm``, it gets the
-    controller's fixed first step 0.01 s as a wrapped term does in ``diffeqsolve``
-    (tests/test_reprs.py pins it against diffrax's own class; tests/test_lanes.py: bitwise results).
-    """
-
-    term: diffrax.AbstractTerm
-    direction: jax.Array
-
-    def vf(self, t, y, args):
-        t = t * self.direction
-        return self.term.vf(t, y, args)
-
-    def contr(self, t0, t1, **kwargs):
-        _t0 = jnp.where(self.direction == 1, t0, -t1)
-        _t1 = jnp.where(self.direction == 1, t1, -t0)
-        return jax.tree_util.tree_map(lambda c: self.direction * c, self.term.contr(_t0, _t1, **kwargs))
-
-    def prod(self, vf, control):
-        with jax.numpy_dtype_promotion("standard"):
-            return self.term.prod(vf, control)
-
-    def vf_prod(self, t, y, args, control):
-        t = t * self.direction
-        return self.term.vf_prod(t, y, args, control)
-
-    def is_vf_expensive(self, t0, t1, y, args) -> bool:
-        _t0 = jnp.where(self.direction == 1, t0, -t1)
-        _t1 = jnp.where(self.direction == 1, t1, -t0)
-        return self.term.is_vf_expensive(_t0, _t1, y, args)
+FIRST_STEP = 0.01
+r"""The first step a ``diffeqsolve`` with ``dt0=None`` and a ``PIDController`` proposes, s: diffrax wraps
+the terms for the direction of time, and its initial-step heuristic is for bare ``ODETerm``\ s only
+(tests/test_reprs.py pins it against ``diffeqsolve``)."""
 
 
 class _Lane(NamedTuple):
@@ -173,15 +141,13 @@ def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
     """
     form = FORMULATIONS[s.formulation]
     n = x0s.shape[0]
-    # diffeqsolve wraps its terms for the direction of time; wrapped, the controller's initial
-    # step is diffrax's fixed 0.01 s instead of its heuristic, so wrap the same way to match it.
-    term = _WrapTerm(diffrax.ODETerm(_vector_field), jnp.asarray(1))
+    term = diffrax.ODETerm(vector_field)
     solver = make_solver(s)
     ctrl = make_controller(s).wrap(1)
     order = solver.error_order(term)
     erk = None
     if unrolled and isinstance(solver, diffrax.AbstractERK) and solver.tableau.fsal and solver.tableau.ssal:
-        erk = unrolled_erk_step(solver.tableau, _vector_field)  # others: solver.step
+        erk = unrolled_erk_step(solver.tableau, vector_field)  # others: solver.step
     # Stage boundaries pay where the stage combinations are long: Dopri8 (12 stages) 1.23-1.31x per
     # lane-step, Tsit5 (6) 0.97x (docs/performance.md); Dopri5 (7) unmeasured, left without.
     boundaries = erk is not None and len(solver.tableau.c) > 7
@@ -196,13 +162,16 @@ def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
         p = jax.tree_util.tree_map(lambda a: a[j], params_batch)
         args = (p, form)
         y0 = form.to_internal(x0s[j], p)
-        tnext, cs = ctrl.init(term, t0, t1, y0, None, args, solver.func, order)
+        # diffeqsolve wraps its terms for the direction of time, and for a term that is not a bare
+        # ODETerm the controller starts with its fixed first step, FIRST_STEP, not its heuristic: start so
+        # too (with direction +1 the wrapping changes no other value; tests/test_lanes.py: bitwise).
+        tnext, cs = ctrl.init(term, t0, t1, y0, FIRST_STEP, args, solver.func, order)
         tnext = jnp.minimum(tnext, t1)
         # The unrolled step's state is ẏ(t0) itself (diffrax's FSAL state computes it lazily).
-        ss = _vector_field(t0, y0, args) if erk else solver.init(term, t0, tnext, y0, args)
+        ss = vector_field(t0, y0, args) if erk else solver.init(term, t0, tnext, y0, args)
         zero = jnp.zeros((), jnp.int32)
         # diffeqsolve checks the stop condition at t0 too: such a run takes no step.
-        res = jnp.where(_stop_condition(t0, y0, args), _EVENT_OCCURRED, _SUCCESSFUL).astype(jnp.int32)
+        res = jnp.where(stop_condition(t0, y0, args), EVENT_OCCURRED, SUCCESSFUL).astype(jnp.int32)
         return _Lane(t0, tnext, y0, ss, cs, res, zero, zero, zero, zero, jnp.asarray(i), p)
 
     def step(lane: _Lane, zero):
@@ -220,10 +189,10 @@ def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
         tnext = jnp.where(tnext > clip_floor, jnp.where(keep, t1, tprev + 0.5 * (t1 - tprev)), tnext)
         y = jnp.where(keep, y1, lane.y)
         ss = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), ss1, lane.solver_state)
-        sres = jnp.where(keep, sres._value, _SUCCESSFUL)
-        res = jnp.where(lane.result == _SUCCESSFUL, sres, lane.result)
-        res = jnp.where(res == _SUCCESSFUL, cres._value, res)
-        res = jnp.where(_stop_condition(tprev, y, args), _EVENT_OCCURRED, res)
+        sres = jnp.where(keep, result_code(sres), SUCCESSFUL)
+        res = jnp.where(lane.result == SUCCESSFUL, sres, lane.result)
+        res = jnp.where(res == SUCCESSFUL, result_code(cres), res)
+        res = jnp.where(stop_condition(tprev, y, args), EVENT_OCCURRED, res)
         new = lane._replace(
             t=tprev,
             tnext=tnext,
@@ -264,7 +233,7 @@ def _save_needed(gi, keep, tnext, ts):
 
 def _running(lane: _Lane, t1):
     """Lanes still integrating: before t1 and without a stop, failure or event."""
-    return (lane.t < t1) & (lane.result == _SUCCESSFUL)
+    return (lane.t < t1) & (lane.result == SUCCESSFUL)
 
 
 def _save_grid(before: _Lane, lane: _Lane, keep, dense, out: dict, ts, interp_v, idle: int):
@@ -292,7 +261,7 @@ def _save_grid(before: _Lane, lane: _Lane, keep, dense, out: dict, ts, interp_v,
 def _record_finished(lane: _Lane, running, done, out: dict, idle: int):
     """Write the end state, result and step counts of the ``done`` lanes (their sample just
     finished; ``running``: still integrating, i.e. stopped by max_steps); returns ``out``."""
-    result = jnp.where(running, _MAX_STEPS_REACHED, lane.result)  # only read where done
+    result = jnp.where(running, MAX_STEPS_REACHED, lane.result)  # only read where done
     row = jnp.where(done, lane.sample, idle)
     out = dict(
         out,
@@ -304,12 +273,12 @@ def _record_finished(lane: _Lane, running, done, out: dict, idle: int):
     return out
 
 
-def _idle_beyond(lane: _Lane, n_valid, idle: int) -> _Lane:
+def idle_beyond(lane: _Lane, n_valid, idle: int) -> _Lane:
     """Lanes whose sample is ≥ ``n_valid`` (padding, or none left) marked ``idle`` and mirrored."""
     return _mirror_idle(lane._replace(sample=jnp.where(lane.sample < n_valid, lane.sample, idle)), n_valid)
 
 
-def _refill(lane: _Lane, ptr, done, start_v, n_valid, idle: int):
+def refill(lane: _Lane, ptr, done, start_v, n_valid, idle: int):
     """Start the next unstarted samples (from ``ptr``) on the ``done`` lanes; lanes left without
     a sample go idle. Returns ``(lane, ptr)``."""
     nxt = ptr + jnp.cumsum(done) - 1
@@ -373,7 +342,7 @@ def lane_solve(
         def finish(a):
             lane, ptr, out = a
             out = _record_finished(lane, running, done, out, idle)
-            return (*_refill(lane, ptr, done, start_v, n_valid, idle), out)
+            return (*refill(lane, ptr, done, start_v, n_valid, idle), out)
 
         return jax.lax.cond(jnp.any(done), finish, lambda a: a, (lane, ptr, out))
 
@@ -387,7 +356,7 @@ def lane_solve(
     }
     first = start_v(jnp.arange(lanes))
     # Padding samples (>= n_valid) never start: their rows keep t_end = NaN and an empty grid.
-    first = _idle_beyond(first, n_valid, idle)
+    first = idle_beyond(first, n_valid, idle)
     _, _, out = jax.lax.while_loop(lambda c: jnp.any(c[0].sample < n_valid), body, (first, jnp.asarray(lanes), out))
     out = {k: v[:n] for k, v in out.items()}
     st = out["stats"]

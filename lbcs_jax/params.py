@@ -112,7 +112,7 @@ class Scenario(NamedTuple):
     t1: float
 
 
-_SHAPES = {
+PARAM_SHAPES = {
     "physical": {
         "m": (),
         "l": (),
@@ -129,6 +129,9 @@ _SHAPES = {
     "target": {"tau": (3,), "radius": ()},
     "gains": {"xi": (3,), "gamma": (6,), "delta": (6,), "eps": ()},
 }
+"""The shape of every leaf of :class:`Params`, by group and field: what :func:`make_params` checks and
+what a sweep config's per-sample parameter tables are read against (:mod:`lbcs_jax.sweep_config`)."""
+
 _GROUP_TYPES = {"physical": Physical, "limits": Limits, "target": Target, "gains": Gains}
 # Quantities that must be strictly positive (kappa may be zero: drag-free plant).
 _POSITIVE = {
@@ -185,7 +188,7 @@ def validate_params(params: Params) -> Params:
         raise TypeError(f"expected lbcs_jax.Params, got {type(params).__name__}")
     if not _is_concrete(params):
         return params  # inside jit/vmap tracing: validated by the caller outside
-    for group, shapes in _SHAPES.items():
+    for group, shapes in PARAM_SHAPES.items():
         sub = getattr(params, group)
         if not isinstance(sub, _GROUP_TYPES[group]):
             raise TypeError(f"params.{group} must be {_GROUP_TYPES[group].__name__}")
@@ -217,7 +220,7 @@ def validate_params(params: Params) -> Params:
     # Leading batch shapes must agree across leaves (broadcasting is not implied).
     batch = {
         f"{g}.{n}": np.shape(getattr(getattr(params, g), n))[: np.ndim(getattr(getattr(params, g), n)) - len(s)]
-        for g, ss in _SHAPES.items()
+        for g, ss in PARAM_SHAPES.items()
         for n, s in ss.items()
     }
     if len(set(batch.values())) > 1:

@@ -3,11 +3,13 @@
 import numpy as np
 from matplotlib.figure import Figure
 
+from .model import rotation_matrix
+from .outcomes import OUTCOMES
 from .params import Params
-from .simulate import Trajectory
+from .questions import question_answers
 
 
-def plot_trajectory(traj: Trajectory, params: Params, *, title: str = "") -> Figure:
+def plot_trajectory(traj, params: Params, *, title: str = "") -> Figure:
     """Overview figure: 3-D path, position error, attitude, velocities and L(t).
 
     Args:
@@ -91,8 +93,6 @@ def _too_few_points_figure(heading: str, ts) -> Figure:
 
 
 def _quad_arms(x, l, scale):
-    from .model import rotation_matrix
-
     R = np.asarray(rotation_matrix(np.asarray(x[3:6])))
     c = np.asarray(x[:3])
     return [(c - scale * l * R[:, k], c + scale * l * R[:, k]) for k in (0, 1)]
@@ -209,8 +209,6 @@ def plot_sweep_rows(res) -> Figure:
 
     Returns:
         A matplotlib ``Figure``."""
-    from .simulate import OUTCOMES
-
     o = np.asarray(res.outcome)
     fig = Figure(figsize=(12, 3.8), layout="constrained")
     a, b, c = fig.subplots(1, 3)
@@ -235,8 +233,6 @@ def plot_sweep(res, values, coords, summary) -> dict:
     Returns:
         dict name → Figure.
     """
-    from .simulate import OUTCOMES
-
     figs = {}
     o = np.asarray(res.outcome)
     vals = np.asarray(values)
@@ -293,8 +289,6 @@ def plot_sweep(res, values, coords, summary) -> dict:
 
 def _plot_questions(res, xv, yv, coords, questions) -> Figure:
     """Per sample: the answers of :func:`~lbcs_jax.sweep.question_answers` on the sampled plane."""
-    from .sweep import question_answers
-
     a = question_answers(res, questions["t1"])
     (ry, rn), (ty, _), (sy, sn) = a["reaches"], a["certified_trapped"], a["settled"]
     classes = [
@@ -363,18 +357,21 @@ def plot_tuning(history: list) -> dict:
     return {"loss": loss_fig, "gains": fig}
 
 
-def plot_before_after(x0s, params_before: Params, params_after: Params, t1: float, settings) -> Figure:
-    """Distance to the target and tilt √(φ² + θ²) against time for a few starts, before and
-    after tuning (simulated here with ``settings``); the legend carries each outcome label."""
-    from .simulate import simulate
+def plot_before_after(runs, tau) -> Figure:
+    """Distance to the target and tilt √(φ² + θ²) against time for a few starts, before and after
+    tuning; the legend carries each outcome label.
 
+    Args:
+        runs: per start, ``(before, after)``: unbatched :class:`~lbcs_jax.Trajectory` s with the initial
+            and the tuned gains (the caller simulates: plotting draws, it integrates nothing).
+        tau: the target (3,), m, the distances are measured to.
+    """
     fig = Figure(figsize=(10, 4), layout="constrained")
     ax_d = fig.add_subplot(1, 2, 1)
     ax_t = fig.add_subplot(1, 2, 2)
-    tau_b = np.asarray(params_before.target.tau)
-    for i, x0 in enumerate(np.asarray(x0s)):
-        for p, ls, name in ((params_before, ":", "before"), (params_after, "-", "after")):
-            tr = simulate(x0, p, t1, settings=settings)
+    tau_b = np.asarray(tau)
+    for i, pair in enumerate(runs):
+        for tr, ls, name in zip(pair, (":", "-"), ("before", "after"), strict=True):
             v = np.asarray(tr.valid)
             ts, xs = np.asarray(tr.ts)[v], np.asarray(tr.xs)[v]
             d = np.linalg.norm(xs[:, :3] - tau_b, axis=1)

@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .controller import commanded_accelerations
 from .model import thrust_directions
@@ -179,8 +180,6 @@ def summarize_realizability(xs, acc, U, params: Params) -> dict:
         xs: states (n, 12); acc: closed-loop accelerations (n, 6); U: virtual inputs (n, 6).
         params: unbatched :class:`~lbcs_jax.Params`.
     """
-    import numpy as np
-
     r = jax.vmap(realizability, (0, 0, 0, None))(jnp.asarray(xs), jnp.asarray(acc), jnp.asarray(U), params)
     r = jax.tree_util.tree_map(np.asarray, r)
     lat = r.lateral_delivered[np.isfinite(r.lateral_delivered)]

@@ -29,10 +29,10 @@ from .simulate import (
     SIMULATE_SETTINGS,
     Settings,
     Trajectory,
-    _verify_jit,
     axis_parted_at,
     simulate,
     verification_partner,
+    verify_jit,
 )
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 
@@ -101,7 +101,7 @@ def _verified(sc: Scenario, settings: Settings, traj: Trajectory):
         "verify_rtol": settings.verify_rtol,
     }
     axis_until = np.asarray(_axis_parted(traj, other, sc.params, sa=settings, sb=sb))
-    return _verify_jit(traj, other, sc.params, sa=settings, sb=sb), partner, axis_until
+    return verify_jit(traj, other, sc.params, sa=settings, sb=sb), partner, axis_until
 
 
 def run_scenario(

@@ -20,23 +20,25 @@ from . import crossing
 from ._precision import as_f64, require_x64
 from .formulation import FORMULATIONS
 from .mirror import DEFAULT_RADIUS
+from .outcomes import (  # re-exported: simulate's labels (lb.OUTCOMES, lbcs_jax.simulate.CONVERGED)
+    CONVERGED,
+    EVENT_OCCURRED,
+    LEFT_DOMAIN,
+    LYAPUNOV_INCREASE,
+    MAX_STEPS,
+    MAX_STEPS_REACHED,
+    NONFINITE,
+    NOT_CONVERGED,
+    OUTCOMES,
+    SOLVER_FAILED,
+    SUCCESSFUL,
+    UNRESOLVED,
+    result_code,
+)
 from .params import Params, validate_params, validate_state
 
 LATERAL_MODES = ("full", "mirror")
 """Values of ``Settings.lateral``: the full lateral motion, or the mirror model inside the crossings."""
-
-OUTCOMES = (
-    "converged",
-    "not_converged",
-    "left_domain",
-    "lyapunov_increase",
-    "max_steps",
-    "nonfinite",
-    "solver_failed",
-    "unresolved",
-)
-"""Outcome labels, indexed by :attr:`Trajectory.outcome`; docs/guide.md defines each."""
-CONVERGED, NOT_CONVERGED, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, NONFINITE, SOLVER_FAILED, UNRESOLVED = range(8)
 
 SOLVERS = {
     "kvaerno5": diffrax.Kvaerno5,
@@ -345,6 +347,7 @@ class Trajectory(NamedTuple):
 
         Returns:
             A matplotlib ``Figure`` (``fig.savefig(path)``; in a notebook it shows itself)."""
+        # Imported here, not at the top: plotting needs matplotlib, which a simulation does not.
         from .plotting import plot_trajectory
 
         if np.ndim(self.outcome) != 0:
@@ -352,13 +355,17 @@ class Trajectory(NamedTuple):
         return plot_trajectory(self, params, title=title)
 
 
-def _vector_field(t, y, args):
+def vector_field(t, y, args):
+    """The closed loop's field in diffrax's form ``(t, y, args) -> ẏ`` with ``args = (params, form)``:
+    the term of :func:`simulate_batchable`'s solve, and of the persistent lanes (:mod:`lbcs_jax.lanes`),
+    which must integrate the same field."""
     params, form = args
     return form.vector_field(y, params)
 
 
-def _stop_condition(t, y, args, **kwargs):
-    # Terminate at the end of the first accepted step outside D(L) or with a non-finite state.
+def stop_condition(t, y, args, **kwargs):
+    """diffrax's stop condition of a run: true outside D(L) or at a non-finite state, so the
+    integration ends at the first accepted step there (shared with :mod:`lbcs_jax.lanes`)."""
     params, form = args
     return ~(jnp.all(jnp.isfinite(y)) & jnp.all(form.margins(y, params) > 0))
 
@@ -476,7 +483,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     args = (params, form)
     solver = make_solver(s)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_vector_field),
+        diffrax.ODETerm(vector_field),
         solver,
         t0=t0,
         t1=t1,
@@ -485,7 +492,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         args=args,
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
         stepsize_controller=make_controller(s),
-        event=diffrax.Event(_stop_condition),
+        event=diffrax.Event(stop_condition),
         max_steps=s.max_steps,
         adjoint=ADJOINTS[s.adjoint](),
         throw=False,
@@ -499,19 +506,11 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
         ys_grid,
         t_last[0],
         y_last[0],
-        sol.result._value,
+        result_code(sol.result),
         (st["num_steps"], st["num_accepted_steps"], st["num_rejected_steps"]),
         params,
         s,
     )
-
-
-_R = diffrax.RESULTS
-_SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED = (
-    int(_R.successful._value),
-    int(_R.max_steps_reached._value),
-    int(_R.event_occurred._value),
-)
 
 
 def _simulate_crossing(x0, params, ts, s: Settings, form) -> Trajectory:
@@ -538,7 +537,7 @@ def crossing_options(s: Settings) -> dict:
 def crossing_results(code):
     """diffrax ``RESULTS`` codes of :func:`lbcs_jax.crossing.solve`'s ``code`` (0 reached t1, 1 max_steps,
     2 left D(L) or non-finite), any shape."""
-    return jnp.asarray((_SUCCESSFUL, _MAX_STEPS_REACHED, _EVENT_OCCURRED))[code]
+    return jnp.asarray((SUCCESSFUL, MAX_STEPS_REACHED, EVENT_OCCURRED))[code]
 
 
 def label_solution(
@@ -588,7 +587,7 @@ def label_solution(
     first_excess = jnp.argmax(excess)
     any_excess = jnp.any(excess)
 
-    event = result == _EVENT_OCCURRED
+    event = result == EVENT_OCCURRED
     finite_end = jnp.all(jnp.isfinite(y_end)) & jnp.isfinite(t_end)
     left = ~jnp.all(form.margins(y_end, params) > 0) | jnp.any(valid & ~inside)
     e_end = form.position_error(y_end, params)
@@ -599,14 +598,14 @@ def label_solution(
         & (jnp.max(jnp.abs(x_end[9:12])) <= s.rate_tol)
         & jnp.all(jnp.abs(x_end[3:6]) <= s.angle_tol_frac * params.limits.angle_max)
     )
-    reached_t1 = result == _SUCCESSFUL
+    reached_t1 = result == SUCCESSFUL
 
     outcome = jnp.select(
         [
             ~finite_end,
             left,
             any_excess,  # a rise of L before a stall makes the reached part wrong too
-            result == _MAX_STEPS_REACHED,
+            result == MAX_STEPS_REACHED,
             ~(reached_t1 | event),
             at_target,
         ],
@@ -750,7 +749,9 @@ def axis_parted_at(a: Trajectory, b: Trajectory, params: Params, sa: Settings, s
 
 
 _simulate_jit = jax.jit(simulate_batchable, static_argnames=("settings",))
-_verify_jit = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
+verify_jit = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
+"""Compiled :func:`verify_trajectories` (``sa``, ``sb`` static): what :func:`simulate` and
+:mod:`lbcs_jax.reproduce` compare two runs with, one compilation per pair of settings."""
 
 
 def simulate(
@@ -808,4 +809,4 @@ def simulate(
     if not isinstance(sb, Settings):
         raise ValueError(f"verify must be True, False or an lbcs_jax.Settings, got {type(sb).__name__}")
     other = _simulate_jit(x0, params, t0, t1, settings=sb)
-    return _verify_jit(traj, other, params, sa=s, sb=sb)
+    return verify_jit(traj, other, params, sa=s, sb=sb)

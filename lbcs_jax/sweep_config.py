@@ -35,7 +35,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .params import _SHAPES, STATE_NAMES, make_params, scenario
+from .params import PARAM_SHAPES, STATE_NAMES, make_params, scenario
 from .simulate import OUTCOMES, SOLVER_NAMES, Settings
 from .store import atomic_savez, atomic_write_text, provenance, write_json
 from .sweep import (
@@ -69,21 +69,23 @@ _SAMPLER = {"kind", "coords", "low", "high", "num", "relative_to_target"}
 _SAMPLER_KINDS = ("uniform", "lhs", "gaussian", "grid")
 _RAYS = {"directions", "r_max", "n_bisect", "coords"}
 _PARAM_KEYS = set(make_params.__kwdefaults__)
-_PARAM_SHAPES = {name: shape for group in _SHAPES.values() for name, shape in group.items()}
+_PARAM_SHAPES = {name: shape for group in PARAM_SHAPES.values() for name, shape in group.items()}
 
 SEED_MAX = 2**32 - 1
 """Largest seed a config accepts (seeds are one uint32 PRNG word, 0 … 2³² − 1)."""
 MAX_STEPS_MAX = 2**31 - 1
 """Largest ``settings.max_steps`` a config or ``--max-steps`` accepts."""
 _INT_MAX = 2**63 - 1  # anything larger cannot be stored in an int64 array
-_PARAM_FLOATS = sum(math.prod(s) for g in _SHAPES.values() for s in g.values())  # per-sample params
+_PARAM_FLOATS = sum(math.prod(s) for g in PARAM_SHAPES.values() for s in g.values())  # per-sample params
 _ROW_FLOATS = 40  # one SweepResult row (20 fields, some of them vectors), rounded up
 
 
 # ---- the strict typed reader -------------------------------------------------------------------
 
 
-def _show(v) -> str:
+def show_value(v) -> str:
+    """``repr(v)`` cut to 60 characters: how a config error quotes the value it refuses (shared with
+    :mod:`lbcs_jax.tune_config`, whose errors read the same)."""
     r = repr(v)
     return r if len(r) <= 60 else r[:57] + "..."
 
@@ -92,12 +94,16 @@ def _fail(key, msg, label: str = "config key"):
     raise ValueError(f"{label} {key!r}: {msg}")
 
 
-def _need(cond, key, msg):
+def need(cond, key, msg):
+    """Raise ``ValueError`` naming config key ``key`` with ``msg`` unless ``cond`` holds (the strict
+    reader's check, shared with :mod:`lbcs_jax.tune_config`)."""
     if not cond:
         _fail(key, msg)
 
 
-def _unknown(section: dict, allowed: set, where: str):
+def reject_unknown(section: dict, allowed: set, where: str):
+    """Raise ``ValueError`` naming every key of ``section`` not in ``allowed`` (prefixed ``where``): a
+    misspelt key is an error, never ignored (shared with :mod:`lbcs_jax.tune_config`)."""
     bad = sorted(set(section) - allowed)
     if bad:
         raise ValueError(
@@ -122,14 +128,14 @@ def _in_bounds(v, gt=None, ge=None, lt=None, le=None) -> bool:
 def check_table(v, key, label: str = "config key") -> dict:
     """``v`` must be a TOML table (a dict)."""
     if not isinstance(v, dict):
-        _fail(key, f"must be a table ([{key}] or {key} = {{...}}), got {_show(v)}", label)
+        _fail(key, f"must be a table ([{key}] or {key} = {{...}}), got {show_value(v)}", label)
     return v
 
 
 def check_bool(v, key, label: str = "config key") -> bool:
     """``v`` must be ``true`` or ``false`` (not a number or a string)."""
     if not isinstance(v, bool):
-        _fail(key, f"must be true or false, got {_show(v)}", label)
+        _fail(key, f"must be true or false, got {show_value(v)}", label)
     return v
 
 
@@ -137,7 +143,7 @@ def check_str(v, key, choices=None, label: str = "config key") -> str:
     """``v`` must be a string, one of ``choices`` when given."""
     if not isinstance(v, str) or (choices is not None and v not in choices):
         want = "a string" if choices is None else "one of " + ", ".join(repr(c) for c in choices)
-        _fail(key, f"must be {want}, got {_show(v)}", label)
+        _fail(key, f"must be {want}, got {show_value(v)}", label)
     return v
 
 
@@ -148,7 +154,7 @@ def check_int(v, key, *, gt=None, ge=None, lt=None, le=None, label: str = "confi
     too_big = ok and le is None and int(v) > _INT_MAX
     if not ok or too_big or not _in_bounds(int(v), gt, ge, lt, le):
         b = _bounds_text(gt, ge, lt, _INT_MAX if too_big else le)
-        _fail(key, f"must be an integer{' ' + b if b else ''}, got {_show(v)}", label)
+        _fail(key, f"must be an integer{' ' + b if b else ''}, got {show_value(v)}", label)
     return int(v)
 
 
@@ -164,7 +170,7 @@ def check_number(v, key, *, gt=None, ge=None, lt=None, le=None, label: str = "co
             ok = math.isfinite(f) and _in_bounds(f, gt, ge, lt, le)
     if not ok:
         b = _bounds_text(gt, ge, lt, le)
-        _fail(key, f"must be a finite number{' ' + b if b else ''}, got {_show(v)}", label)
+        _fail(key, f"must be a finite number{' ' + b if b else ''}, got {show_value(v)}", label)
     return f
 
 
@@ -174,7 +180,7 @@ def check_list(v, key, item, length=None, min_length=1, label: str = "config key
     n_ok = isinstance(v, list) and (len(v) == length if length is not None else len(v) >= min_length)
     if not n_ok:
         want = f"{length} item(s)" if length is not None else f"at least {min_length} item(s)"
-        _fail(key, f"must be a list of {want}, got {_show(v)}", label)
+        _fail(key, f"must be a list of {want}, got {show_value(v)}", label)
     out = []
     for i, x in enumerate(v):
         try:
@@ -195,7 +201,7 @@ def check_state_names(v, key, length=None, label: str = "config key") -> list:
     names = check_list(v, key, lambda x, k: x, length=length, label=label)
     for c in names:
         if not isinstance(c, str) or c not in STATE_NAMES:
-            _fail(key, f"unknown state name {_show(c)}; valid: {list(STATE_NAMES)}", label)
+            _fail(key, f"unknown state name {show_value(c)}; valid: {list(STATE_NAMES)}", label)
     dup = sorted({c for c in names if names.count(c) > 1})
     if dup:
         _fail(key, f"state names must be distinct, {', '.join(map(repr, dup))} given more than once", label)
@@ -254,7 +260,7 @@ def check_settings_table(
     Errors name ``{label} '{key}{sep}{field}'`` (a config key ``settings.rtol``; the CLI's option
     ``--set rtol``)."""
     st = check_table(st, key)
-    _unknown(st, set(Settings._fields) - set(exclude), f"{key}.")
+    reject_unknown(st, set(Settings._fields) - set(exclude), f"{key}.")
     vals = {}
     for k, v in st.items():
         d, kk = getattr(Settings(), k), f"{key}{sep}{k}"
@@ -274,7 +280,7 @@ def check_params_table(params, key: str = "params") -> dict:
     """A ``[params]`` table of :func:`~lbcs_jax.make_params` keywords: a finite number for a scalar,
     a list of the right length of finite numbers for a vector (ranges are checked by make_params)."""
     params = check_table(params, key)
-    _unknown(params, _PARAM_KEYS, f"{key}.")
+    reject_unknown(params, _PARAM_KEYS, f"{key}.")
     out = {}
     for k, v in params.items():
         shape = _PARAM_SHAPES[k]
@@ -292,7 +298,7 @@ def check_gains_table(gains, key: str = "gains") -> dict:
     """A ``[gains]`` table: ``"delta[2]" = [low, high]`` (one entry of a vector gain; ``eps = [low, high]``
     for the scalar), log-uniform with 0 < low < high."""
     gains = check_table(gains, key)
-    shapes = _SHAPES["gains"]
+    shapes = PARAM_SHAPES["gains"]
     out = {}
     for k, v in gains.items():
         kk = f"{key}.{k}"
@@ -305,7 +311,7 @@ def check_gains_table(gains, key: str = "gains") -> dict:
         if idx is not None and not (shape and int(idx) < shape[0]):
             _fail(kk, f"index out of range: {name} has {shape[0] if shape else 'no'} entries")
         lo, hi = check_list(v, kk, lambda x, k_: check_number(x, k_, gt=0), length=2)
-        _need(lo < hi, kk, f"must be [low, high] with 0 < low < high, got {_show(v)}")
+        need(lo < hi, kk, f"must be [low, high] with 0 < low < high, got {show_value(v)}")
         out[k] = [lo, hi]
     return out
 
@@ -381,13 +387,13 @@ def load_config(path) -> dict:
 def validate_sampler(smp: dict) -> dict:
     """Check a ``[sampler]`` table (kind, coords, low, high, num, relative_to_target)."""
     smp = check_table(smp, "sampler")
-    _unknown(smp, _SAMPLER, "sampler.")
+    reject_unknown(smp, _SAMPLER, "sampler.")
     kind = check_str(smp.get("kind", "uniform"), "sampler.kind", _SAMPLER_KINDS)
-    _need("coords" in smp, "sampler.coords", "must be a non-empty list of state names")
+    need("coords" in smp, "sampler.coords", "must be a non-empty list of state names")
     coords = check_state_names(smp["coords"], "sampler.coords")
     low = check_list(smp.get("low"), "sampler.low", check_number, length=len(coords))
     high = check_list(smp.get("high"), "sampler.high", check_number, length=len(coords))
-    _need(all(h > lo for lo, h in zip(low, high, strict=True)), "sampler.high", "empty sampler box: need high > low")
+    need(all(h > lo for lo, h in zip(low, high, strict=True)), "sampler.high", "empty sampler box: need high > low")
     out = {
         "kind": kind,
         "coords": coords,
@@ -396,34 +402,34 @@ def validate_sampler(smp: dict) -> dict:
         "relative_to_target": check_bool(smp.get("relative_to_target", True), "sampler.relative_to_target"),
     }
     if kind == "grid":
-        _need(len(coords) == 2, "sampler.coords", "a grid sampler takes exactly two coordinates")
-        _need("num" in smp, "sampler.num", "a grid sampler needs num = [k1, k2], two integers > 1")
+        need(len(coords) == 2, "sampler.coords", "a grid sampler takes exactly two coordinates")
+        need("num" in smp, "sampler.num", "a grid sampler needs num = [k1, k2], two integers > 1")
         out["num"] = check_list(smp["num"], "sampler.num", lambda x, k: check_int(x, k, gt=1), length=2)
     else:
-        _need("num" not in smp, "sampler.num", 'only a grid sampler (kind = "grid") takes num')
+        need("num" not in smp, "sampler.num", 'only a grid sampler (kind = "grid") takes num')
     return out
 
 
 def validate_start_tables(cfg: dict) -> tuple[dict, dict]:
     """The ``[state]`` and (required) ``[sampler]`` tables, shared by ``lbcs sweep`` and ``lbcs tune``."""
     state = check_table(cfg.get("state", {}), "state")
-    _unknown(state, set(STATE_NAMES), "state.")
+    reject_unknown(state, set(STATE_NAMES), "state.")
     state = {k: check_number(v, f"state.{k}") for k, v in state.items()}
-    _need("sampler" in cfg, "sampler", "a [sampler] table is required")
+    need("sampler" in cfg, "sampler", "a [sampler] table is required")
     return state, validate_sampler(cfg["sampler"])
 
 
 def check_scenario(v, key: str = "scenario") -> int:
     """The paper's scenario: the integer 1 or 2."""
     if isinstance(v, bool) or not isinstance(v, int) or v not in (1, 2):
-        _fail(key, f"must be 1 or 2 (paper Tables 1 and 2), got {_show(v)}")
+        _fail(key, f"must be 1 or 2 (paper Tables 1 and 2), got {show_value(v)}")
     return v
 
 
 def validate_config(cfg: dict) -> dict:
     """Check every key of a parsed sweep config (``ValueError`` naming the key); normalise it."""
     cfg = check_table(cfg, "")
-    _unknown(cfg, _TOP, "")
+    reject_unknown(cfg, _TOP, "")
     out = {
         "scenario": check_scenario(cfg.get("scenario", 1)),
         "t1": check_number(cfg.get("t1", 60.0), "t1", gt=0),
@@ -438,7 +444,7 @@ def validate_config(cfg: dict) -> dict:
     coords = out["sampler"]["coords"]
     if out["sampler"]["kind"] == "grid":
         num = out["sampler"]["num"]
-        _need(
+        need(
             "n" not in cfg or out["n"] == num[0] * num[1],
             "n",
             f"a grid sampler runs num[0]·num[1] = {num[0] * num[1]} samples; drop n or set it to that",
@@ -453,9 +459,9 @@ def validate_config(cfg: dict) -> dict:
     n_rays = 0
     if "rays" in cfg:
         rays = check_table(cfg["rays"], "rays")
-        _unknown(rays, _RAYS, "rays.")
+        reject_unknown(rays, _RAYS, "rays.")
         rc = rays.get("coords", coords[:2])
-        _need(
+        need(
             "coords" in rays or len(rc) == 2,
             "rays.coords",
             "rays are drawn in a plane: give two coordinates (the sampler has only one)",

@@ -58,9 +58,9 @@ import optax
 from ._precision import require_x64
 from .formulation import FORMULATIONS
 from .params import Params, validate_params, validate_state
+from .questions import RESOLVED, roa_summary
 from .simulate import MAX_STEPS, OUTCOMES, Settings, simulate_batchable
 from .store import StoredFileError, atomic_savez, atomic_write_text, load_npz
-from .sweep import RESOLVED, roa_summary
 
 TUNABLE_GROUPS = ("xi", "gamma", "delta")
 """Gain groups :func:`tune` can tune (each with all its entries)."""

@@ -27,13 +27,12 @@ result.json and grad_check.json are strict JSON (non-finite numbers as ``null``)
 import json
 
 import jax
+import numpy as np
 
 from .params import scenario
+from .simulate import simulate
 from .store import provenance
 from .sweep_config import (
-    _need,
-    _show,
-    _unknown,
     check_int,
     check_memory,
     check_number,
@@ -44,8 +43,11 @@ from .sweep_config import (
     check_str,
     check_table,
     load_validated,
+    need,
     prepare_out_dir,
+    reject_unknown,
     sample_states,
+    show_value,
     validate_start_tables,
     write_json,
 )
@@ -90,46 +92,46 @@ def tune_memory_bytes(n: int, n_save: int, n_theta: int) -> int:
 def validate_tune_config(cfg: dict) -> dict:
     """Check every key of a parsed config (``ValueError`` naming the key); normalise it."""
     cfg = check_table(cfg, "")
-    _unknown(cfg, _TOP, "")
+    reject_unknown(cfg, _TOP, "")
     out = {
         "scenario": check_scenario(cfg.get("scenario", 1)),
         "t1": check_number(cfg.get("t1", 15.0), "t1", gt=0),
     }
     g = cfg.get("groups", ["delta"])
-    _need(
+    need(
         isinstance(g, list)
         and g
         and all(isinstance(x, str) and x in TUNABLE_GROUPS for x in g)
         and len(set(g)) == len(g),
         "groups",
-        f"must be a list of distinct names from {list(TUNABLE_GROUPS)}, got {_show(g)}",
+        f"must be a list of distinct names from {list(TUNABLE_GROUPS)}, got {show_value(g)}",
     )
     out["groups"] = g
     out["gradient"] = check_str(cfg.get("gradient", "forward"), "gradient", ("forward", "reverse"))
 
     out["state"], out["sampler"] = validate_start_tables(cfg)
-    _need(out["sampler"]["kind"] != "grid", "sampler.kind", "tuning draws random starts: grid is not supported")
+    need(out["sampler"]["kind"] != "grid", "sampler.kind", "tuning draws random starts: grid is not supported")
 
     for part, seed in (("train", 0), ("heldout", 1)):
-        _need(part in cfg, part, f"a [{part}] table with n is required")
+        need(part in cfg, part, f"a [{part}] table with n is required")
         sec = check_table(cfg[part], part)
-        _unknown(sec, {"n", "seed"}, f"{part}.")
-        _need("n" in sec, f"{part}.n", "must be a positive integer")
+        reject_unknown(sec, {"n", "seed"}, f"{part}.")
+        need("n" in sec, f"{part}.n", "must be a positive integer")
         out[part] = {
             "n": check_int(sec["n"], f"{part}.n", ge=1),
             "seed": check_seed(sec.get("seed", seed), f"{part}.seed"),
         }
-    _need(out["train"]["seed"] != out["heldout"]["seed"], "heldout.seed", "must differ from train.seed")
+    need(out["train"]["seed"] != out["heldout"]["seed"], "heldout.seed", "must differ from train.seed")
 
     loss = check_table(cfg.get("loss", {}), "loss")
-    _unknown(loss, set(LossWeights._fields) - {"reference"}, "loss.")
+    reject_unknown(loss, set(LossWeights._fields) - {"reference"}, "loss.")
     loss = {k: check_number(v, f"loss.{k}", ge=0) for k, v in loss.items()}
-    _need(loss.get("sharpness", 1.0) > 0, "loss.sharpness", "must be > 0")
-    _need(loss.get("to_entry", 0) in (0, 1), "loss.to_entry", "must be 0 or 1 (a switch: terms up to the first entry)")
+    need(loss.get("sharpness", 1.0) > 0, "loss.sharpness", "must be > 0")
+    need(loss.get("to_entry", 0) in (0, 1), "loss.to_entry", "must be 0 or 1 (a switch: terms up to the first entry)")
     out["loss"] = DEFAULT_WEIGHTS._replace(**loss)
 
     opt = check_table(cfg.get("optimizer", {}), "optimizer")
-    _unknown(opt, _OPT, "optimizer.")
+    reject_unknown(opt, _OPT, "optimizer.")
     o = {**_OPT_DEFAULTS, **opt}
     o["name"] = check_str(o["name"], "optimizer.name", ("adam", "sgd", "adamw"))
     o["learning_rate"] = check_number(o["learning_rate"], "optimizer.learning_rate", gt=0)
@@ -213,12 +215,17 @@ def run_tune_config(cfg: dict, out_dir, *, progress: bool = True) -> dict:
         },
     }
     write_json(out / "result.json", result, indent=1)
+    # Imported here, not at the top: plotting needs matplotlib, which a tuning run does not.
     from .plotting import plot_before_after, plot_tuning
 
     for name, fig in plot_tuning(h).items():
         fig.savefig(out / f"{name}.png", dpi=110)
     k = min(4, len(val))
-    fig = plot_before_after(val[:k], res.initial_params, res.best_params, cfg["t1"], cfg["settings"])
+    runs = [
+        [simulate(x0, p, cfg["t1"], settings=cfg["settings"]) for p in (res.initial_params, res.best_params)]
+        for x0 in np.asarray(val[:k])
+    ]
+    fig = plot_before_after(runs, res.initial_params.target.tau)
     fig.savefig(out / "before_after.png", dpi=110)
     return result
 

@@ -9,7 +9,7 @@ import pytest
 
 import lbcs_jax as lb
 from lbcs_jax.lanes import lane_solve, unrolled_erk_step
-from lbcs_jax.simulate import SOLVERS, STIFF_STEP_CONTROL, _vector_field
+from lbcs_jax.simulate import SOLVERS, STIFF_STEP_CONTROL, vector_field
 from lbcs_jax.sweep import _take, broadcast_params, place, set_param_column, sweep
 
 _vmapped = jax.jit(jax.vmap(lb.simulate_batchable, (0, 0, None, None, None)), static_argnums=4)
@@ -174,8 +174,8 @@ def test_unrolled_step_is_diffrax_step_up_to_rounding(sc1, solver):
     form = lb.formulation.FORMULATIONS["barrier"]
     args = (sc1.params, form)
     sol = SOLVERS[solver]()
-    term = diffrax.ODETerm(_vector_field)
-    erk = unrolled_erk_step(sol.tableau, _vector_field)
+    term = diffrax.ODETerm(vector_field)
+    erk = unrolled_erk_step(sol.tableau, vector_field)
     step = jax.jit(lambda t1, y0, f0, p: erk(0.0, t1, y0, f0, (p, form)))
     ref_step = jax.jit(
         lambda t1, y0, p: sol.step(term, 0.0, t1, y0, (p, form), sol.init(term, 0.0, t1, y0, (p, form)), False)
@@ -187,7 +187,7 @@ def test_unrolled_step_is_diffrax_step_up_to_rounding(sc1, solver):
         y0 = form.to_internal(x0s[i], sc1.params)
         for h in hs:
             y1, err, dense, (_, f1), _ = ref_step(h, y0, sc1.params)
-            u1, uerr, uks, uf1 = step(h, y0, _vector_field(0.0, y0, args), sc1.params)
+            u1, uerr, uks, uf1 = step(h, y0, vector_field(0.0, y0, args), sc1.params)
             scale = float(jnp.max(jnp.abs(dense["k"])))
             assert np.all(np.isfinite(dense["k"])) and float(jnp.max(jnp.abs(err))) > 0  # an error to compare
             np.testing.assert_allclose(u1, y1, rtol=1e-14, atol=1e-14 * scale)
@@ -195,7 +195,7 @@ def test_unrolled_step_is_diffrax_step_up_to_rounding(sc1, solver):
             np.testing.assert_allclose(uerr, err, rtol=0, atol=1e-13 * scale)
             np.testing.assert_allclose(uf1 * h, f1 * h, rtol=0, atol=1e-12 * scale)
     with pytest.raises(ValueError, match="FSAL"):
-        unrolled_erk_step(diffrax.Kvaerno5().tableau, _vector_field)
+        unrolled_erk_step(diffrax.Kvaerno5().tableau, vector_field)
 
 
 def test_stage_boundaries_leave_the_step_bitwise_the_same(sc1):
@@ -204,13 +204,13 @@ def test_stage_boundaries_leave_the_step_bitwise_the_same(sc1):
     contracts the fused combination differently; in lane_solve on the benign benchmark starts the
     results were bitwise the same, docs/performance.md)."""
     form = lb.formulation.FORMULATIONS["barrier"]
-    erk = unrolled_erk_step(SOLVERS["dopri8"]().tableau, _vector_field)
+    erk = unrolled_erk_step(SOLVERS["dopri8"]().tableau, vector_field)
     with_b = jax.jit(lambda h, y0, f0, p, z: erk(0.0, h, y0, f0, (p, form), z))
     without = jax.jit(lambda h, y0, f0, p: erk(0.0, h, y0, f0, (p, form)))
     x0s, _ = mixed_batch(sc1.params, sc1.x0)
     for x0, h in zip(x0s[:4], (1e-4, 1e-6, 1e-4, 1e-4), strict=True):  # steps inside D(L), as above
         y0 = form.to_internal(x0, sc1.params)
-        f0 = _vector_field(0.0, y0, (sc1.params, form))
+        f0 = vector_field(0.0, y0, (sc1.params, form))
         a = with_b(h, y0, f0, sc1.params, 0.0)
         b = without(h, y0, f0, sc1.params)
         assert np.all(np.isfinite(a[2]))

@@ -13,7 +13,7 @@ import pytest
 
 import lbcs_jax as lb
 from lbcs_jax import cli
-from lbcs_jax.lanes import _WrapTerm
+from lbcs_jax.lanes import FIRST_STEP
 from lbcs_jax.simulate import SOLVERS, make_solver
 from lbcs_jax.tune import TuneResult
 
@@ -96,15 +96,18 @@ def test_make_solver_never_leaves_diffrax_tolerance_marker(name):
     assert (rf.rtol, rf.atol) == (1e-6, 1e-8)
 
 
-def test_vendored_wrap_term_matches_diffrax():
-    # diffrax's own class, imported here only to pin the vendored copy (lbcs_jax does not import it).
+def test_a_bare_term_with_the_first_step_is_what_diffeqsolve_steps():
+    """The lane engine steps a bare ``ODETerm`` and starts its controller at :data:`~lbcs_jax.lanes.FIRST_STEP`;
+    ``diffeqsolve`` wraps the term for the direction of time and lets the controller pick the first step.
+    Both must give the same values bitwise (planted: a first step of the heuristic, or another
+    FIRST_STEP, differs in the controller's first value)."""
+    # diffrax's own wrapper, imported here only to pin the premise (lbcs_jax does not use it).
     private = pytest.importorskip("diffrax._term")
     f = lambda t, y, args: -y * (1.0 + t) + args
     y = jnp.linspace(-1.0, 2.0, 12)
     ctrl = diffrax.PIDController(rtol=1e-8, atol=1e-10).wrap(1)
     outs = []
-    for cls in (_WrapTerm, private.WrapTerm):
-        term = cls(diffrax.ODETerm(f), jnp.asarray(1))
+    for term, dt0 in ((diffrax.ODETerm(f), FIRST_STEP), (private.WrapTerm(diffrax.ODETerm(f), jnp.asarray(1)), None)):
         c = term.contr(0.25, 0.5)
         solver = diffrax.Tsit5()
         ss = solver.init(term, 0.0, 0.01, y, 0.5)
@@ -115,7 +118,7 @@ def test_vendored_wrap_term_matches_diffrax():
                 c,
                 term.prod(term.vf(0.3, y, 0.5), c),
                 term.vf_prod(0.3, y, 0.5, c),
-                ctrl.init(term, 0.0, 1.0, y, None, 0.5, solver.func, 5)[0],  # 0.01: not an ODETerm
+                ctrl.init(term, 0.0, 1.0, y, dt0, 0.5, solver.func, 5)[0],
                 step[0],
                 step[1],
             ]
@@ -123,6 +126,8 @@ def test_vendored_wrap_term_matches_diffrax():
         assert not term.is_vf_expensive(0.0, 1.0, y, 0.5)
     for a, b in zip(*outs, strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    bare = ctrl.init(diffrax.ODETerm(f), 0.0, 1.0, y, None, 0.5, diffrax.Tsit5().func, 5)[0]
+    assert float(bare) != FIRST_STEP  # the heuristic's step: the bare term alone would not match
     assert float(outs[0][4]) == 0.01
 
 
