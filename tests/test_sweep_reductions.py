@@ -90,7 +90,8 @@ def test_roa_summary_counts_every_label_once(monkeypatch):
     res = SimpleNamespace(outcome=o)
     assert "questions" not in roa_summary(res)
     seen = []
-    monkeypatch.setattr(sweep_mod, "question_summary", lambda r, t1: seen.append((r, t1)) or {"made": "up"})
+    questions_mod = sys.modules["lbcs_jax.questions"]  # roa_summary lives there since the split of sweep.py
+    monkeypatch.setattr(questions_mod, "question_summary", lambda r, t1: seen.append((r, t1)) or {"made": "up"})
     s = roa_summary(res, t1=12.5)
     assert seen == [(res, 12.5)]
     lo, hi = _wilson_by_roots(3, 4, 1.959963984540054)
