@@ -17,16 +17,16 @@ of t = 85 s, and the lateral amplitude is below atol = 1e-12 m. This module remo
   components against ``atol + rtol·|y|`` as usual.
 
 The method is Dormand–Prince 5(4) (FSAL) with an integral step-size controller, in two nested
-``lax.while_loop`` (≈ 3 µs per step on this CPU, against ≈ 20 µs per step of diffrax's loop on one
-trajectory). A step that would pass a save time is shortened to end just past it (by ≈ 0.1 %; the
-step after it resumes the controller's size), and the saved state is the cubic Hermite interpolant in s
+``lax.while_loop`` (far cheaper per step than diffrax's loop on one trajectory: docs/performance.md).
+A step that would pass a save time is shortened to end just past it (the step after it resumes the
+controller's size), and the saved state is the cubic Hermite interpolant in s
 at the exact save time (t(s) inverted by Newton's method on the same cubic), whose error ∝ θ²(1 − θ)²
 nearly vanishes there: saving costs one short step per saved time, not accuracy.
 
-It is explicit: on the stiff δ3 = 1000 start it is stability-bound (≈ 3e-3 s steps), which costs
-≈ 1e5 steps over 300 s, small against the ≈ 1e7 steps a crossing needs to resolve ≈ 2e4 lateral
-periods. Use it through :func:`lbcs_jax.simulate` with ``solver="sundman_dp5"``; ``"sundman_dp8"`` is the
-same loop with the Prince–Dormand 8(7) pair (:data:`DP8`, 13 field evaluations a step), for cross-checks.
+It is explicit: on the stiff δ3 = 1000 start it is stability-bound, which costs little against the
+steps a crossing needs to resolve its many lateral periods (docs/numerics.md). Use it through
+:func:`lbcs_jax.simulate` with ``solver="sundman_dp5"``; ``"sundman_dp8"`` is the same loop with the
+Prince–Dormand 8(7) pair (:data:`DP8`, 13 field evaluations a step), for cross-checks.
 """
 
 from typing import NamedTuple

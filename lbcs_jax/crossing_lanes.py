@@ -3,23 +3,21 @@ each lane saving on its own and refilled with the next sample when its own is do
 
 Why: a ``vmap`` of :func:`~lbcs_jax.crossing.solve` runs its inner loop until *every* lane has
 passed its next save time, so a group pays, per save interval, its slowest lane's steps; a sample in
-the relay of the Table 1 ROA config spends ≈ 9·10⁴ steps in the 0.1 s around each pass through the
-target and 30 in the next interval, and the passes of different samples fall in different intervals.
+the relay of the Table 1 ROA config spends nearly all its steps in the short time around each pass
+through the target, and the passes of different samples fall in different intervals.
 Here the inner loop stops as soon as *any* active lane has passed its next save time (or stopped);
 that lane saves, a lane whose sample is done writes its row and takes the next sample, and every
 other lane goes on where it was. Each lane takes the steps its sample takes alone, up to the rounding
 of vectorised arithmetic (the same counts on short runs, tested; in the relay, where rounding decides
-the phase, 0.2 % apart after 10 s on 16 samples and 2.3 % over 60 s on the 32 of the Table 1 ROA
-config); a vectorised step of many lanes costs less per lane than one lane alone (this CPU, one
-thread, sundman_dp5: ≈ 1.9 µs a step alone, ≈ 1.06 µs per lane at 8 lanes; docs/performance.md).
+the phase, step counts drift apart by a few percent over a minute); a vectorised step of many lanes
+costs less per lane than one lane alone (docs/performance.md).
 
 The tail: once no sample is left to start, the lanes still running pay the whole width's step; the
 last sample running goes on in one lane (:func:`widths`), its state carried over unchanged. The
 widths can run in two calls (:func:`lane_solve_widest`, then :func:`lane_solve_rest` from its
 :class:`LaneCarry`, labelled by :func:`lane_trajectories`; bitwise :func:`lane_solve`);
-:func:`lbcs_jax.sweep.sweep` compiles the rest only for a chunk that leaves a sample running (at the
-Table 1 ROA study's 20 000-step command line none does, and compiling that width with the run was
-≈ 40 % of a chunk's lowering and compile time: docs/performance.md).
+:func:`lbcs_jax.sweep.sweep` compiles the rest only for a chunk that leaves a sample running (a
+large part of a chunk's lowering and compile time otherwise: docs/performance.md).
 
 Without the mirror model only (``lateral="full"``); :func:`lbcs_jax.sweep.sweep_rows` runs
 ``lateral="mirror"`` in vmapped groups as before. Forward only: not for differentiation.
@@ -56,13 +54,10 @@ class _Lane(NamedTuple):
 def widths(lanes: int) -> tuple:
     """The lane counts the run steps at, widest first: ``(lanes, 1)``, or ``(lanes,)`` below 4 lanes.
 
-    Each width compiles the step once more (≈ 5 s on this CPU), and narrowing pays only for a tail
-    that one lane runs far faster than the full width. Measured (one thread, sundman_dp5): a step of
-    one lane alone ≈ 1.9 µs; an iteration of 8 lanes of this loop ≈ 8.5 µs; with identical lanes in the
-    vmapped solve 4.9 / 7.9 / 13 µs an iteration at 4 / 8 / 16 lanes. So a straggler costs ≈ 4× more
-    at 8 lanes than alone, but little more at 2. Middle widths (8, 4, 2, 1) would cost a compile each
-    and were not measured; chunks as wide as their lanes measured best on the ROA config
-    (benchmarks/roa_lanes.py).
+    Each width compiles the step once more, and narrowing pays only for a tail that one lane runs far
+    faster than the full width: a straggler costs several times more at 8 lanes than alone, but little
+    more at 2 (docs/performance.md). Middle widths would cost a compile each; chunks as wide as their
+    lanes measured best on the ROA config (benchmarks/roa_lanes.py).
     """
     lanes = max(1, int(lanes))
     return (lanes, 1) if lanes >= 4 else (lanes,)

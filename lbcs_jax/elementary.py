@@ -1,11 +1,10 @@
 """sin, cos and tanh for the vector field, as polynomials: what XLA:CPU's float64 versions cost.
 
-Why: XLA:CPU evaluates float64 ``sin``/``cos`` at ≈ 4 ns per element and copies a producer into every
-kernel that reads it (``jax.lax.optimization_barrier`` is removed before fusion), so the nine
-trigonometric values and six ``tanh`` of one field evaluation were computed several times over. As
-polynomials (a few multiply-adds each) the copies cost little: ``lane_solve`` Dopri8 on the benign
-workload 2.52–2.68 → 1.24–1.31 µs per lane-step, one thread (docs/performance.md, "Where the speed
-comes from").
+Why: XLA:CPU's float64 ``sin``/``cos`` are expensive and XLA copies a producer into every kernel
+that reads it (``jax.lax.optimization_barrier`` is removed before fusion), so the nine trigonometric
+values and six ``tanh`` of one field evaluation were computed several times over. As polynomials (a
+few multiply-adds each) the copies cost little, and a lane-step takes about half the time
+(docs/performance.md, "Where the speed comes from").
 
 Accuracy (tests/test_elementary.py, against mpmath): :func:`sincos` within 1 ulp of the true values
 for |x| ≤ 2π except next to the zeros of sin and cos, where the error is below 1e-30 in absolute

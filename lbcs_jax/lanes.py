@@ -1,9 +1,9 @@
 """Persistent-lane ensemble integration: a fixed number of lanes, each refilled with the next
 sample as soon as its integration ends.
 
-A vmapped ``diffeqsolve`` steps every sample of a batch until the slowest one reaches t1: on the
-benign benchmark workload the slowest sample of 100 takes ~3× the mean number of steps, so most
-lanes idle most of the time. :func:`lane_solve` runs ``lanes`` integrations at once in one
+A vmapped ``diffeqsolve`` steps every sample of a batch until the slowest one reaches t1: where
+step counts vary between samples, as on the benign benchmark workload, most lanes idle most of the
+time. :func:`lane_solve` runs ``lanes`` integrations at once in one
 device-side ``lax.while_loop`` built on diffrax's step API (``solver.step``,
 ``PIDController.adapt_step_size``, ``solver.interpolation_cls``). Each lane writes its save grid
 into per-sample buffers as it reaches the grid times; a lane whose sample is done writes its final
@@ -20,11 +20,10 @@ function ``simulate`` uses. Forward only: not for differentiation.
 
 Explicit solvers (Tsit5, Dopri5, Dopri8) step with :func:`unrolled_erk_step` by default: the
 solver's own Butcher tableau with its coefficients as constants and the stages unrolled. It computes
-the same step as ``solver.step`` up to rounding (tests/test_lanes.py) and runs 1.2–1.5× (Dopri8)
-and 1.3× (Tsit5) faster per lane-step on CPU than diffrax's loop over the stages
-(benchmarks/lane_step.py: one thread, 300 benign benchmark starts, 16 lanes; the ratio moved with
-the machine's load between runs); Dopri8's stage states are computed once behind
-:func:`stage_boundary` (1.23–1.31× more). ``unrolled=False`` uses ``solver.step`` itself.
+the same step as ``solver.step`` up to rounding (tests/test_lanes.py) and is faster per lane-step on
+CPU than diffrax's loop over the stages (benchmarks/lane_step.py, benchmarks/lane_step.json);
+Dopri8's stage states are computed once behind :func:`stage_boundary`. ``unrolled=False`` uses
+``solver.step`` itself.
 """
 
 from typing import NamedTuple
@@ -117,8 +116,8 @@ def stage_boundary(y, zero):
     Why: XLA:CPU copies the stage combination y0 + Σ a_ij k_j into every kernel of the field that
     reads it (Dopri8's later stages have up to 12 terms, and the field has 8 kernels per stage); a
     reduction ends a kernel, so ``sum(stack([y, zero]))`` is written to memory once and read from
-    there: 6369 → 4544 instructions in the lane loop's kernels, 1.2–1.3× per lane-step, the same
-    steps and states (docs/performance.md). ``zero`` must be a 0.0 XLA cannot fold and the same for
+    there: fewer instructions in the lane loop's kernels and a faster lane-step, the same steps and
+    states (docs/performance.md, "Where the speed comes from"). ``zero`` must be a 0.0 XLA cannot fold and the same for
     all lanes: a zero that differs per lane is fused away again under vmap.
     """
     return jnp.sum(jnp.stack([y, jnp.broadcast_to(zero, y.shape)]), axis=0)
@@ -217,8 +216,8 @@ def _mirror_idle(lane: _Lane, n_valid) -> _Lane:
 
     An idle lane still computes (vmap), so it copies an active lane and then steps exactly as that
     twin does: some solver branches are decided over all lanes at once (the FSAL first-stage
-    evaluation), and a stale idle lane would keep forcing them (measured: final states moved by
-    1e-14 m with Kvaerno5). Its results are never written.
+    evaluation), and a stale idle lane would keep forcing them (final states moved by rounding with
+    Kvaerno5). Its results are never written.
     """
     active = lane.sample < n_valid
     twin = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a[jnp.argmax(active)], a.shape), lane)

@@ -137,9 +137,8 @@ DEFAULT_SOLVER = MappingProxyType({"barrier": "sundman_dp5", "physical": "sundma
 """The solver a :class:`Settings` gets when none is named, per formulation, by measurement
 (docs/performance.md, "Choosing the defaults"): in error coordinates the crossing solver, the only
 one that integrates faithfully through a target crossing with lateral offsets (every start of the
-paper's Table 1 gains makes one), and within 0.96× of the fastest (Kvaerno5) on the stiff benchmark
-workload, 0.39× of the fastest (Dopri8) on the benign one, where Kvaerno5 runs at 0.012×. In the
-paper's coordinates, where it is refused, Kvaerno5."""
+paper's Table 1 gains makes one), and near the fastest on the stiff benchmark workload while
+Kvaerno5 is far slower on the benign one. In the paper's coordinates, where it is refused, Kvaerno5."""
 
 
 class _SettingsFields(NamedTuple):
@@ -188,16 +187,15 @@ class Settings(_SettingsFields):
         pcoeff, icoeff: the ``PIDController``'s proportional and integral coefficients (diffrax
             solvers). ``None`` (default): the solver's measured default (:func:`step_control`):
             (0.3, 0.4), a PI controller, for the implicit solvers; (0, 1), the plain integral
-            controller, for the explicit ones (a PI controller changes their steps by ≤ 3.4 %).
+            controller, for the explicit ones, where a PI controller barely changes the steps.
         newton_rtol, newton_atol: tolerances of the implicit solvers' Newton (chord)
             iteration, with its own (max) norm (``VeryChord``). ``None`` (default): the measured
-            1e-5 and 1e-7. On the stiff δ3 = 1000 workload (rtol 1e-8) Kvaerno5 with diffrax's
-            default (the step's own tolerances) rejects ~47 % of its steps: the chord iteration
-            reports divergence from round-off; PI (0.3, 0.4) with Newton 1e-5/1e-7 takes ~8×
-            fewer steps (~3 % rejected), ~20× fewer than Tsit5, at the same error against a
-            tight reference (benchmarks/throughput.py, docs/performance.md). Set
-            ``newton_rtol=rtol, newton_atol=atol`` for diffrax's tolerances. Ignored by
-            explicit solvers.
+            1e-5 and 1e-7. With diffrax's default (the step's own tolerances) the chord iteration
+            reports divergence from round-off on the stiff δ3 = 1000 workload and Kvaerno5 rejects
+            many of its steps; looser Newton tolerances with the PI controller take several times
+            fewer steps at the same error against a tight reference (benchmarks/throughput.py,
+            docs/performance.md). Set ``newton_rtol=rtol, newton_atol=atol`` for diffrax's
+            tolerances. Ignored by explicit solvers.
         max_steps: cap on solver steps; reaching it gives the ``max_steps`` label.
         n_save: number of equally spaced output times in [t0, t1].
         lyap_rtol, lyap_atol: a rise of L above its running minimum of more than
@@ -215,15 +213,15 @@ class Settings(_SettingsFields):
         verify_L_rtol: with ``verify``, L is confirmed on its own while the two runs' L differ by at
             most ``lyap_atol + verify_L_rtol·|L|`` (``L_parted_at``); the certificates then widen L
             by that much (not only by ``lyap_*``). Default 1e-3: on the Table 1 ROA samples the two
-            runs' L differ by > 1e-6 from 1.5–4.9 s, with the positions; at 1e-3 rather than 1e-4
-            L stays confirmed longer in 7 of 32 (e.g. 4.1 → 59.2 s), for a widening of L that is
-            small against the certificates' margins (docs/certificates.md).
+            runs' L part within seconds at 1e-6, with the positions; 1e-3 keeps L confirmed much
+            longer on many of them for a widening of L that is small against the certificates'
+            margins (docs/certificates.md, docs/studies/roa.md).
         adjoint: key of :data:`ADJOINTS`; only matters when differentiating the solve.
         lateral: ``"full"`` (default): the closed loop as it is, everywhere. ``"mirror"`` (crossing
             solvers, ``barrier`` formulation only): inside the ball |e| ≤ ``mirror_radius`` of every
             vertical passage the lateral motion is replaced by the mirror law (:mod:`lbcs_jax.mirror`, docs/numerics.md
             section 2) — the way through the target crossings of the paper's gains, where the full
-            lateral relay costs ≈ 1e7 steps a crossing or more. The trajectory says where the model
+            lateral relay costs orders of magnitude more steps. The trajectory says where the model
             took over (``modelled_from``, ``n_modelled``); the lateral phase after it is modelled.
         mirror_radius: the ball's radius, m (default 0.1).
     """
@@ -421,15 +419,12 @@ def run_settings(settings: Settings | None = None, **overrides) -> Settings:
 STIFF_STEP_CONTROL = MappingProxyType({"pcoeff": 0.3, "icoeff": 0.4, "newton_rtol": 1e-5, "newton_atol": 1e-7})
 """Kvaerno5 step control measured on Table 1's δ3 = 1000 (stiff) workloads: a PI controller and
 Newton tolerances looser than the step's — the implicit solvers' default (:func:`step_control`).
-Against a tight reference, at the same error class: 140 steps against 1140 with diffrax's defaults
-on one start at rtol 1e-8 (tests/test_simulate.py), 145 per trajectory on the stiff benchmark
-workload (benchmarks/throughput.py); in a one-off run on the ``studies/configs/vertical_table1.toml``
-starts (rtol 1e-10, 60 s, 64 starts) 1331 against 11746 steps, the same labels, final distances
-within 3e-13 m of Dopri8 at rtol 1e-12."""
+Against a tight reference it takes several times fewer steps than diffrax's defaults at the same
+error (tests/test_simulate.py checks it; benchmarks/throughput.py, docs/performance.md)."""
 
 EXPLICIT_STEP_CONTROL = MappingProxyType({"pcoeff": 0.0, "icoeff": 1.0})
 """The explicit diffrax solvers' default: diffrax's plain integral controller (a PI controller
-changed benign Dopri8's steps by at most 3.4 %, docs/performance.md)."""
+barely changed benign Dopri8's steps, docs/performance.md)."""
 
 IMPLICIT_SOLVERS = ("kvaerno3", "kvaerno5")
 
