@@ -362,6 +362,14 @@ def cmd_sweep(args) -> int:
     if args.workers is not None:
         check_int(args.workers, "--workers", ge=1, label="option")
     shard = None if args.shard is None else parse_shard(args.shard)
+    if "implementation" in cfg:  # sampled-data sweep (issue 36): not sharded, not resumable
+        if shard is not None:
+            raise ValueError("option '--shard': a sampled-data sweep ([implementation]) is not sharded")
+        out = _out_dir(args)
+        summary = run_config(cfg, out, progress=not args.no_progress)
+        print(summary["text"])
+        print(f"{summary['wall_time_s']:.1f} s; wrote {out}/samples.npz, summary.json")
+        return 0
     out = _out_dir(args)
     if shard is None:
         summary = run_config(cfg, out, progress=not args.no_progress, workers=args.workers)

@@ -36,6 +36,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from .implementation import Implementation
+from .implemented_sweep import format_summary, sample_seeds, sweep_implemented
 from .params import PARAM_SHAPES, STATE_NAMES, make_params, scenario
 from .simulate import OUTCOMES, SOLVER_NAMES, Settings
 from .store import atomic_savez, atomic_write_text, provenance, write_json
@@ -65,6 +67,7 @@ _TOP = {
     "gains",
     "settings",
     "rays",
+    "implementation",
 }
 _SAMPLER = {"kind", "coords", "low", "high", "num", "relative_to_target"}
 _SAMPLER_KINDS = ("uniform", "lhs", "gaussian", "grid")
@@ -502,6 +505,10 @@ def validate_config(cfg: dict) -> dict:
             "n_bisect": check_int(rays.get("n_bisect", 6), "rays.n_bisect", ge=0, le=64),
         }
         n_rays = out["rays"]["directions"]
+    if "implementation" in cfg:
+        need("rays" not in cfg, "rays", "a sampled-data sweep ([implementation]) has no [rays] bisection; drop one")
+        need(not out["verify"], "verify", "a sampled-data sweep ([implementation]) has no verification partner")
+        out["implementation"] = check_implementation_table(cfg["implementation"])
     nbytes = sweep_memory_bytes(out["n"], len(coords), out["chunk_size"], out["settings"].n_save, out["verify"], n_rays)
     keys = ["n", "chunk_size", "settings.n_save"] + (["rays.directions"] if n_rays else [])
     check_memory(nbytes, "the sweep", keys)
@@ -511,6 +518,147 @@ def validate_config(cfg: dict) -> dict:
     except (ValueError, TypeError) as exc:
         raise ValueError(f"config key 'params': {exc}") from None
     return out
+
+
+_IMP_SHAPES = {
+    "control_rate_hz": (),
+    "delay_periods": (),
+    "thrust_to_weight": (),
+    "k_F": (),
+    "k_M": (),
+    "m_factor": (),
+    "inertia_factor": (3,),
+    "l_factor": (),
+    "kappa_factor": (6,),
+    "wind": (3,),
+    "wind_speed": (3,),
+    "drag": (),
+    "gust_amplitude": (),
+    "gust_bandwidth_hz": (),
+    "noise_std": (12,),
+}
+_IMP_DISTRIBUTIONS = ("uniform", "log_uniform")
+_IMP_KEY = re.compile(r"^([A-Za-z_]\w*)(?:\[(\d+)\])?$")
+
+
+def check_implementation_table(imp, key: str = "implementation") -> dict:
+    """An ``[implementation]`` table: :class:`~lbcs_jax.Implementation` fields (not ``seed``: the
+    per-sample seeds come from the config's ``seed``), each a fixed value (a number, or a list for a
+    vector field) or a per-sample range ``{uniform = [low, high]}`` / ``{log_uniform = [low, high]}``;
+    ``"name[i]"`` names one entry of a vector field. ``wind_speed`` (m/s, earth frame) with ``drag``
+    (½ρC_dA, kg/m) is the wind as a speed: force = drag·|v|·v, per sample (instead of ``wind``, N).
+
+    Returns ``{"fixed": {field: value}, "sampled": {"name" or "name[i]": (distribution, low, high)}}``;
+    every bad value is a one-line ``ValueError`` naming the key (the fixed values are checked by
+    building an ``Implementation``)."""
+    imp = check_table(imp, key)
+    fixed: dict = {}
+    sampled: dict = {}
+    for k, v in imp.items():
+        kk = f"{key}.{k}"
+        m = _IMP_KEY.match(k)
+        if m is None or m.group(1) not in _IMP_SHAPES:
+            extra = " (the noise and gust seeds come from the config's seed)" if k == "seed" else ""
+            _fail(kk, f"must name an implementation field, one of {sorted(_IMP_SHAPES)}{extra}")
+        name, idx, shape = m.group(1), m.group(2), _IMP_SHAPES[m.group(1)]
+        if idx is not None and not (shape and int(idx) < shape[0]):
+            _fail(kk, f"index out of range: {name} has {shape[0] if shape else 'no'} entries")
+        if isinstance(v, dict):
+            reject_unknown(v, set(_IMP_DISTRIBUTIONS), f"{kk}.")
+            need(len(v) == 1, kk, "a sampled range is {uniform = [low, high]} or {log_uniform = [low, high]}")
+            ((dist, rng),) = v.items()
+            need(name != "delay_periods", kk, "delay_periods is 0 or 1: give it as a fixed integer")
+            need(
+                not shape or idx is not None,
+                kk,
+                f"{name} has {shape[0] if shape else 0} entries: sample one, e.g. '{name}[0]'",
+            )
+            lo, hi = check_list(rng, f"{kk}.{dist}", check_number, length=2)
+            need(lo < hi, f"{kk}.{dist}", f"must be [low, high] with low < high, got {show_value(rng)}")
+            if dist == "log_uniform":
+                need(lo > 0, f"{kk}.{dist}", f"log_uniform needs 0 < low, got {show_value(rng)}")
+            sampled[k] = (dist, lo, hi)
+        elif idx is not None:
+            fixed.setdefault(name, {})[int(idx)] = check_number(v, kk)
+        elif shape:
+            fixed[name] = check_list(v, kk, check_number, length=shape[0])
+        elif name == "delay_periods":
+            fixed[name] = check_int(v, kk, ge=0, le=1)
+        else:
+            fixed[name] = check_number(v, kk)
+    need(
+        "control_rate_hz" in fixed or "control_rate_hz" in sampled,
+        f"{key}.control_rate_hz",
+        "a sampled-data sweep needs a control rate (Hz)",
+    )
+    wind_keys = [k for k in imp if k.split("[")[0] == "wind"]
+    speed_keys = [k for k in imp if k.split("[")[0] == "wind_speed"]
+    need(
+        not (wind_keys and speed_keys),
+        f"{key}.{(wind_keys or ['wind'])[0]}",
+        "give the wind as a force (wind, N) or as a speed (wind_speed, m/s, with drag), not both",
+    )
+    need(not speed_keys or "drag" in imp, f"{key}.drag", "wind_speed needs drag = 0.5*rho*C_d*A (kg/m)")
+    need("drag" not in imp or speed_keys, f"{key}.drag", "drag only converts wind_speed; give wind_speed too")
+    # the fixed values, and each sampled range's two ends, must make a valid Implementation
+    for k, ends in [(None, (None,)), *((k, (lo, hi)) for k, (_, lo, hi) in sampled.items())]:
+        for end in ends:
+            try:
+                implementation_of(fixed, {} if k is None else {k: np.array([end])}, 1)
+            except ValueError as exc:
+                m = re.search(r"implementation\.(\w+)", str(exc))
+                bad = k if k is not None else (m.group(1) if m else "")
+                raise ValueError(f"config key {key + '.' + bad!r}: {str(exc).split(' ', 1)[-1]}") from None
+    return {"fixed": fixed, "sampled": sampled}
+
+
+def implementation_of(fixed: dict, sampled_values: dict, n: int, seeds=None) -> Implementation:
+    """The batched (n samples) :class:`~lbcs_jax.Implementation` of a validated table's ``fixed`` values
+    with ``sampled_values`` (``{"name" or "name[i]": (n,) array}``) set per sample; ``wind_speed`` and
+    ``drag`` become ``wind`` = drag·|v|·v (N)."""
+    defaults = Implementation()._asdict()
+    cols = {}
+    for name, shape in _IMP_SHAPES.items():
+        d = defaults.get(name, 0.0)
+        if name in fixed and isinstance(fixed[name], dict):  # entries over the default
+            v = np.array(np.broadcast_to(np.asarray(0.0 if d is None else d, float), shape))
+            for i, x in fixed[name].items():
+                v[i] = x
+        elif name in fixed:
+            v = np.asarray(fixed[name], float)
+        else:
+            v = None if d is None else np.asarray(d, float)
+        cols[name] = None if v is None else np.array(np.broadcast_to(v, (n,) + shape))
+    for k, vals in sampled_values.items():
+        m = _IMP_KEY.match(k)
+        name, idx = m.group(1), m.group(2)
+        if cols[name] is None:
+            cols[name] = np.zeros((n,) + _IMP_SHAPES[name])
+        if idx is None:
+            cols[name][:] = np.asarray(vals, float)
+        else:
+            cols[name][:, int(idx)] = vals
+    speed, drag = cols.pop("wind_speed"), cols.pop("drag")
+    if np.any(speed != 0):
+        cols["wind"] = drag[:, None] * np.linalg.norm(speed, axis=1, keepdims=True) * speed
+    cols["delay_periods"] = cols["delay_periods"].astype(np.int64)
+    cols["seed"] = np.zeros(n, np.int64) if seeds is None else np.asarray(seeds, np.int64)
+    return Implementation(**cols)
+
+
+def sample_implementation(table: dict, n: int, seed: int) -> tuple[Implementation, dict]:
+    """A validated ``[implementation]`` table drawn for n samples: (batched Implementation, the sampled
+    columns). Range j (in sorted key order) is drawn from ``fold_in(PRNGKey(seed), 2)`` then ``fold_in(j)``;
+    the per-sample noise and gust seeds are :func:`lbcs_jax.implemented_sweep.sample_seeds` of ``seed``."""
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 2)
+    vals = {}
+    for j, (k, (dist, lo, hi)) in enumerate(sorted(table["sampled"].items())):
+        kj = jax.random.fold_in(key, j)
+        if dist == "log_uniform":
+            vals[k] = sample_log_uniform(kj, n, lo, hi)
+        else:
+            vals[k] = lo + (hi - lo) * np.asarray(jax.random.uniform(kj, (n,), jax.numpy.float64))
+    return implementation_of(table["fixed"], vals, n, sample_seeds(seed, n)), vals
 
 
 def sample_states(sampler: dict, state: dict, n: int, key, params):
@@ -601,12 +749,51 @@ def run_config(cfg: dict, out_dir, *, progress: bool = True, max_chunks=None, wo
     An incomplete run (``max_chunks``) writes only summary.json, with ``complete: false``.
     """
     out = prepare_out_dir(out_dir)
+    if "implementation" in cfg:
+        return run_implemented_config(cfg, out, progress=progress)
     inputs = build_inputs(cfg)
     res, summary = run_inputs(cfg, inputs[3], inputs[4], out, progress=progress, max_chunks=max_chunks, workers=workers)
     if not summary["complete"]:
         write_json(out / "summary.json", summary)
         return summary
     return write_outputs(cfg, out, inputs, res, summary)
+
+
+def run_implemented_config(cfg: dict, out_dir, *, progress: bool = True) -> dict:
+    """Run a validated config with an ``[implementation]`` table through
+    :func:`~lbcs_jax.implemented_sweep.sweep_implemented`; write samples.npz and summary.json (with the
+    sampled implementation columns and the config) into ``out_dir``; return the summary, whose
+    ``text`` is :func:`~lbcs_jax.implemented_sweep.format_summary`. Not resumable."""
+    out = prepare_out_dir(out_dir)
+    sc, _, vals, x0s, pb = build_inputs(cfg)
+    imp, _ = sample_implementation(cfg["implementation"], len(x0s), cfg["seed"])
+    meta = {
+        "scenario": cfg["scenario"],
+        "config": {k: v for k, v in cfg.items() if k != "settings"},
+        "complete": True,
+    }
+    rows = sweep_implemented(
+        x0s,
+        pb,
+        cfg["t1"],
+        implementation=imp,
+        settings=cfg["settings"],
+        chunk_size=min(cfg["chunk_size"], len(x0s)),
+        progress=progress,
+        out_dir=out,
+        meta=meta,
+    )
+    summary = read_summary(out)
+    summary["text"] = format_summary(summary)
+    summary["rows"] = rows
+    return summary
+
+
+def read_summary(out) -> dict:
+    """``out/summary.json`` as a dict."""
+    import json
+
+    return json.loads((Path(out) / "summary.json").read_text())
 
 
 def run_configs(jobs, *, progress: bool = True, workers: int | None = None):
