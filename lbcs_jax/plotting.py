@@ -385,3 +385,39 @@ def plot_before_after(runs, tau) -> Figure:
     ax_d.legend(fontsize=6)
     fig.suptitle("dotted: initial gains, solid: tuned gains")
     return fig
+
+
+def plot_robustness_curves(curves: dict, *, title: str = "") -> Figure:
+    """Violation and reach fractions with their Wilson intervals (error bars) against control rate and
+    against thrust-to-weight, one line per gain set (studies/robustness.py).
+
+    Args:
+        curves: ``{gain set: {"control_rate_hz" | "thrust_to_weight": {"x": [...], "violation": [...],
+            "reach": [...]}}}``, each fraction entry a dict with ``fraction``, ``ci_low``, ``ci_high``
+            (:func:`lbcs_jax.implemented_sweep.implemented_summary`'s ``violation.overall`` and ``reach``).
+    """
+    fig = Figure(figsize=(10, 7), layout="constrained")
+    axes = fig.subplots(2, 2, sharey=True)
+    axis_names = (("control_rate_hz", "control rate (Hz)"), ("thrust_to_weight", "thrust-to-weight"))
+    for col, (key, xlabel) in enumerate(axis_names):
+        for row, what in enumerate(("violation", "reach")):
+            ax = axes[row, col]
+            for name, c in curves.items():
+                if key not in c:
+                    continue
+                x = np.asarray(c[key]["x"], float)
+                f = np.array([np.nan if a["fraction"] is None else a["fraction"] for a in c[key][what]])
+                lo = np.array([a["ci_low"] for a in c[key][what]])
+                hi = np.array([a["ci_high"] for a in c[key][what]])
+                ax.errorbar(
+                    x, f, yerr=[np.nan_to_num(f - lo), np.nan_to_num(hi - f)], marker="o", capsize=3, label=name
+                )
+            ax.set_xscale("log")
+            ax.set_ylim(-0.05, 1.05)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("violated fraction" if what == "violation" else "reached r_tau safely")
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return fig
