@@ -25,6 +25,7 @@ from .mirror import mirror_check
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
 from .realizability import summarize_realizability
+from .robustness_claim import ROBUSTNESS_CONDITIONS, RobustnessConditions, claim_robust_as_flown
 from .simulate import (
     SIMULATE_SETTINGS,
     Settings,
@@ -673,6 +674,12 @@ RUN_CLAIMS = (
 ``claim(n, run, finished=..., span=..., r_tau=...)`` and returns one row."""
 
 
+IMPLEMENTED_CLAIMS = (claim_robust_as_flown,)
+"""The claims measured on runs of the implemented loop (:mod:`lbcs_jax.robustness_claim`), last in the
+claims table, after the certificate rows; each is called as ``claim(n, conditions)`` and returns one row.
+They are evaluated for the main angle set only (not in the angle-limit sensitivity table)."""
+
+
 def evaluate_claims_unchecked(n, run, finished, span, r_tau):
     """The claim rows from the reached (or confirmed) part of a run whose label is max_steps or better.
 
@@ -778,6 +785,16 @@ def _claims_markdown(claims: dict, sensitivity: dict, mirror: dict | None = None
     return "\n".join(lines)
 
 
+def _implemented_rows(n: int, conditions: RobustnessConditions | None, log) -> list:
+    """The rows of :data:`IMPLEMENTED_CLAIMS` for scenario ``n`` (none without ``conditions``)."""
+    if conditions is None:
+        return []
+    rows = [claim(n, conditions) for claim in IMPLEMENTED_CLAIMS]
+    for r in rows:
+        log(f"  {r['key']}: {r['verdict']} ({r['measured'].get('wall_s', 0.0):.1f} s wall)", flush=True)
+    return rows
+
+
 def reproduce(
     out_dir,
     *,
@@ -785,6 +802,7 @@ def reproduce(
     settings: Settings = REPRODUCE_SETTINGS,
     angle_sets=ANGLE_SETS,
     verify: bool = True,
+    robustness: RobustnessConditions | None = ROBUSTNESS_CONDITIONS,
     log=print,
 ):
     """Run scenarios 1 and 2, write npz/figures/claims to ``out_dir``; return the claims dict.
@@ -797,6 +815,9 @@ def reproduce(
         verify: check every run by a second integration at 10× tighter tolerances (default; ≈ 2.5×
             the cost): where they part the run is ``unresolved`` and the claims are measured
             on the part before (:func:`evaluate_claims`).
+        robustness: the conditions of the ``robust_as_flown`` row (:data:`IMPLEMENTED_CLAIMS`; default
+            :data:`~lbcs_jax.robustness_claim.ROBUSTNESS_CONDITIONS`: 500 Hz, T/W 2, mass ±10 %, 2 m/s
+            wind; ≈ 25 s for both scenarios); ``None`` leaves the row out.
         log: progress printer (``None`` for silence).
     """
     from .plotting import plot_controls, plot_path, plot_states
@@ -821,7 +842,7 @@ def reproduce(
             if run.partner is not None:
                 log(f"  {_partner_sentence(run)}", flush=True)
             if k == 0:
-                claims[n] = rows
+                claims[n] = rows + _implemented_rows(n, robustness, log)
                 mirror = lateral_mirror(run, formulation=settings.formulation)
                 for row in mirror:
                     log(f"  {_mirror_sentence(row)}", flush=True)
@@ -873,6 +894,7 @@ def reproduce(
         "runs": runs_meta,
         "claims": {str(n): rows for n, rows in claims.items()},
         "angle_sets": {k: list(v) for k, v in angle_sets.items()},
+        "robustness_conditions": None if robustness is None else robustness._asdict(),
         "sensitivity": {k: {str(n): rows for n, rows in v.items()} for k, v in sensitivity.items()},
         "provenance": provenance(),
     }

@@ -331,3 +331,205 @@ def test_run_scenario_with_verification_labels_a_parting_and_measures_before_it(
     # the same run unchecked keeps its label and is measured over the whole horizon
     plain = run_scenario(2, t1=2.0, settings=s)
     assert plain.partner is None and plain.traj.label == "not_converged"
+
+
+# ---- the robustness row: the paper's "robust control laws" flown (lbcs_jax.robustness_claim) ---------
+
+ROBUST_CASES = ("sampled", "rotor_limits", "mass_plus", "mass_minus", "wind", "all_mass_plus", "all_mass_minus")
+CASE_KEYS = {
+    "label",
+    "violation_time_s",
+    "violation_constraint",
+    "violation_excess",
+    "saturation_fraction",
+    "t_end_s",
+    "final_distance_m",
+    "min_distance_m",
+    "t_first_inside_s",
+    "description",
+}
+
+
+def implemented_run(n, dists, *, label="not_converged", t_end=None, violation=None, sat=0.0, ts=None):
+    """A hand-built :class:`~lbcs_jax.sampled.ImplementedRun` of scenario ``n`` whose saved positions are
+    ``dists`` metres below the target; ``violation`` = (time, constraint name, excess) or None."""
+    from lbcs_jax.sampled import CONSTRAINT_NAMES, IMPLEMENTED_OUTCOMES, ImplementedRun
+
+    sc = lb.scenario(n)
+    k = len(dists)
+    ts = np.linspace(0.0, 1.0 if t_end is None else t_end, k) if ts is None else np.asarray(ts, float)
+    xs = np.tile(np.asarray(sc.x0, float), (k, 1))
+    xs[:, 0:3] = np.asarray(sc.params.target.tau) - np.outer(dists, [0.0, 0.0, 1.0])
+    t, c, ex = (np.nan, -1, np.nan) if violation is None else (violation[0], -1, violation[2])
+    c = -1 if violation is None else CONSTRAINT_NAMES.index(violation[1])
+    return ImplementedRun(
+        ts=ts,
+        xs=xs,
+        L=np.ones(k),
+        valid=np.ones(k, bool),
+        outcome=np.int32(IMPLEMENTED_OUTCOMES.index(label)),
+        t_end=np.float64(ts[-1]),
+        x_end=xs[-1],
+        final_distance=np.float64(dists[-1]),
+        violation_time=np.float64(t),
+        violation_constraint=np.int32(c),
+        violation_excess=np.float64(ex),
+        saturation_fraction=np.float64(sat),
+        rotor_saturation=np.zeros(4),
+        max_omega2=np.full(4, np.nan),
+        n_samples=np.int32(k),
+        n_held=np.int32(0),
+        max_L_rise=np.float64(0.0),
+        min_margin=np.float64(0.1),
+    )
+
+
+def reaching(n=1, t_end=120.0):
+    return implemented_run(n, [85.0, 40.0, 0.5, 0.3], t_end=t_end, label="converged")
+
+
+def row_with(runs_by_case, n=1, conditions=None):
+    """The robustness row with each case's run taken from ``runs_by_case`` (name → run; missing: reaching)."""
+    from lbcs_jax.robustness_claim import ROBUSTNESS_CONDITIONS, claim_robust_as_flown, robustness_cases
+
+    cond = ROBUSTNESS_CONDITIONS if conditions is None else conditions
+    by_imp = {repr(imp): name for name, (_, imp) in robustness_cases(cond).items()}
+
+    def runner(x0, params, t1, imp, settings):
+        return runs_by_case.get(by_imp[repr(imp)], reaching(n))
+
+    return claim_robust_as_flown(n, cond, runner=runner)
+
+
+def test_the_robustness_conditions_are_the_stated_ones():
+    """The row's defaults are what the table says: 500 Hz without delay, T/W 2, mass ±10 %, a 2 m/s wind as
+    0.245 N (½ ρ C_d·A v²), 120 s, past both reach deadlines; a wrong conversion or a lost case fails."""
+    from lbcs_jax import reproduce as rp
+    from lbcs_jax.robustness_claim import (
+        PAPER_REACH_TIME,
+        ROBUSTNESS_CONDITIONS,
+        reach_deadline,
+        robustness_cases,
+        wind_force,
+    )
+
+    c = ROBUSTNESS_CONDITIONS
+    assert (c.control_rate_hz, c.delay_periods, c.thrust_to_weight) == (500, 0, 2)
+    assert (c.mass_error, c.wind_speed_mps) == (0.1, 2)
+    assert np.allclose(wind_force(), [0.5 * 1.225 * 0.1 * 4.0, 0.0, 0.0]) and abs(wind_force()[0] - 0.245) < 1e-12
+    cases = robustness_cases()
+    assert tuple(cases) == ROBUST_CASES
+    assert set(cases["sampled"][1].effects()) == {"control_rate_hz"}  # each effect alone on top of the sampled loop
+    assert set(cases["rotor_limits"][1].effects()) == {"control_rate_hz", "thrust_to_weight"}
+    assert float(cases["mass_plus"][1].m_factor) == 1.1 and float(cases["mass_minus"][1].m_factor) == 0.9
+    assert set(cases["all_mass_minus"][1].effects()) == {"control_rate_hz", "thrust_to_weight", "m_factor", "wind"}
+    assert PAPER_REACH_TIME == rp.PAPER_REACH_TIME
+    assert reach_deadline(1) == pytest.approx(99.0) and reach_deadline(2) == pytest.approx(97.9)
+    assert c.t1 > max(reach_deadline(1), reach_deadline(2))
+    # reproduce takes them as a keyword-only parameter, the default these conditions; the row is registered
+    import inspect
+
+    p = inspect.signature(rp.reproduce).parameters["robustness"]
+    assert p.kind is inspect.Parameter.KEYWORD_ONLY and p.default is ROBUSTNESS_CONDITIONS
+    assert [f.__name__ for f in rp.IMPLEMENTED_CLAIMS] == ["claim_robust_as_flown"]
+
+
+def test_a_violation_contradicts_robustness_even_after_an_arrival(monkeypatch):
+    """One case leaving D(L) contradicts the claim, although it reached the target first; the wrong answer
+    caught: a verdict that ignores the violation and sees every case reach (``reproduced``)."""
+    from lbcs_jax.robustness_claim import robustness_verdict
+
+    viol = implemented_run(1, [85.0, 0.5, 0.3, 0.4], t_end=3.0, label="violated", violation=(2.9, "v", 0.02))
+    row = row_with({"rotor_limits": viol})
+    assert row["verdict"] == "contradicted"
+    c = row["measured"]["cases"]["rotor_limits"]
+    assert (c["label"], c["violation_constraint"], c["violation_time_s"], c["violation_excess"]) == (
+        "violated",
+        "v",
+        2.9,
+        0.02,
+    )
+    assert c["t_first_inside_s"] == 1.0  # it had arrived
+    assert "rotor_limits violates v at 2.9 s" in row["evidence"]
+
+    # the planted bug: a verdict that does not look at the violation reads the same cases as reproduced
+    def ignores_violation(cases, deadline_s):
+        return robustness_verdict({k: dict(v, label="converged") for k, v in cases.items()}, deadline_s)
+
+    assert ignores_violation(row["measured"]["cases"], 99.0)[0] == "reproduced" != row["verdict"]
+    import lbcs_jax.robustness_claim as rc
+
+    monkeypatch.setattr(rc, "robustness_verdict", ignores_violation)  # planted in the row itself: this test fails
+    assert row_with({"rotor_limits": viol})["verdict"] == "reproduced"
+
+
+def test_robustness_is_reproduced_only_when_every_case_holds_and_reaches():
+    """All seven cases finite, inside D(L) and within r_τ: ``reproduced``. The wrong answers caught: a case
+    that never arrives by the deadline counted as holding (it is ``contradicted``), and one that ends before
+    the deadline counted either way (it is ``unresolved``)."""
+    row = row_with({})
+    assert row["verdict"] == "reproduced"
+    assert set(row["measured"]["cases"]) == set(ROBUST_CASES)
+    assert all(c["t_first_inside_s"] == 80.0 for c in row["measured"]["cases"].values())
+    far = implemented_run(1, [85.0, 60.0, 40.0, 20.0], t_end=120.0)  # finite, no violation, never within r_τ
+    assert row_with({"wind": far})["verdict"] == "contradicted"
+    short = implemented_run(1, [85.0, 60.0, 40.0, 20.0], t_end=50.0)  # stops before the 99 s deadline
+    assert row_with({"wind": short})["verdict"] == "unresolved"
+    # a violation elsewhere still decides it
+    viol = implemented_run(1, [85.0, 84.9], t_end=0.05, label="violated", violation=(0.05, "u", 0.01))
+    assert row_with({"wind": short, "sampled": viol})["verdict"] == "contradicted"
+
+
+def test_a_nonfinite_case_leaves_robustness_unresolved():
+    """A case the integration could not follow decides nothing: ``unresolved``, not ``reproduced`` (all the
+    others reach) nor ``contradicted``; a violation with no finite time is no evidence either. The row stays
+    strict JSON (NaN as null)."""
+    import json
+
+    nan_run = implemented_run(1, [85.0, 40.0, np.nan], t_end=10.0, label="nonfinite")
+    row = row_with({"mass_minus": nan_run})
+    assert row["verdict"] == "unresolved" and "mass_minus is nonfinite" in row["evidence"]
+    assert row["measured"]["cases"]["mass_minus"]["final_distance_m"] is None
+    json.dumps(row, allow_nan=False)
+    no_time = implemented_run(1, [85.0, 40.0, 0.5], t_end=10.0, label="violated", violation=(np.nan, "u", 0.1))
+    assert row_with({"sampled": no_time})["verdict"] == "unresolved"
+
+
+def test_the_robustness_row_has_the_claims_fields_and_is_strict_json():
+    """Same fields as every claims row, a quote of the paper's words, the conditions and per case the
+    numbers; serialisable with ``allow_nan=False`` and shown in claims.md."""
+    import json
+
+    from lbcs_jax.reproduce import _claims_markdown
+
+    viol = implemented_run(2, [133.0, 133.0], t_end=0.18, label="violated", violation=(0.18, "u", 0.0155), sat=0.88)
+    row = row_with({"rotor_limits": viol}, n=2)
+    assert set(row) == {"key", "claim", "where", "measured", "verdict", "evidence"} and row["key"] == "robust_as_flown"
+    assert "robustness and the simplicity of the proposed control laws" in row["claim"]
+    m = row["measured"]
+    assert set(m) == {"conditions", "wind_force_N", "reach_deadline_s", "wall_s", "cases"}
+    assert m["conditions"]["control_rate_hz"] == 500.0 and m["reach_deadline_s"] == pytest.approx(97.9)
+    assert all(set(c) == CASE_KEYS for c in m["cases"].values())
+    assert m["cases"]["rotor_limits"]["saturation_fraction"] == 0.88
+    assert "violated (u) at 0.18 s by 0.0155 m/s, rotors saturated 88% of periods" in row["evidence"]
+    text = json.dumps(row, allow_nan=False)
+    assert json.loads(text)["measured"]["cases"]["sampled"]["violation_time_s"] is None
+    md = _claims_markdown({2: [row]}, {})
+    assert f"| {row['claim']} | {row['where']} | **contradicted** |" in md
+
+
+def test_the_robustness_row_of_scenario_1_at_a_short_horizon():
+    """A real evaluation (0.3 s per case): scenario 1's sampled loop leaves its vertical speed bound u in
+    the first period, and with T/W 2 the saturated rotors let it sink through u at ≈ 0.05 s; the verdict
+    is ``contradicted``. The wrong answers caught: no violation detected, the wrong constraint, or a
+    verdict that a violation does not decide."""
+    from lbcs_jax.robustness_claim import ROBUSTNESS_CONDITIONS, claim_robust_as_flown
+
+    row = claim_robust_as_flown(1, ROBUSTNESS_CONDITIONS._replace(t1=0.3, n_save=31))
+    cases = row["measured"]["cases"]
+    assert row["verdict"] == "contradicted"
+    assert cases["sampled"]["label"] == "violated" and cases["sampled"]["violation_constraint"] == "u"
+    assert cases["sampled"]["violation_time_s"] < 2e-3  # within the first 2 ms period
+    rl = cases["rotor_limits"]
+    assert rl["violation_constraint"] == "u" and 0.03 < rl["violation_time_s"] < 0.08
+    assert rl["saturation_fraction"] > 0.9 and cases["sampled"]["saturation_fraction"] == 0.0
