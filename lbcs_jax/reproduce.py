@@ -817,7 +817,8 @@ def reproduce(
             on the part before (:func:`evaluate_claims`).
         robustness: the conditions of the ``robust_as_flown`` row (:data:`IMPLEMENTED_CLAIMS`; default
             :data:`~lbcs_jax.robustness_claim.ROBUSTNESS_CONDITIONS`: 500 Hz, T/W 2, mass ±10 %, 2 m/s
-            wind; ≈ 25 s for both scenarios); ``None`` leaves the row out.
+            wind), flown over at most ``t1`` (a shorter reproduction flies a shorter horizon, where a
+            run that neither violates nor reaches is ``unresolved``); ``None`` leaves the row out.
         log: progress printer (``None`` for silence).
     """
     from .plotting import plot_controls, plot_path, plot_states
@@ -826,6 +827,7 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     log = log or (lambda *a, **k: None)
     claims, sensitivity, runs_meta = {}, {}, {}
+    flown = None if robustness is None else robustness._replace(t1=min(float(robustness.t1), t1))
     for k, (name, amax) in enumerate(angle_sets.items()):
         sensitivity[name] = {}
         for n in (1, 2):
@@ -842,7 +844,7 @@ def reproduce(
             if run.partner is not None:
                 log(f"  {_partner_sentence(run)}", flush=True)
             if k == 0:
-                claims[n] = rows + _implemented_rows(n, robustness, log)
+                claims[n] = rows + _implemented_rows(n, flown, log)
                 mirror = lateral_mirror(run, formulation=settings.formulation)
                 for row in mirror:
                     log(f"  {_mirror_sentence(row)}", flush=True)
@@ -894,7 +896,7 @@ def reproduce(
         "runs": runs_meta,
         "claims": {str(n): rows for n, rows in claims.items()},
         "angle_sets": {k: list(v) for k, v in angle_sets.items()},
-        "robustness_conditions": None if robustness is None else robustness._asdict(),
+        "robustness_conditions": None if flown is None else flown._asdict(),
         "sensitivity": {k: {str(n): rows for n, rows in v.items()} for k, v in sensitivity.items()},
         "provenance": provenance(),
     }

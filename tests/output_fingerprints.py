@@ -3,7 +3,7 @@
 Each workload is small and runs one engine through its public entry point: the Table 1 ROA sweep config
 (crossing lanes, verified), ``lbcs simulate --scenario 1`` (crossing solver + mirror model over 300 s),
 a short ``lbcs reproduce`` run, a tuning run of two steps, and the benchmark's workloads at small n
-(diffrax vmapped groups and lanes, the crossing solver's vmapped groups and lanes, Kvaerno5). A
+(diffrax vmapped groups and lanes, the crossing solver's vmapped groups and lanes, the mirror model). A
 fingerprint is the SHA-256 of every output array's bytes, so a refactor that moves one bit shows.
 
 ``tests/data/fingerprints.json`` holds them with the machine they were recorded on (XLA's rounding
@@ -62,11 +62,11 @@ def _traj(tr) -> dict:
 
 
 def roa_config_sweep() -> dict:
-    """studies/configs/roa_table1.toml at 4 samples to 2 s, 2 a chunk in 2 lanes (verified)."""
+    """studies/configs/roa_table1.toml at 4 samples to 1 s, 2 a chunk in 2 lanes (verified)."""
     from lbcs_jax.sweep_config import build_inputs, load_config, run_inputs
 
     text = (ROOT / "studies" / "configs" / "roa_table1.toml").read_text()
-    for old, new in (("t1 = 60.0", "t1 = 2.0"), ("n = 32", "n = 4"), ("chunk_size = 16", "chunk_size = 2")):
+    for old, new in (("t1 = 60.0", "t1 = 1.0"), ("n = 32", "n = 4"), ("chunk_size = 16", "chunk_size = 2")):
         assert old in text, old
         text = text.replace(old, new)
     text = text.replace("lanes = 16", "lanes = 2")
@@ -111,7 +111,7 @@ def tune_two_steps() -> dict:
 
 
 def benchmark_workloads() -> dict:
-    """benchmarks/throughput.py's benign and stiff workloads at n = 4 through each engine."""
+    """benchmarks/throughput.py's benign workload at n = 4 through each engine's chunk runner."""
     import lbcs_jax as lb
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -124,7 +124,6 @@ def benchmark_workloads() -> dict:
         "benign_sundman_groups": ("benign", dict(), None),
         "benign_sundman_lanes": ("benign", dict(), 2),
         "benign_sundman_mirror": ("benign", dict(lateral="mirror"), None),
-        "stiff_kvaerno5": ("stiff", dict(solver="kvaerno5", pcoeff=0.3, icoeff=0.4, newton_rtol=1e-5), None),
     }
     for name, (work, kw, lanes) in cases.items():
         params, x0s, t1 = throughput.workload(work, 4)

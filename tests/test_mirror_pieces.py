@@ -31,10 +31,10 @@ from lbcs_jax.mirror import (
     set_aside,
 )
 from lbcs_jax.simulate import (
-    _MAX_STEPS_REACHED,
     CONVERGED,
     LYAPUNOV_INCREASE,
     MAX_STEPS,
+    MAX_STEPS_REACHED,
     NOT_CONVERGED,
     UNRESOLVED,
     label_solution,
@@ -639,7 +639,7 @@ def test_label_solution_keeps_labels_that_are_no_answer():
     ys = jnp.zeros((5, 12)).at[:, 2].set(jnp.linspace(-0.5, -0.1, 5)).at[:, 8].set(6.0)
     for asym, end in [(True, False), (False, True), (True, True)]:
         rec = (jnp.zeros(5), jnp.zeros(5, bool), Passages(jnp.asarray(1), jnp.asarray(0.3), asym, end))
-        max_steps = _label(p, ys, rec, result=_MAX_STEPS_REACHED)
+        max_steps = _label(p, ys, rec, result=MAX_STEPS_REACHED)
         assert int(max_steps.outcome) == MAX_STEPS, (asym, end)
         assert int(_label(p, ys, rec).outcome) == (UNRESOLVED if asym else NOT_CONVERGED), (asym, end)
     at_rest = jnp.zeros((5, 12)).at[:, 2].set(jnp.linspace(1e-3, 1e-4, 5))
