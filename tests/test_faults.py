@@ -150,6 +150,27 @@ def test_atomic_savez_leaves_the_old_file_when_the_write_fails(tmp_path, monkeyp
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz"]  # no temporary left behind
 
 
+# A small sweep of 4 starts in 2 chunks of 2 lanes (Tsit5, 0.5 s): the runs that are killed, signalled or
+# pointed at bad folders below.
+_CONFIG = textwrap.dedent(
+    """
+    t1 = 0.5
+    n = 4
+    chunk_size = 2
+    lanes = 2
+    [sampler]
+    coords = ["x", "y", "z"]
+    low = [-1.0, -1.0, -1.0]
+    high = [1.0, 1.0, 1.0]
+    [settings]
+    solver = "tsit5"
+    rtol = 1e-6
+    atol = 1e-8
+    n_save = 11
+    max_steps = 3000
+    """
+)
+
 _KILLER = textwrap.dedent(
     """
     import os, signal, sys
@@ -189,26 +210,7 @@ KILL_POINTS += [("mid_write", 1), ("mid_write", 3), ("mid_write", 4)]
 @pytest.mark.parametrize(("point", "k"), KILL_POINTS)
 def test_kill_minus_9_at_a_write_then_rerun_equals_an_uninterrupted_run(tmp_path, capsys, point, k):
     cfg = tmp_path / "c.toml"
-    cfg.write_text(
-        textwrap.dedent(
-            """
-            t1 = 0.5
-            n = 4
-            chunk_size = 2
-            lanes = 2
-            [sampler]
-            coords = ["x", "y", "z"]
-            low = [-1.0, -1.0, -1.0]
-            high = [1.0, 1.0, 1.0]
-            [settings]
-            solver = "tsit5"
-            rtol = 1e-6
-            atol = 1e-8
-            n_save = 11
-            max_steps = 3000
-            """
-        )
-    )
+    cfg.write_text(_CONFIG)
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     args = ["sweep", str(cfg), "--out", str(tmp_path / "d"), "--no-progress", "--workers", "1"]
     killed = subprocess.run([sys.executable, "-c", _KILLER, point, str(k), *args], env=env, capture_output=True)
@@ -256,26 +258,8 @@ def test_the_cli_reports_a_recomputed_chunk_in_one_line(tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith("lbcs: warning: ") and "chunk_00000.npz cannot be read" in err[0]
 
 
-# ---- issue 37 -----------------------------------------------------------------------------------
+# ---- signals, folders of another run, messages that name the file -------------------------------
 
-_CONFIG = textwrap.dedent(
-    """
-    t1 = 0.5
-    n = 4
-    chunk_size = 2
-    lanes = 2
-    [sampler]
-    coords = ["x", "y", "z"]
-    low = [-1.0, -1.0, -1.0]
-    high = [1.0, 1.0, 1.0]
-    [settings]
-    solver = "tsit5"
-    rtol = 1e-6
-    atol = 1e-8
-    n_save = 11
-    max_steps = 3000
-    """
-)
 
 # SIGTERM (what SLURM's scancel and time limit send) right after chunk 0 is in place (the 2nd write)
 _TERMINATOR = textwrap.dedent(
