@@ -25,7 +25,13 @@ from .mirror import mirror_check
 from .model import inputs_for_accelerations
 from .params import CONTROL_NAMES, STATE_NAMES, Scenario, scenario
 from .realizability import summarize_realizability
-from .robustness_claim import ROBUSTNESS_CONDITIONS, RobustnessConditions, claim_robust_as_flown
+from .robustness_claim import (  # PAPER_REACH_TIME re-exported: the claims read it from here
+    PAPER_REACH_TIME,
+    ROBUSTNESS_CONDITIONS,
+    RobustnessConditions,
+    claim_robust_as_flown,
+    reach_time_lower_bound,
+)
 from .simulate import (
     SIMULATE_SETTINGS,
     Settings,
@@ -42,8 +48,6 @@ REPRODUCE_SETTINGS = SIMULATE_SETTINGS
 Scenario 2 approaches along y (a lateral passage, across a relay): the mirror model declines it and the
 full integration gets through under this step cap (docs/numerics.md, section 5)."""
 
-PAPER_REACH_TIME = {1: 90.0, 2: 70.0}
-"""t_τ claimed in the paper (Fig. 5 caption: hovering from t = 90; section VI-B: t_τ = 70)."""
 PAPER_SNAPSHOTS = {1: (0.0, 10.0, 36.0, 300.0), 2: (0.0, 10.0, 45.0, 250.0)}
 """Snapshot times of the paper's Figs. 5 and 12."""
 ANGLE_SETS = {
@@ -416,18 +420,12 @@ def claim_reaches_target(n: int, run: Run, *, finished: bool, span: str, r_tau: 
     )
 
 
-def _reach_time_lower_bound(sc: Scenario, r_tau: float) -> float:
-    """Earliest arrival within r_τ that the velocity limits allow: each axis needs |Δ_i| − r_τ at ≤ vmax_i."""
-    delta = np.abs(np.asarray(sc.params.target.tau) - np.asarray(sc.x0[:3]))
-    return float(np.max((delta - r_tau) / np.asarray(sc.params.limits.vel_max[:3])))
-
-
 def claim_reach_time(n: int, run: Run, *, finished: bool, span: str, r_tau: float) -> dict:
     """Whether the vehicle arrives when the paper says: t_τ = 90 s in scenario 1 (Fig. 5 caption),
     t_τ = 70 s in scenario 2 (Fig. 12 caption, section VI-B) (:data:`PAPER_REACH_TIME`).
 
     Measures the first saved time within r_τ (our choice of r_τ; the paper gives none) and the
-    earliest arrival the velocity bounds allow (:func:`_reach_time_lower_bound`).
+    earliest arrival the velocity bounds allow (:func:`~lbcs_jax.robustness_claim.reach_time_lower_bound`).
 
     Verdicts:
         ``contradicted``: the paper's t_τ is earlier than the velocity bounds allow, whatever the
@@ -442,7 +440,7 @@ def claim_reach_time(n: int, run: Run, *, finished: bool, span: str, r_tau: floa
     tr, sc = run.traj, run.scenario
     paper_t = PAPER_REACH_TIME[n]
     t_reach = _entry_time(run, r_tau)
-    t_min = _reach_time_lower_bound(sc, r_tau)
+    t_min = reach_time_lower_bound(sc, r_tau)
     if paper_t < t_min:
         v_reach = "contradicted"
     elif t_reach is None:

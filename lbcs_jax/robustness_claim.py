@@ -66,7 +66,14 @@ REACH_RTOL = 0.1
 """The reach deadline's slack over the later of the paper's t_τ and the earliest arrival the bounds allow."""
 
 PAPER_REACH_TIME = {1: 90.0, 2: 70.0}
-"""t_τ of the paper (Fig. 5 caption; section VI-B), as in :data:`lbcs_jax.reproduce.PAPER_REACH_TIME`."""
+"""t_τ claimed in the paper (Fig. 5 caption: hovering from t = 90; section VI-B: t_τ = 70)."""
+
+
+def reach_time_lower_bound(sc, r_tau: float) -> float:
+    """Earliest arrival within r_τ that the velocity limits allow: each axis needs |Δ_i| − r_τ at ≤ vmax_i."""
+    delta = np.abs(np.asarray(sc.params.target.tau) - np.asarray(sc.x0[:3]))
+    return float(np.max((delta - r_tau) / np.asarray(sc.params.limits.vel_max[:3])))
+
 
 CONSTRAINT_UNITS = {"phi": "rad", "theta": "rad", "psi": "rad", "v": "m/s", "w": "m/s", "u": "m/s"}
 CONSTRAINT_UNITS |= {"q": "rad/s", "p": "rad/s", "r": "rad/s"}
@@ -107,8 +114,7 @@ def reach_deadline(n: int, sc=None) -> float:
     (1 + :data:`REACH_RTOL`) × the later of the paper's t_τ and the earliest arrival the velocity bounds
     allow (each axis covering |τ_i − x0_i| − r_τ at vmax_i): 99 s in scenario 1, 97.9 s in scenario 2."""
     sc = scenario(n) if sc is None else sc
-    delta = np.abs(np.asarray(sc.params.target.tau) - np.asarray(sc.x0[:3])) - float(sc.params.target.radius)
-    t_min = float(np.max(delta / np.asarray(sc.params.limits.vel_max[:3])))
+    t_min = reach_time_lower_bound(sc, float(sc.params.target.radius))
     return (1.0 + REACH_RTOL) * max(PAPER_REACH_TIME[n], t_min)
 
 
