@@ -1,22 +1,21 @@
-"""The rows of one chunk of a sweep, by engine: one vmapped :func:`~lbcs_jax.simulate_batchable`, or
-persistent lanes (:func:`lane_engine`: :func:`lbcs_jax.lanes.lane_solve` for diffrax solvers,
-:func:`lbcs_jax.crossing_lanes.lane_solve` for the crossing solvers), or the mirror model's vmapped
-groups; with a verification partner, both integrations and their comparison.
+"""The rows of one chunk of a sweep, by engine: one vmapped :func:`~lbcs_jax.simulate_batchable` (in
+groups of ``lanes`` for the mirror model), or a persistent-lane engine of :mod:`lbcs_jax.engines`
+(:func:`~lbcs_jax.engines.lane_engine`); with a verification partner, both integrations and their
+comparison.
 
 Each function here is pure and jit-able: :mod:`lbcs_jax.sweep` compiles them once per chunk shape. The
-crossing lanes can run in two phases (:func:`sweep_rows_widest`, then :func:`sweep_rows_rest` only
-where a sample is still running), so that the narrower lane width compiles only when it is needed.
+lane engines run in two phases (:func:`sweep_rows_widest`, then :func:`sweep_rows_rest` only where a
+sample is still running: :class:`~lbcs_jax.engines.LaneEngine`), so that the crossing lanes' narrower
+widths compile only when they are needed.
 """
 
 import jax
 import jax.numpy as jnp
 
-from . import crossing_lanes
-from .crossing_lanes import lane_solve as crossing_lane_solve
-from .lanes import lane_solve
+from .engines import lane_engine as lane_engine  # re-exported: chunk_rows.lane_engine as before
 from .params import Params
 from .rows import SweepResult, trajectory_row
-from .simulate import CROSSING_SOLVERS, Settings, simulate_batchable, verify_trajectories
+from .simulate import Settings, simulate_batchable, verify_trajectories
 
 
 def sweep_rows(
@@ -46,7 +45,10 @@ def sweep_rows(
             the rows after it are padding.
     """
     if lanes is not None and all(lane_engine(x) for x in _runs(settings, verify)):
-        trs = [lane_engine(x)(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid) for x in _runs(settings, verify)]
+        trs = [
+            lane_engine(x).solve(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid)
+            for x in _runs(settings, verify)
+        ]
         return _rows_of(trs, params_batch, settings, verify)
 
     def one(x0, p):
@@ -77,47 +79,43 @@ def _rows_of(trs, params_batch: Params, settings: Settings, verify: Settings | N
 def narrows_later(settings: Settings, verify: Settings | None, lanes: int | None, n: int) -> bool:
     """Whether :func:`sweep_rows` on chunks of ``n`` samples can run as :func:`sweep_rows_widest`, then
     :func:`sweep_rows_rest` only if a sample is still running: persistent lanes on every engine, one
-    of them crossing lanes with a narrower width (:func:`lbcs_jax.crossing_lanes.widths`), which then
+    of them narrower after its widest width (:meth:`~lbcs_jax.engines.LaneEngine.narrows`), which then
     compiles only when a straggler needs it."""
     engines = [lane_engine(x) for x in _runs(settings, verify)]
-    if lanes is None or not all(engines) or crossing_lane_solve not in engines:
+    if lanes is None or not all(engines):
         return False
-    return len(crossing_lanes.widths(min(lanes, n))) > 1
+    return any(e.narrows(lanes, n) for e in engines)
 
 
 def sweep_rows_widest(x0s, params_batch: Params, t1, settings: Settings, *, verify=None, lanes: int, n_valid=None):
-    """The lane engines of :func:`sweep_rows` (with :func:`narrows_later` options), crossing lanes at
-    their widest width only, up to where a narrower width would take over (jit-able).
+    """The lane engines of :func:`sweep_rows` (with :func:`narrows_later` options), each at its widest
+    width only, up to where a narrower width would take over (jit-able).
 
     Args:
         x0s, params_batch, t1, settings, verify, lanes, n_valid: as :func:`sweep_rows`'.
 
     Returns:
-        ``(carry, pending)``: per engine (``settings``, then ``verify``) its
-        :class:`~lbcs_jax.crossing_lanes.LaneCarry` or its finished trajectories, and whether a sample
-        is still running (a bool array). Unless pending, :func:`sweep_rows_from` of ``carry`` gives
-        :func:`sweep_rows`' rows, bitwise; else of :func:`sweep_rows_rest`'s carry.
+        ``(carry, pending)``: per engine (``settings``, then ``verify``) its carry
+        (:meth:`~lbcs_jax.engines.LaneEngine.widest`: a :class:`~lbcs_jax.crossing_lanes.LaneCarry` or
+        finished trajectories), and whether a sample is still running (a bool array). Unless pending,
+        :func:`sweep_rows_from` of ``carry`` gives :func:`sweep_rows`' rows, bitwise; else of
+        :func:`sweep_rows_rest`'s carry.
     """
     carry, going = [], jnp.asarray(False)
     for x in _runs(settings, verify):
-        if lane_engine(x) is crossing_lane_solve:
-            c = crossing_lanes.lane_solve_widest(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid)
-            going = going | crossing_lanes.pending(c, n_valid)
-        else:
-            c = lane_engine(x)(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid)  # done: kept as is
+        e = lane_engine(x)
+        c = e.widest(x0s, params_batch, t1, x, lanes=lanes, n_valid=n_valid)
+        going = going | e.pending(c, n_valid)
         carry.append(c)
     return tuple(carry), going
 
 
 def sweep_rows_rest(x0s, params_batch: Params, t1, settings: Settings, *, carry, verify=None, lanes: int, n_valid=None):
     """:func:`sweep_rows_widest`'s ``carry``, made with these same arguments, with every sample done
-    (jit-able): the crossing lanes go on at their narrower widths, the other engine's trajectories are
-    kept."""
+    (jit-able): each engine goes on from its carry (:meth:`~lbcs_jax.engines.LaneEngine.rest`)."""
     out = []
     for x, c in zip(_runs(settings, verify), carry, strict=True):
-        if lane_engine(x) is crossing_lane_solve:
-            c = crossing_lanes.lane_solve_rest(x0s, params_batch, t1, x, carry=c, lanes=lanes, n_valid=n_valid)
-        out.append(c)
+        out.append(lane_engine(x).rest(x0s, params_batch, t1, x, carry=c, lanes=lanes, n_valid=n_valid))
     return tuple(out)
 
 
@@ -126,19 +124,9 @@ def sweep_rows_from(x0s, params_batch: Params, t1, settings: Settings, *, carry,
     :func:`sweep_rows_rest` whose samples are done (jit-able; ``x0s``, ``lanes`` and ``n_valid`` unused,
     taken for the same call as theirs)."""
     trs = [
-        crossing_lanes.lane_trajectories(params_batch, t1, x, c) if lane_engine(x) is crossing_lane_solve else c
-        for x, c in zip(_runs(settings, verify), carry, strict=True)
+        lane_engine(x).trajectories(params_batch, t1, x, c) for x, c in zip(_runs(settings, verify), carry, strict=True)
     ]
     return _rows_of(trs, params_batch, settings, verify)
-
-
-def lane_engine(settings: Settings):
-    """The persistent-lane engine of ``settings``: :func:`lbcs_jax.lanes.lane_solve` (diffrax solvers),
-    :func:`lbcs_jax.crossing_lanes.lane_solve` (crossing solvers, ``lateral="full"``), or ``None`` (the
-    mirror model, whose balls are not in lanes: vmapped groups)."""
-    if settings.solver not in CROSSING_SOLVERS:
-        return lane_solve
-    return crossing_lane_solve if settings.lateral == "full" else None
 
 
 def in_groups(batched, x0s, params_batch, size: int, n_valid=None):

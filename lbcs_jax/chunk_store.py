@@ -13,9 +13,10 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from .integrators import integrator_of
 from .params import Params
 from .rows import ROW_SCHEMA, SweepResult
-from .simulate import IMPLICIT_SOLVERS, Settings
+from .simulate import Settings
 from .store import StoredFileError, StoredFileWarning, atomic_savez, fingerprint, load_npz
 
 
@@ -58,8 +59,8 @@ def inputs_meta(job: SweepJob) -> dict:
         "chunk_size": job.chunk_size,
         "lanes": job.lanes,
     }
-    if job.lanes is not None and any(x.solver not in IMPLICIT_SOLVERS for x in (job.settings, job.vs) if x):
-        # Rows of explicit solvers in lanes moved by rounding when their step was unrolled.
+    if job.lanes is not None and any(not integrator_of(x).implicit for x in (job.settings, job.vs) if x):
+        # Rows of explicit methods in lanes moved by rounding when their step was unrolled.
         inputs["explicit_step"] = "unrolled"
     return inputs
 

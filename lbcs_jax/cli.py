@@ -37,7 +37,7 @@ import numpy as np
 from .formulation import FORMULATIONS
 from .params import STATE_NAMES, scenario
 from .reproduce import REPRODUCE_SETTINGS
-from .simulate import LATERAL_MODES, OUTCOMES, SIMULATE_SETTINGS, SOLVER_NAMES, Settings, simulate
+from .simulate import LATERAL_MODES, OUTCOMES, SIMULATE_SETTINGS, SOLVER_NAMES, Settings, lateral_fits, simulate
 from .store import atomic_savez, provenance
 from .sweep_config import (
     MAX_STEPS_MAX,
@@ -207,11 +207,10 @@ def _apply_set(
     if chosen is None and not by_set:
         if default_lateral is None:
             chosen = original
-        else:  # the default where the final settings allow it (Settings checks which solvers fit the model)
-            try:
-                return s._replace(lateral=default_lateral)
-            except ValueError:
-                chosen = "full"
+        elif lateral_fits(s, default_lateral):  # the default where the final settings allow it
+            return s._replace(lateral=default_lateral)
+        else:
+            chosen = "full"
     try:
         return s._replace(lateral=chosen)
     except ValueError as exc:

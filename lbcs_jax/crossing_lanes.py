@@ -30,9 +30,10 @@ import jax.numpy as jnp
 
 from . import crossing
 from .formulation import FORMULATIONS
+from .integrators import CrossingIntegrator, crossing_results, integrator_of
 from .lanes import idle_beyond, refill
 from .params import Params
-from .simulate import CROSSING_SOLVERS, crossing_options, crossing_results, label_solution
+from .trajectory import label_solution
 
 
 class _Ops(NamedTuple):
@@ -284,7 +285,7 @@ def _solve(
 def _checked(settings):
     """``settings``' formulation, if they are a crossing solver's with ``lateral="full"``."""
     s = settings
-    if s.solver not in CROSSING_SOLVERS or s.lateral != "full":
+    if not isinstance(integrator_of(s), CrossingIntegrator) or s.lateral != "full":
         raise ValueError(f"crossing lanes need a crossing solver with lateral='full', got {s.solver!r}, {s.lateral!r}")
     return FORMULATIONS[s.formulation]
 
@@ -340,7 +341,7 @@ def lane_solve_rest(
 def _lane_phase(x0s, params_batch, t1, settings, *, lanes, n_valid, phase, carry) -> LaneCarry:
     """:func:`_solve` of ``phase`` with ``settings``' crossing options and save grid to ``t1``."""
     form = _checked(settings)
-    opts = dict(crossing_options(settings), lanes=lanes, n_valid=n_valid)
+    opts = dict(integrator_of(settings).options(settings), lanes=lanes, n_valid=n_valid)
     return _solve(x0s, params_batch, form, _save_times(t1, settings), phase=phase, carry=carry, **opts)
 
 

@@ -33,17 +33,10 @@ import jax
 import jax.numpy as jnp
 
 from .formulation import FORMULATIONS
+from .integrators import diffrax_integrator, stop_condition, vector_field
 from .outcomes import EVENT_OCCURRED, MAX_STEPS_REACHED, SUCCESSFUL, result_code
 from .params import Params
-from .simulate import (
-    Settings,
-    Trajectory,
-    label_solution,
-    make_controller,
-    make_solver,
-    stop_condition,
-    vector_field,
-)
+from .trajectory import Trajectory, label_solution
 
 FIRST_STEP = 0.01
 r"""The first step a ``diffeqsolve`` with ``dt0=None`` and a ``PIDController`` proposes, s: diffrax wraps
@@ -128,7 +121,7 @@ def _where(mask, a, b):
     return jax.tree_util.tree_map(lambda u, v: jnp.where(mask.reshape((-1,) + (1,) * (u.ndim - 1)), u, v), a, b)
 
 
-def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
+def _lane_stepper(x0s, params_batch: Params, t1, s, unrolled: bool):
     """The per-lane operations of :func:`lane_solve` on one sample's lane (vmap them).
 
     Returns:
@@ -141,8 +134,9 @@ def _lane_stepper(x0s, params_batch: Params, t1, s: Settings, unrolled: bool):
     form = FORMULATIONS[s.formulation]
     n = x0s.shape[0]
     term = diffrax.ODETerm(vector_field)
-    solver = make_solver(s)
-    ctrl = make_controller(s).wrap(1)
+    integrator = diffrax_integrator(s)
+    solver = integrator.make_solver(s)
+    ctrl = integrator.make_controller(s).wrap(1)
     order = solver.error_order(term)
     erk = None
     if unrolled and isinstance(solver, diffrax.AbstractERK) and solver.tableau.fsal and solver.tableau.ssal:
@@ -288,7 +282,7 @@ def refill(lane: _Lane, ptr, done, start_v, n_valid, idle: int):
 
 
 def lane_solve(
-    x0s, params_batch: Params, t1, settings: Settings, *, lanes: int = 16, n_valid=None, unrolled: bool = True
+    x0s, params_batch: Params, t1, settings, *, lanes: int = 16, n_valid=None, unrolled: bool = True
 ) -> Trajectory:
     """Integrate every sample from t = 0 to ``t1``, ``lanes`` at a time, and label each (pure, jit-able).
 

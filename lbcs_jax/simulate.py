@@ -1,9 +1,11 @@
-"""Closed-loop simulation with diffrax, with an honest outcome label per trajectory.
+"""Closed-loop simulation with an honest outcome label per trajectory.
 
 :func:`simulate` integrates eq. (31) (sign-corrected, :func:`~lbcs_jax.paper.closed_loop`) and
 checks the result against what the paper's theory guarantees: the state stays in D(L)
 and L does not increase (eq. 29). Every way a trajectory can fail comes back as a label
 (:data:`OUTCOMES`), never as an exception that kills a batch and never as a silent NaN.
+The integration is the :class:`~lbcs_jax.integrators.Integrator` of the settings' solver
+(:func:`~lbcs_jax.integrators.integrator_of`); the labels are :func:`~lbcs_jax.trajectory.label_solution`'s.
 The core (:func:`simulate_batchable`) is pure, so it can be ``jit``-ed and ``vmap``-ed
 over initial states and per-sample parameters.
 """
@@ -11,63 +13,52 @@ over initial states and per-sample parameters.
 from types import MappingProxyType
 from typing import NamedTuple
 
-import diffrax
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from . import crossing
 from ._precision import as_f64, require_x64
 from .formulation import FORMULATIONS
+from .integrators import ADJOINTS, INTEGRATORS, SOLVER_NAMES, integrator_of
+from .integrators import CROSSING_SOLVERS as CROSSING_SOLVERS
+
+# re-exported: the integrators' names simulate has always offered
+from .integrators import EXPLICIT_STEP_CONTROL as EXPLICIT_STEP_CONTROL
+from .integrators import IMPLICIT_SOLVERS as IMPLICIT_SOLVERS
+from .integrators import SOLVERS as SOLVERS
+from .integrators import STIFF_STEP_CONTROL as STIFF_STEP_CONTROL
+from .integrators import crossing_results as crossing_results
+from .integrators import make_controller as make_controller
+from .integrators import make_solver as make_solver
+from .integrators import step_control as step_control
+from .integrators import stop_condition as stop_condition
+from .integrators import vector_field as vector_field
 from .mirror import DEFAULT_RADIUS
-from .outcomes import (  # re-exported: simulate's labels (lb.OUTCOMES, lbcs_jax.simulate.CONVERGED)
-    CONVERGED,
-    EVENT_OCCURRED,
-    LEFT_DOMAIN,
-    LYAPUNOV_INCREASE,
-    MAX_STEPS,
-    MAX_STEPS_REACHED,
-    NONFINITE,
-    NOT_CONVERGED,
-    OUTCOMES,
-    SOLVER_FAILED,
-    SUCCESSFUL,
-    UNRESOLVED,
-    result_code,
-)
+
+# re-exported: simulate's labels (lb.OUTCOMES, lbcs_jax.simulate.CONVERGED)
+from .outcomes import CONVERGED as CONVERGED
+from .outcomes import EVENT_OCCURRED as EVENT_OCCURRED
+from .outcomes import LEFT_DOMAIN as LEFT_DOMAIN
+from .outcomes import LYAPUNOV_INCREASE as LYAPUNOV_INCREASE
+from .outcomes import MAX_STEPS as MAX_STEPS
+from .outcomes import MAX_STEPS_REACHED as MAX_STEPS_REACHED
+from .outcomes import NONFINITE as NONFINITE
+from .outcomes import NOT_CONVERGED as NOT_CONVERGED
+from .outcomes import OUTCOMES as OUTCOMES
+from .outcomes import SOLVER_FAILED as SOLVER_FAILED
+from .outcomes import SUCCESSFUL as SUCCESSFUL
+from .outcomes import UNRESOLVED as UNRESOLVED
+from .outcomes import result_code as result_code
 from .params import Params, require_one_set, validate_params, validate_state
+from .trajectory import Trajectory, verify_jit
+
+# re-exported: a trajectory's labels and checks, as simulate has always offered them
+from .trajectory import axis_parted_at as axis_parted_at
+from .trajectory import first_saved_time as first_saved_time
+from .trajectory import label_solution as label_solution
+from .trajectory import verify_trajectories as verify_trajectories
 
 LATERAL_MODES = ("full", "mirror")
 """Values of ``Settings.lateral``: the full lateral motion, or the mirror model inside the crossings."""
-
-SOLVERS = {
-    "kvaerno5": diffrax.Kvaerno5,
-    "kvaerno3": diffrax.Kvaerno3,
-    "tsit5": diffrax.Tsit5,
-    "dopri5": diffrax.Dopri5,
-    "dopri8": diffrax.Dopri8,
-}
-"""diffrax solvers accepted by ``simulate(solver=...)``, implicit (Kvaerno) or explicit."""
-
-_CROSSING_TABLEAUS = MappingProxyType({f"sundman_{name}": t for name, t in crossing.TABLEAUS.items()})
-CROSSING_SOLVERS = tuple(_CROSSING_TABLEAUS)
-"""Solvers of :mod:`lbcs_jax.crossing` (not diffrax): Dormand–Prince 5(4) or Prince–Dormand 8(7) in a
-Sundman time with errors measured against the distance to the target — the ones that integrate through
-the target crossing.
-Barrier-type formulations only; a sweep runs them in persistent lanes (:mod:`lbcs_jax.crossing_lanes`;
-with the mirror model vmapped, in groups of ``lanes``); not reverse-differentiable."""
-
-SOLVER_NAMES = tuple(sorted(SOLVERS)) + CROSSING_SOLVERS
-"""Every name accepted by ``simulate(solver=...)``."""
-
-ADJOINTS = {
-    "recursive": diffrax.RecursiveCheckpointAdjoint,
-    "forward": diffrax.ForwardMode,
-}
-"""Names accepted by ``Settings.adjoint``: how derivatives through the solve are taken.
-``recursive`` (diffrax's default: reverse mode with recursive checkpointing; for
-``jax.grad``) or ``forward`` (forward mode; for ``jax.jvp``/``jax.jacfwd`` — cheaper when
-few parameters are differentiated, see :mod:`lbcs_jax.tune`). Forward values are identical."""
 
 
 def _is_number(v) -> bool:
@@ -75,25 +66,19 @@ def _is_number(v) -> bool:
 
 
 def _check_settings(s) -> None:
-    """The checks a :class:`Settings` runs on itself when it is built."""
+    """The checks a :class:`Settings` runs on itself when it is built; what only one integrator
+    refuses, its :meth:`~lbcs_jax.integrators.Integrator.check` says."""
     if not isinstance(s.formulation, str) or s.formulation not in FORMULATIONS:
         raise ValueError(f"formulation must be one of {sorted(FORMULATIONS)}, got {s.formulation!r}")
     if not isinstance(s.solver, str) or s.solver not in SOLVER_NAMES:
         raise ValueError(f"solver must be one of {list(SOLVER_NAMES)}, got {s.solver!r}")
-    if s.solver in CROSSING_SOLVERS and s.formulation == "natural":
-        raise ValueError(
-            f"solver {s.solver!r} needs error coordinates: formulation 'barrier' or 'physical' "
-            "(with 'natural', name a diffrax solver, e.g. solver='kvaerno5')"
-        )
     if not isinstance(s.lateral, str) or s.lateral not in LATERAL_MODES:
         raise ValueError(f"lateral must be one of {list(LATERAL_MODES)}, got {s.lateral!r}")
-    if s.lateral == "mirror" and s.solver not in CROSSING_SOLVERS:
-        raise ValueError(f"lateral='mirror' needs a crossing solver ({', '.join(CROSSING_SOLVERS)}), got {s.solver!r}")
-    if s.lateral == "mirror" and s.formulation != "barrier":
-        raise ValueError(
-            f"lateral='mirror' is the paper's closed loop's (formulation 'barrier'), got {s.formulation!r}: the "
-            "mirror law is not derived for the physical single-thrust model"
-        )
+    integrator = integrator_of(s)
+    if s.lateral not in integrator.lateral_modes:
+        able = ", ".join(n for n, i in INTEGRATORS.items() if s.lateral in i.lateral_modes)
+        raise ValueError(f"lateral={s.lateral!r} needs a crossing solver ({able}), got {s.solver!r}")
+    integrator.check(s)
     if not _is_number(s.mirror_radius) or not s.mirror_radius > 0:
         raise ValueError(f"mirror_radius must be a number > 0 (m), got {s.mirror_radius!r}")
     if not isinstance(s.adjoint, str) or s.adjoint not in ADJOINTS:
@@ -252,121 +237,6 @@ class Settings(_SettingsFields):
         return self._replace(**changes)
 
 
-class Trajectory(NamedTuple):
-    """Result of :func:`simulate`; every field is an array (batched under ``vmap``).
-
-    Attributes:
-        ts: saved times (n_save,), s. Entries after an early stop are NaN (see ``valid``).
-        xs: saved states (n_save, 12), eq. (5) order; NaN after an early stop.
-        ys: the same in the formulation's internal coordinates (n_save, 12) — for
-            ``barrier``: (position error, angles, η); they carry more digits than ``xs``.
-        L: L(x(t)) at the saved times (n_save,); NaN after an early stop or outside D(L).
-        valid: which saved entries were reached (n_save,), bool.
-        outcome: index into :data:`OUTCOMES`, int.
-        event_time: time of the first failure (the stop of the integration for
-            ``left_domain``/``nonfinite``/``max_steps``/``solver_failed``, the first
-            saved time of excess rise for ``lyapunov_increase``); NaN if none.
-        t_end: last time the integrator reached, s.
-        x_end: state at ``t_end`` (12,).
-        final_distance: |position − τ| at ``t_end``, m (from the internal state).
-        max_L_rise: largest rise of L above its running minimum over the saved times.
-        min_margin: smallest of S1..S3, D1..D6 over the saved times (> 0 inside D(L)).
-        num_steps, num_accepted, num_rejected: solver statistics.
-        solver_result: diffrax ``RESULTS`` index (0 = successful).
-        parted_at: with ``verify``, the first saved time at which the two independent
-            integrations differ by more than the tolerance (NaN: never, or not verified).
-        verify_max_diff: with ``verify``, the largest position difference (m) up to the
-            end of the shorter run (NaN if not verified).
-        L_parted_at: with ``verify``, the first saved time at which the two runs' L differ by more
-            than ``lyap_atol + verify_L_rtol·|L|``, or ``a`` saved a state ``b`` did not reach, or the
-            mirror model took over (NaN: never, or not verified). L stays confirmed long after the
-            positions part (scenario 2: 7 digits at 95 s), and the trap and band certificates read L
-            alone (docs/certificates.md).
-        modelled: the saved times inside a ball of the mirror model (n_save,), bool (all False without it).
-        modelled_from: with ``lateral="mirror"``, the time the mirror model first replaced the
-            lateral motion (entry into a ball), s: from there on the lateral phase is the model's, and
-            ``ys`` holds the lateral state at rest inside each ball (L adds the part set aside). NaN:
-            never.
-        n_modelled: the number of ball passages the mirror model replaced (0 without it).
-    """
-
-    ts: jax.Array
-    xs: jax.Array
-    ys: jax.Array
-    L: jax.Array
-    valid: jax.Array
-    outcome: jax.Array
-    event_time: jax.Array
-    t_end: jax.Array
-    x_end: jax.Array
-    final_distance: jax.Array
-    max_L_rise: jax.Array
-    min_margin: jax.Array
-    num_steps: jax.Array
-    num_accepted: jax.Array
-    num_rejected: jax.Array
-    solver_result: jax.Array
-    parted_at: jax.Array
-    verify_max_diff: jax.Array
-    L_parted_at: jax.Array
-    modelled: jax.Array
-    modelled_from: jax.Array
-    n_modelled: jax.Array
-
-    @property
-    def label(self):
-        """Outcome as a string (or a numpy array of strings for a batch)."""
-        o = np.asarray(self.outcome)
-        if o.ndim == 0:
-            return OUTCOMES[int(o)]
-        return np.asarray(OUTCOMES, dtype=object)[o]
-
-    def __repr__(self) -> str:
-        # Short: label, horizon, steps and shape (a batch: its label counts), not 16 arrays.
-        xs = f"xs {tuple(np.shape(self.xs))}"
-        try:
-            o = np.asarray(self.outcome)
-            if o.ndim == 0:
-                n = int(self.n_modelled)
-                model = f", lateral modelled in {n} ball(s) from {float(self.modelled_from):g} s" if n else ""
-                head = f"Trajectory({OUTCOMES[int(o)]}, t_end={float(self.t_end):g} s, {int(self.num_steps)} steps"
-                return f"{head}{model}, {xs})"
-            counts = np.bincount(o.ravel(), minlength=len(OUTCOMES))
-            labels = ", ".join(f"{c} {k}" for k, c in zip(OUTCOMES, counts, strict=False) if c)
-            n = o.shape[0] if o.ndim == 1 else o.shape
-            return f"Trajectory(batch of {n}: {labels}; {xs})"
-        except Exception:  # traced or placeholder fields (jit, tree_map): no values to show
-            return f"Trajectory({xs})"
-
-    def plot(self, params: Params, *, title: str = ""):
-        """Overview figure (:func:`lbcs_jax.plotting.plot_trajectory`): path, position error, attitude,
-        velocities and L(t) of an unbatched trajectory; ``params`` are the ones it was simulated with.
-
-        Returns:
-            A matplotlib ``Figure`` (``fig.savefig(path)``; in a notebook it shows itself)."""
-        # Imported here, not at the top: plotting needs matplotlib, which a simulation does not.
-        from .plotting import plot_trajectory
-
-        if np.ndim(self.outcome) != 0:
-            raise ValueError("plot() draws one trajectory; index a batch first, e.g. jax.tree.map(lambda a: a[0], tr)")
-        return plot_trajectory(self, params, title=title)
-
-
-def vector_field(t, y, args):
-    """The closed loop's field in diffrax's form ``(t, y, args) -> ẏ`` with ``args = (params, form)``:
-    the term of :func:`simulate_batchable`'s solve, and of the persistent lanes (:mod:`lbcs_jax.lanes`),
-    which must integrate the same field."""
-    params, form = args
-    return form.vector_field(y, params)
-
-
-def stop_condition(t, y, args, **kwargs):
-    """diffrax's stop condition of a run: true outside D(L) or at a non-finite state, so the
-    integration ends at the first accepted step there (shared with :mod:`lbcs_jax.lanes`)."""
-    params, form = args
-    return ~(jnp.all(jnp.isfinite(y)) & jnp.all(form.margins(y, params) > 0))
-
-
 DEFAULT_SETTINGS = Settings()
 
 SIMULATE_SETTINGS = Settings(
@@ -391,6 +261,17 @@ partner that parts by less is no contradiction (docs/numerics.md, section 5). Ov
 :func:`run_settings`."""
 
 
+def lateral_fits(settings: Settings, lateral: str) -> bool:
+    """Whether ``settings`` with ``lateral`` in place of theirs are valid :class:`Settings`: the lateral
+    mode is one of their integrator's and fits their formulation (``"mirror"``: a crossing solver in
+    barrier coordinates). The one rule :func:`run_settings` and the CLI choose a default mode by."""
+    try:
+        settings._replace(lateral=lateral)
+    except ValueError:
+        return False
+    return True
+
+
 def run_settings(settings: Settings | None = None, **overrides) -> Settings:
     """The settings of one run: ``settings`` (default :data:`SIMULATE_SETTINGS`) with ``overrides``.
 
@@ -408,53 +289,12 @@ def run_settings(settings: Settings | None = None, **overrides) -> Settings:
         raise ValueError(f"unknown simulate setting(s) {sorted(bad)}; valid: {Settings._fields}")
     if settings is None:
         s = SIMULATE_SETTINGS._replace(lateral="full")._replace(**overrides)  # a Settings checks itself
-        if "lateral" not in overrides and s.solver in CROSSING_SOLVERS and s.formulation == "barrier":
+        if "lateral" not in overrides and lateral_fits(s, SIMULATE_SETTINGS.lateral):
             s = s._replace(lateral=SIMULATE_SETTINGS.lateral)
         return s
     if not isinstance(settings, Settings):
         raise ValueError(f"settings must be an lbcs_jax.Settings, got {type(settings).__name__}")
     return settings._replace(**overrides)
-
-
-STIFF_STEP_CONTROL = MappingProxyType({"pcoeff": 0.3, "icoeff": 0.4, "newton_rtol": 1e-5, "newton_atol": 1e-7})
-"""Kvaerno5 step control measured on Table 1's δ3 = 1000 (stiff) workloads: a PI controller and
-Newton tolerances looser than the step's — the implicit solvers' default (:func:`step_control`).
-Against a tight reference it takes several times fewer steps than diffrax's defaults at the same
-error (tests/test_simulate.py checks it; benchmarks/throughput.py, docs/performance.md)."""
-
-EXPLICIT_STEP_CONTROL = MappingProxyType({"pcoeff": 0.0, "icoeff": 1.0})
-"""The explicit diffrax solvers' default: diffrax's plain integral controller (a PI controller
-barely changed benign Dopri8's steps, docs/performance.md)."""
-
-IMPLICIT_SOLVERS = ("kvaerno3", "kvaerno5")
-
-
-def step_control(settings: Settings) -> dict:
-    """``pcoeff``, ``icoeff``, ``newton_rtol``, ``newton_atol`` of ``settings`` with each ``None``
-    replaced by the solver's measured default (:data:`STIFF_STEP_CONTROL` for the implicit solvers,
-    :data:`EXPLICIT_STEP_CONTROL` and no Newton iteration for the explicit ones)."""
-    implicit = settings.solver in IMPLICIT_SOLVERS
-    default = {
-        **(STIFF_STEP_CONTROL if implicit else {**EXPLICIT_STEP_CONTROL, "newton_rtol": None, "newton_atol": None})
-    }
-    return {k: default[k] if getattr(settings, k) is None else getattr(settings, k) for k in default}
-
-
-def make_solver(settings: Settings):
-    """The diffrax solver of ``settings``; an implicit one with its Newton (chord) tolerances from
-    :func:`step_control`, always explicit numbers (never diffrax's "take them from the controller"
-    marker), so that the solver also works on diffrax's step API (:mod:`lbcs_jax.lanes`)."""
-    cls = SOLVERS[settings.solver]
-    if settings.solver not in IMPLICIT_SOLVERS:
-        return cls()
-    sc = step_control(settings)
-    return cls(root_finder=diffrax.VeryChord(rtol=sc["newton_rtol"], atol=sc["newton_atol"]))
-
-
-def make_controller(settings: Settings) -> diffrax.PIDController:
-    """The step-size controller of ``settings``."""
-    sc = step_control(settings)
-    return diffrax.PIDController(rtol=settings.rtol, atol=settings.atol, pcoeff=sc["pcoeff"], icoeff=sc["icoeff"])
 
 
 def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings = DEFAULT_SETTINGS) -> Trajectory:
@@ -469,184 +309,7 @@ def simulate_batchable(x0: jax.Array, params: Params, t0, t1, settings: Settings
     Returns:
         :class:`Trajectory` (``parted_at`` and ``verify_max_diff`` are NaN: no verification).
     """
-    s = settings
-    form = FORMULATIONS[s.formulation]
-    ts = jnp.linspace(t0, t1, s.n_save)
-    if s.solver in CROSSING_SOLVERS:
-        return _simulate_crossing(x0, params, ts, s, form)
-    args = (params, form)
-    solver = make_solver(s)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field),
-        solver,
-        t0=t0,
-        t1=t1,
-        dt0=None,
-        y0=form.to_internal(x0, params),
-        args=args,
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=make_controller(s),
-        event=diffrax.Event(stop_condition),
-        max_steps=s.max_steps,
-        adjoint=ADJOINTS[s.adjoint](),
-        throw=False,
-    )
-    # Two sub-saves: the grid (unreached entries are filled with inf) and the stop state.
-    (ts_grid, t_last), (ys_grid, y_last) = sol.ts, sol.ys
-    st = sol.stats
-    return label_solution(
-        ts,
-        ts_grid,
-        ys_grid,
-        t_last[0],
-        y_last[0],
-        result_code(sol.result),
-        (st["num_steps"], st["num_accepted_steps"], st["num_rejected_steps"]),
-        params,
-        s,
-    )
-
-
-def _simulate_crossing(x0, params, ts, s: Settings, form) -> Trajectory:
-    y0 = form.to_internal(x0, params)
-    ts_saved, ys_saved, t_end, y_end, code, stats, mirrored = crossing.solve(
-        y0,
-        params,
-        form,
-        ts,
-        **crossing_options(s),
-        mirror_radius=s.mirror_radius if s.lateral == "mirror" else None,
-    )
-    return label_solution(
-        ts, ts_saved, ys_saved, t_end, y_end, crossing_results(code), stats, params, s, mirrored=mirrored
-    )
-
-
-def crossing_options(s: Settings) -> dict:
-    """The keywords of :func:`lbcs_jax.crossing.solve` that ``s`` sets (rtol, atol, max_steps, tableau), so
-    that :mod:`lbcs_jax.crossing_lanes` runs exactly what ``simulate`` runs."""
-    return dict(rtol=s.rtol, atol=s.atol, max_steps=s.max_steps, tableau=_CROSSING_TABLEAUS[s.solver])
-
-
-def crossing_results(code):
-    """diffrax ``RESULTS`` codes of :func:`lbcs_jax.crossing.solve`'s ``code`` (0 reached t1, 1 max_steps,
-    2 left D(L) or non-finite), any shape."""
-    return jnp.asarray((SUCCESSFUL, MAX_STEPS_REACHED, EVENT_OCCURRED))[code]
-
-
-def label_solution(
-    ts, ts_saved, ys_saved, t_end, y_end, result, stats, params: Params, settings: Settings, *, mirrored=None
-) -> Trajectory:
-    """Label one integration and compute its integrity checks (pure; shared by :func:`simulate_batchable`
-    and the persistent-lane engine of :mod:`lbcs_jax.lanes`).
-
-    Args:
-        ts: the save grid (n_save,), s.
-        ts_saved: the times the integrator saved (n_save,): ``ts`` where reached, ``inf`` after the stop.
-        ys_saved: internal states at ``ts_saved`` (n_save, 12).
-        t_end, y_end: where the integration stopped (scalar, (12,) internal).
-        result: diffrax ``RESULTS`` code (int scalar): successful, max_steps_reached, event_occurred
-            (the stop condition: outside D(L) or non-finite) or a solver failure.
-        stats: (num_steps, num_accepted, num_rejected).
-        params: :class:`~lbcs_jax.Params`; settings: :class:`Settings`.
-        mirrored: ``None``, or the mirror model's record from :func:`lbcs_jax.crossing.solve`
-            ``(aside (n_save,), inside (n_save,), passages)``: L adds the part set aside inside a ball;
-            a ``converged`` or ``not_converged`` answer becomes ``unresolved`` where a passage broke the
-            law's premise (asymmetric), and ``converged`` where the run ends inside a ball (its lateral
-            state set aside).
-    """
-    s = settings
-    form = FORMULATIONS[s.formulation]
-    ts_grid, ys_grid = ts_saved, ys_saved
-    valid = jnp.isfinite(ts_grid) & (ts_grid <= t_end)
-    ys = jnp.where(valid[:, None], ys_grid, jnp.nan)
-    xs = jax.vmap(form.from_internal, (0, None))(ys, params)
-    x_end = form.from_internal(y_end, params)
-    ts_out = jnp.where(valid, ts, jnp.nan)
-
-    margins = jax.vmap(form.margins, (0, None))(ys, params)
-    inside = jnp.all(margins > 0, axis=-1) & valid
-    L = jax.vmap(form.lyapunov, (0, None))(ys, params)
-    if mirrored is not None:
-        L = L + mirrored[0]  # the lateral part set aside inside a ball
-    L = jnp.where(inside, L, jnp.nan)
-    min_margin = jnp.min(jnp.where(valid[:, None], margins, jnp.inf))
-
-    # L must be non-increasing (eq. 29): compare with its running minimum.
-    L_for_min = jnp.where(inside, L, jnp.inf)
-    run_min = jax.lax.cummin(L_for_min)
-    rise = jnp.where(inside, L - run_min, 0.0)
-    excess = rise > s.lyap_atol + s.lyap_rtol * jnp.abs(run_min)
-    max_rise = jnp.max(rise)
-    first_excess = jnp.argmax(excess)
-    any_excess = jnp.any(excess)
-
-    event = result == EVENT_OCCURRED
-    finite_end = jnp.all(jnp.isfinite(y_end)) & jnp.isfinite(t_end)
-    left = ~jnp.all(form.margins(y_end, params) > 0) | jnp.any(valid & ~inside)
-    e_end = form.position_error(y_end, params)
-    dist = jnp.sqrt(jnp.sum(e_end * e_end))
-    at_target = (
-        (dist <= params.target.radius)
-        & (jnp.max(jnp.abs(x_end[6:9])) <= s.speed_tol)
-        & (jnp.max(jnp.abs(x_end[9:12])) <= s.rate_tol)
-        & jnp.all(jnp.abs(x_end[3:6]) <= s.angle_tol_frac * params.limits.angle_max)
-    )
-    reached_t1 = result == SUCCESSFUL
-
-    outcome = jnp.select(
-        [
-            ~finite_end,
-            left,
-            any_excess,  # a rise of L before a stall makes the reached part wrong too
-            result == MAX_STEPS_REACHED,
-            ~(reached_t1 | event),
-            at_target,
-        ],
-        [NONFINITE, LEFT_DOMAIN, LYAPUNOV_INCREASE, MAX_STEPS, SOLVER_FAILED, CONVERGED],
-        default=NOT_CONVERGED,
-    )
-    if mirrored is not None:
-        passages = mirrored[2]
-        doubt = passages.asymmetric | (passages.inside_end & (outcome == CONVERGED))
-        outcome = jnp.where(doubt & ((outcome == CONVERGED) | (outcome == NOT_CONVERGED)), UNRESOLVED, outcome)
-    outside_saved = valid & ~inside
-    first_outside = first_saved_time(ts, outside_saved, jnp.inf)
-    event_time = jnp.select(
-        [outcome == LYAPUNOV_INCREASE, outcome == LEFT_DOMAIN, (outcome == CONVERGED) | (outcome == NOT_CONVERGED)],
-        [ts[first_excess], jnp.minimum(first_outside, t_end), jnp.nan],
-        default=t_end,
-    )
-    nan = jnp.full((), jnp.nan)
-    return Trajectory(
-        ts=ts_out,
-        xs=xs,
-        ys=ys,
-        L=L,
-        valid=valid,
-        outcome=outcome.astype(jnp.int32),
-        event_time=event_time,
-        t_end=t_end,
-        x_end=x_end,
-        final_distance=dist,
-        max_L_rise=max_rise,
-        min_margin=min_margin,
-        num_steps=stats[0],
-        num_accepted=stats[1],
-        num_rejected=stats[2],
-        solver_result=result,
-        parted_at=nan,
-        verify_max_diff=nan,
-        L_parted_at=nan,
-        modelled=jnp.zeros(ts.shape, bool) if mirrored is None else mirrored[1] & valid,
-        modelled_from=nan if mirrored is None else jnp.where(mirrored[2].count > 0, mirrored[2].first, jnp.nan),
-        n_modelled=jnp.zeros((), jnp.int32) if mirrored is None else mirrored[2].count.astype(jnp.int32),
-    )
-
-
-def first_saved_time(ts, mask, never=jnp.nan) -> jax.Array:
-    """The first of the saved times ``ts`` (n,) where ``mask`` (n,) holds, s; ``never`` if none. Pure."""
-    return jnp.where(jnp.any(mask), ts[jnp.argmax(mask)], never)
+    return integrator_of(settings).solve(x0, params, t0, t1, settings)
 
 
 def verification_partner(settings: Settings) -> Settings:
@@ -662,90 +325,10 @@ def verification_partner(settings: Settings) -> Settings:
     ``lateral="mirror"`` the partner runs the same model and the positions are compared up to where the
     model first takes over (its lateral phase is *a* phase): it checks the integration up to the model,
     not the model (whose evidence is the mirror law's, docs/numerics.md sections 2 and 5)."""
-    if settings.solver in CROSSING_SOLVERS:
-        # 10× tighter costs ≈ 2× the steps in the relay (docs/numerics.md): a partner that runs out of
-        # steps where the run does not confirms nothing after that
-        tighter = dict(rtol=settings.rtol / 10, atol=settings.atol / 10, max_steps=2 * settings.max_steps)
-        return settings._replace(solver="sundman_dp5", **tighter)
-    other = "tsit5" if settings.solver in IMPLICIT_SOLVERS else "kvaerno5"
-    tighter = {k: getattr(settings, k) / 10 for k in ("newton_rtol", "newton_atol") if getattr(settings, k) is not None}
-    return settings._replace(solver=other, rtol=settings.rtol / 10, atol=settings.atol / 10, **tighter)
-
-
-def _compared(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings):
-    """Position errors of both runs (n_save, 3), where both are compared (n_save,), where ``a`` has a
-    saved state that ``b`` does not confirm (n_save,), and where the mirror model took over (NaN: never).
-
-    ``b`` confirms nothing where it stopped before ``a`` or where its model took over while ``a`` was
-    still integrating (``b.modelled_from`` < ``a.modelled_from``, or ``a`` never modelled): there
-    ``b``'s positions are a model's, not an integration's."""
-    if sa.n_save != sb.n_save:
-        raise ValueError("verification needs the same n_save for both runs")
-    ea = jax.vmap(FORMULATIONS[sa.formulation].position_error, (0, None))(a.ys, params)
-    eb = jax.vmap(FORMULATIONS[sb.formulation].position_error, (0, None))(b.ys, params)
-    # the mirror model's lateral phase is *a* phase, different at each tolerance: compare up to it
-    cut = jnp.fmin(a.modelled_from, b.modelled_from)
-    before = jnp.isnan(cut) | (a.ts < cut)
-    b_modelled = a.valid & (a.ts >= cut) & ~(a.ts >= a.modelled_from)  # NaN compares False: never modelled
-    return ea, eb, a.valid & b.valid & before, (a.valid & ~b.valid & before) | b_modelled, cut
-
-
-def verify_trajectories(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> Trajectory:
-    """Compare two integrations of the same problem on the same grid; return ``a`` with
-    ``parted_at``, ``verify_max_diff``, ``L_parted_at`` set and the outcome ``unresolved`` where a
-    ``converged``/``not_converged`` answer is not confirmed by ``b`` up to ``a.t_end`` (with the mirror
-    model, positions are compared up to where either run's model took over, the labels still; where
-    ``b``'s model took over first, ``a``'s positions from there are unconfirmed: a parting).
-
-    Pure (jit/vmap-able); ``sa``, ``sb`` are the settings used for ``a`` and ``b``.
-    """
-    ea, eb, both, unconfirmed, cut = _compared(a, b, params, sa, sb)
-    diff = jnp.where(both, jnp.linalg.norm(ea - eb, axis=-1), 0.0)
-    tol = sa.verify_atol + sa.verify_rtol * jnp.linalg.norm(jnp.where(both[:, None], ea, 0.0), axis=-1)
-    parted = both & ~(diff <= tol)  # a NaN is no agreement
-    # Where b stopped before a, a's remainder is unconfirmed: that is a parting too.
-    first = parted | unconfirmed
-    parted_at = first_saved_time(a.ts, first)
-    answered = (a.outcome == CONVERGED) | (a.outcome == NOT_CONVERGED)
-    disagree = jnp.any(first) | (answered & (a.outcome != b.outcome))
-    outcome = jnp.where(answered & disagree, UNRESOLVED, a.outcome).astype(jnp.int32)
-    event_time = jnp.where(outcome == UNRESOLVED, jnp.where(jnp.isnan(parted_at), a.t_end, parted_at), a.event_time)
-    return a._replace(
-        outcome=outcome,
-        event_time=event_time,
-        parted_at=parted_at,
-        verify_max_diff=jnp.max(diff),
-        L_parted_at=_L_parted_at(a, b, both, unconfirmed, cut, sa),
-    )
-
-
-def _L_parted_at(a: Trajectory, b: Trajectory, both, unconfirmed, cut, sa: Settings) -> jax.Array:
-    """The first saved time where ``a``'s L is not confirmed by ``b``'s to ``lyap_atol +
-    verify_L_rtol·|L|`` (or ``b`` did not reach it, or a model took over at ``cut``), s; NaN: never."""
-    slack = sa.lyap_atol + sa.verify_L_rtol * jnp.abs(a.L)
-    first = (both & ~(jnp.abs(a.L - b.L) <= slack)) | unconfirmed  # a NaN is no agreement
-    first = first | (a.valid & (a.ts >= cut))  # L after a model's take-over rests on the model
-    return first_saved_time(a.ts, first)
-
-
-def axis_parted_at(a: Trajectory, b: Trajectory, params: Params, sa: Settings, sb: Settings) -> jax.Array:
-    """Per position axis, the first saved time from which two integrations no longer confirm that axis
-    alone: |Δe_k| > ``verify_atol + verify_rtol·|e_k|``, ``a`` saved a state ``b`` did not reach, or the
-    mirror model took over (positions are not compared after it), s; shape (3,), ``inf`` where the whole
-    run is confirmed. After :func:`verify_trajectories`' ``parted_at`` (the whole position) one axis can
-    stay confirmed: in scenario 2 the approach axis y for 30 s after x and z part at the crossing
-    (docs/numerics.md, section 5). Pure (jit/vmap-able)."""
-    ea, eb, both, unconfirmed, cut = _compared(a, b, params, sa, sb)
-    tol = sa.verify_atol + sa.verify_rtol * jnp.abs(ea)
-    first = (both[:, None] & ~(jnp.abs(ea - eb) <= tol)) | unconfirmed[:, None]  # a NaN is no agreement
-    parted = jnp.where(jnp.any(first, axis=0), a.ts[jnp.argmax(first, axis=0)], jnp.inf)
-    return jnp.minimum(parted, jnp.where(jnp.isnan(cut), jnp.inf, cut))
+    return integrator_of(settings).partner(settings)
 
 
 _simulate_jit = jax.jit(simulate_batchable, static_argnames=("settings",))
-verify_jit = jax.jit(verify_trajectories, static_argnames=("sa", "sb"))
-"""Compiled :func:`verify_trajectories` (``sa``, ``sb`` static): what :func:`simulate` and
-:mod:`lbcs_jax.reproduce` compare two runs with, one compilation per pair of settings."""
 
 
 def simulate(

@@ -37,8 +37,10 @@ def test_numpy_baseline_is_the_closed_loop():
             np.testing.assert_allclose(fb(0.0, y), np.asarray(vf(y, p)), rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.numba
 def test_throughput_smoke(tmp_path):
+    """The whole benchmark at n = 2: every field present, lbcs_jax agrees with scipy and with the reference.
+    (Its numba rows, where numba is installed; CI's numba step runs them alone:
+    test_numba_rows_reach_the_tools_accuracy.)"""
     out = tmp_path / "b.json"
     throughput.main(["--n", "2", "--scipy-n", "2", "--batch-sizes", "1", "2", "--solver", "tsit5", "--json", str(out)])
     d = json.loads(out.read_text())
@@ -71,6 +73,27 @@ def test_throughput_smoke(tmp_path):
             assert math.isfinite(nb["ratio_at_equal_accuracy"]["tsit5"])
     if numba_baseline.numba is not None:
         assert "numba prange / serial traj/s" in throughput.numba_table(d)
+
+
+@pytest.mark.numba
+def test_numba_rows_reach_the_tools_accuracy():
+    """The numba baseline's rows on two benign starts, against an independent reference (scipy's DOP853 at
+    1000× tighter tolerances): catches a numba run that fails, is less accurate than the lbcs_jax row it is
+    compared with at the tolerance it reports, or a ratio or table that is not computed."""
+    pytest.importorskip("numba")
+    params, x0s, t1 = throughput.workload("benign", 2)
+    args = throughput.parse_args(["--n", "2"])
+    ref_x, _, _ = throughput.run_scipy(params, x0s, t1, args.rtol / 1000, args.atol / 1000, "DOP853")
+    target = 1e-6  # what an lbcs_jax row of the benchmark reaches on this workload
+    jax_row = {"max_err_vs_reference": target, "by_batch": {"1": {"traj_per_s": 10.0}}, "best_batch": "1"}
+    row = {"jax": {"tsit5": jax_row}}
+    nb = throughput.numba_rows(params, x0s, t1, args, ref_x, 2, row)
+    assert nb["prange"]["n_failed"] == 0 and nb["serial"]["n_failed"] == 0
+    assert nb["reached"] and nb["max_err_vs_reference"] <= target and nb["target_err"] == target
+    assert nb["prange"]["traj_per_s"] > 0 and nb["serial"]["traj_per_s"] > 0 and nb["rhs_ns"] > 0
+    assert math.isfinite(nb["ratio_at_equal_accuracy"]["tsit5"]) and nb["ratio_at_equal_accuracy"]["tsit5"] > 0
+    table = throughput.numba_table({"workloads": {"benign": {**row, "numba": nb}}})
+    assert "numba prange / serial traj/s" in table and "| benign |" in table
 
 
 def test_quick_sets_the_small_run():

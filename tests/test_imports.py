@@ -124,7 +124,7 @@ def private_reaches(srcs: dict, *, package: str = PACKAGE) -> list:
 
 def test_the_import_graph_of_lbcs_jax_is_acyclic():
     graph = import_graph(sources())
-    assert len(graph) > 20 and "lbcs_jax.plotting" in graph["lbcs_jax.simulate"]  # the lazy import counts
+    assert len(graph) > 20 and "lbcs_jax.plotting" in graph["lbcs_jax.trajectory"]  # the lazy import counts
     assert find_cycle(graph) is None, f"import cycle: {' -> '.join(find_cycle(graph))}"
 
 
