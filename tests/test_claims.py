@@ -1,4 +1,4 @@
-"""One test per claim function of :mod:`lbcs_jax.reproduce`, each fed a hand-made run.
+"""One test per claim function of :mod:`lbcs_jax.claims`, each fed a hand-made run.
 
 Every expected verdict follows from the claim's definition (its docstring); the runs are built
 with the helpers of tests/test_wrong_answers.py. Scenario 1: τ = (0, 0, 85), r_τ = 1 m,
@@ -11,9 +11,8 @@ from test_wrong_answers import MAX_STEPS, NOT_CONVERGED, RUN_KEYS, _approach, ma
 
 import lbcs_jax as lb
 from lbcs_jax.certify import trap_level
-from lbcs_jax.reproduce import (
+from lbcs_jax.claims import (
     NEAR_HORIZONTAL_RAD,
-    PAPER_REACH_TIME,
     REACH_TIME_RTOL,
     RUN_CLAIMS,
     claim_constraints_respected,
@@ -27,6 +26,7 @@ from lbcs_jax.reproduce import (
     evaluate_claims,
     evaluate_claims_unchecked,
 )
+from lbcs_jax.robustness_claim import PAPER_REACH_TIME
 from lbcs_jax.simulate import axis_parted_at, verify_trajectories
 
 R_TAU = 1.0

@@ -1,4 +1,4 @@
-"""The rows of the claims table (lbcs_jax.reproduce) on hand-made runs: the claim and where columns, the
+"""The rows of the claims table (lbcs_jax.claims) on hand-made runs: the claim and where columns, the
 measured numbers and evidence text of each row, each verdict's threshold at its edge (strict or not, to the
 ulp), how evaluate_claims decides "finished" and words the span and its unresolved override, and
 certificate_claims at the scenario's own horizon.
@@ -18,7 +18,7 @@ from test_wrong_answers import CONVERGED, MAX_STEPS, NOT_CONVERGED, _approach, m
 
 import lbcs_jax as lb
 from lbcs_jax.certify import trap_level
-from lbcs_jax.reproduce import (
+from lbcs_jax.claims import (
     certificate_claims,
     claim_constraints_respected,
     claim_hovering,
@@ -30,7 +30,7 @@ from lbcs_jax.reproduce import (
     evaluate_claims_unchecked,
 )
 
-repro_mod = sys.modules["lbcs_jax.reproduce"]
+claims_mod = sys.modules["lbcs_jax.claims"]
 TS4 = np.array([0.0, 30.0, 60.0, 90.0])
 
 
@@ -38,7 +38,7 @@ def _verdict(claim, run, n=1, finished=True, r_tau=1.0):
     return claim(n, run, finished=finished, span="over the test span", r_tau=r_tau)["verdict"]
 
 
-# ---- reproduce: claim_hovering of a run that stopped early (_hovering_stopped) ------------------
+# ---- claims: claim_hovering of a run that stopped early (_hovering_stopped) ------------------
 
 
 def _stopped_inside(p, L_last):
@@ -282,7 +282,7 @@ def test_physical_realizability_thresholds(monkeypatch, lat, over, want):
     measured numbers and evidence not the summary's.
 
     The verdict rule on made-up summaries (mutants claim_physical_realizability 16, 19)."""
-    monkeypatch.setattr(repro_mod, "summarize_realizability", lambda xs, acc, U, params: _rz(lat, over))
+    monkeypatch.setattr(claims_mod, "summarize_realizability", lambda xs, acc, U, params: _rz(lat, over))
     p = lb.scenario(1).params
     row = claim_physical_realizability(
         1, make_run(1, TS4, _approach(p, [3.0, 2.0, 0.5, 0.2])), finished=True, span="", r_tau=1.0
@@ -305,14 +305,14 @@ def test_hovering_at_exactly_r_tau_after_the_arrival_stays_inside():
     )
 
 
-# ---- reproduce: evaluate_claims decides "finished" from the label ---------------------------------
+# ---- claims: evaluate_claims decides "finished" from the label ---------------------------------
 
 
 @pytest.fixture
 def no_certificates(monkeypatch):
     """evaluate_claims without its certificate rows (they compile and run :func:`certify`, which
     decides nothing about the run)."""
-    monkeypatch.setattr(repro_mod, "certificate_claims", lambda sc: [])
+    monkeypatch.setattr(claims_mod, "certificate_claims", lambda sc: [])
 
 
 def test_a_finished_run_is_judged_up_to_t1_whatever_its_last_L(no_certificates):
@@ -348,7 +348,7 @@ def test_the_evidence_names_the_span_measured_and_why_it_ends(no_certificates):
     )
 
 
-# ---- reproduce: certificate_claims is asked about the scenario's own horizon ----------------------
+# ---- claims: certificate_claims is asked about the scenario's own horizon ----------------------
 
 
 def test_the_rest_claim_is_decided_at_the_scenario_horizon():
