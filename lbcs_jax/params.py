@@ -130,7 +130,8 @@ PARAM_SHAPES = {
     "gains": {"xi": (3,), "gamma": (6,), "delta": (6,), "eps": ()},
 }
 """The shape of every leaf of :class:`Params`, by group and field: what :func:`make_params` checks and
-what a sweep config's per-sample parameter tables are read against (:mod:`lbcs_jax.sweep_config`)."""
+what a sweep config's per-sample parameter tables are read against (:func:`~lbcs_jax.config_checks.check_params_table`,
+:func:`~lbcs_jax.config_checks.check_gains_table`)."""
 
 _GROUP_TYPES = {"physical": Physical, "limits": Limits, "target": Target, "gains": Gains}
 # Quantities that must be strictly positive (kappa may be zero: drag-free plant).

@@ -35,11 +35,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from .config_checks import prepare_out_dir
 from .store import StoredFileError, atomic_savez, fingerprint, jsonable, load_npz, write_json
 from .sweep import ROW_SCHEMA, SweepResult
 from .sweep_config import (
     build_inputs,
-    prepare_out_dir,
     run_inputs,
     sweep_summary,
     validate_config,

@@ -17,7 +17,7 @@ Schema (every key optional unless marked; unknown keys are errors that name the 
                                  # min_delta, checkpoint_every
     [settings]                   # Settings fields (defaults: lbcs_jax.tune.TUNE_SETTINGS)
 
-Types are checked strictly by the reader shared with ``lbcs sweep`` (:mod:`lbcs_jax.sweep_config`):
+Types are checked strictly by the reader shared with ``lbcs sweep`` (:mod:`lbcs_jax.config_checks`):
 booleans are not numbers, integers must be integers, every number must be finite, seeds are in
 [0, 2³² − 1], and the memory of one step (all starts × n_save × 12 float64 × (1 + tuned gains)) is
 checked against this machine's memory. Every error is one line naming the key and the file.
@@ -29,10 +29,7 @@ import json
 import jax
 import numpy as np
 
-from .params import scenario
-from .simulate import simulate
-from .store import provenance
-from .sweep_config import (
+from .config_checks import (
     check_int,
     check_memory,
     check_number,
@@ -46,11 +43,12 @@ from .sweep_config import (
     need,
     prepare_out_dir,
     reject_unknown,
-    sample_states,
     show_value,
-    validate_start_tables,
-    write_json,
 )
+from .params import scenario
+from .simulate import simulate
+from .store import provenance, write_json
+from .sweep_config import sample_states, validate_start_tables
 from .tune import (
     DEFAULT_WEIGHTS,
     TUNABLE_GROUPS,
