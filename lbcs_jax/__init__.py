@@ -8,6 +8,7 @@ The top level holds the entry points; the paper's equations are in :mod:`lbcs_ja
 (``lb.paper.lyapunov``, ``lb.paper.closed_loop``, …). Everything else is imported from the
 module that defines it, e.g. ``from lbcs_jax.sweep import roa_summary, wilson_interval``,
 ``from lbcs_jax.certify import modes, trap_radius``, ``from lbcs_jax.tune import evaluate``,
+``from lbcs_jax.robust_tune import sample_implementations``,
 ``from lbcs_jax.params import Gains, validate_state``, ``from lbcs_jax.shard import run_shard``.
 """
 
@@ -15,6 +16,7 @@ from . import paper
 from .certify import Certificate, certify
 from .implementation import Implementation
 from .params import Params, make_params, scenario
+from .robust_tune import tune_robust
 from .sampled import simulate_implemented
 from .simulate import OUTCOMES, Settings, Trajectory, simulate, simulate_batchable
 from .sweep import SweepResult, place, roa_summary, sample_box, sweep
@@ -43,4 +45,5 @@ __all__ = [
     "simulate_implemented",
     "sweep",
     "tune",
+    "tune_robust",
 ]

@@ -131,7 +131,7 @@ def test_relative_links_resolve(doc):
 
 def test_the_top_level_holds_the_entry_points_and_paper_the_equations():
     # issue 17: a short top level; every function of lb.paper cites the paper (an equation or section).
-    assert len(lb.__all__) <= 20
+    assert len(lb.__all__) <= 21  # 21: tune_robust (issue 36, item 6), beside tune
     assert all(hasattr(lb, name) for name in lb.__all__)
     for name in lb.paper.__all__:
         obj = getattr(lb.paper, name)
