@@ -132,7 +132,7 @@ def test_one_step_raises_the_worst_margin_in_single_runs_and_a_flipped_sign_lowe
     assert after.min() > start + 0.3  # the early u crossing is gone
     assert res.best_step == 1 and res.history[1]["loss"] < res.history[0]["loss"]
     assert "worst margin" in repr(res)
-    monkeypatch.setattr(robust_tune, "_check_weights", lambda w: w)
+    monkeypatch.setattr(robust_tune, "check_weights", lambda w: w)
     _, flipped = _one_step(RobustWeights(margin=-1.0, violation=0.0, position=0.0))
     assert flipped.min() < start
 
