@@ -20,7 +20,7 @@ def one(mode: str, n: int, t1: float) -> dict:
     import numpy as np
 
     import lbcs_jax as lb
-    from lbcs_jax.tune import DEFAULT_WEIGHTS, TUNE_SETTINGS, _eval_batch, _loss_and_grad_jit, pack_gains
+    from lbcs_jax.tune import DEFAULT_WEIGHTS, TUNE_SETTINGS, eval_batch, loss_and_grad_jit, pack_gains
 
     p = lb.scenario(1, delta=(1000.0, 1000.0, 1000.0, 2.0, 1.0, 5.0)).params
     rng = np.random.default_rng(0)
@@ -29,20 +29,20 @@ def one(mode: str, n: int, t1: float) -> dict:
     x0s[:, 3:6] = rng.uniform(-0.3, 0.3, (n, 3))
     th, x = pack_gains(p), jnp.asarray(x0s)
     t = time.perf_counter()
-    r, g = _loss_and_grad_jit(th, x, p, t1, settings=TUNE_SETTINGS, gradient=mode)
+    r, g = loss_and_grad_jit(th, x, p, t1, settings=TUNE_SETTINGS, gradient=mode)
     g.block_until_ready()
     first = time.perf_counter() - t
     times = []
     for _ in range(3):
         t = time.perf_counter()
-        r, g = _loss_and_grad_jit(th, x, p, t1, settings=TUNE_SETTINGS, gradient=mode)
+        r, g = loss_and_grad_jit(th, x, p, t1, settings=TUNE_SETTINGS, gradient=mode)
         g.block_until_ready()
         times.append(time.perf_counter() - t)
     s = TUNE_SETTINGS
-    _eval_batch(th, x, p, t1, s, DEFAULT_WEIGHTS, ("delta",)).loss.block_until_ready()
+    eval_batch(th, x, p, t1, s, DEFAULT_WEIGHTS, ("delta",)).loss.block_until_ready()
     t = time.perf_counter()
     for _ in range(3):
-        _eval_batch(th, x, p, t1, s, DEFAULT_WEIGHTS, ("delta",)).loss.block_until_ready()
+        eval_batch(th, x, p, t1, s, DEFAULT_WEIGHTS, ("delta",)).loss.block_until_ready()
     per_loss = (time.perf_counter() - t) / 3
     return {
         "mode": mode,

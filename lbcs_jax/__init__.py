@@ -15,10 +15,11 @@ module that defines it, e.g. ``from lbcs_jax.sweep import roa_summary, wilson_in
 from . import paper
 from .certify import Certificate, certify
 from .implementation import Implementation
+from .one_run import simulate
 from .params import Params, make_params, scenario
 from .robust_tune import tune_robust
 from .sampled import simulate_implemented
-from .simulate import OUTCOMES, Settings, Trajectory, simulate, simulate_batchable
+from .simulate import OUTCOMES, Settings, Trajectory, simulate_batchable
 from .sweep import SweepResult, place, roa_summary, sample_box, sweep
 from .tune import TuneResult, tune
 

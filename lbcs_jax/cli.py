@@ -24,33 +24,28 @@ file is written atomically (a temporary file, then ``os.replace``).
 """
 
 import argparse
-import os
 import signal
 import sys
 import threading
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 
-from .formulation import FORMULATIONS
+from .cli_options import add_settings_args, check_t1, opt_number, settings_from
+from .compile_cache import CACHE_ENV as CACHE_ENV  # re-exported: lbcs_jax.cli's names as before
+from .compile_cache import compile_cache_dir as compile_cache_dir
+from .compile_cache import enable_compile_cache
 from .params import STATE_NAMES, scenario
 from .reproduce import REPRODUCE_SETTINGS
-from .simulate import LATERAL_MODES, OUTCOMES, SIMULATE_SETTINGS, SOLVER_NAMES, Settings, lateral_fits, simulate
+from .simulate import OUTCOMES, SIMULATE_SETTINGS, simulate
 from .store import atomic_savez, provenance
 from .sweep_config import (
-    MAX_STEPS_MAX,
     check_int,
-    check_memory,
-    check_number,
-    check_settings_table,
     prepare_out_dir,
     remove_empty_dirs,
     write_json,
 )
-
-_DEF = Settings()
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT, EXIT_PARTIAL, EXIT_OS_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 EXIT_TERMINATED = 128 + signal.SIGTERM  # 143, the status a shell reports for a process SIGTERM ended
@@ -70,24 +65,6 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"lbcs: error: {message} (see '{self.prog} --help')\n")
 
 
-def _opt_number(v, flag, **bounds) -> float:
-    return check_number(v, flag, label="option", **bounds)
-
-
-def _check_t1(v, flag: str = "--t1") -> None:
-    if v is not None:
-        _opt_number(v, flag, gt=0)
-
-
-def _check_settings_flags(args) -> None:
-    """The numerics options: finite tolerances > 0, integer step cap and save count, memory."""
-    _opt_number(args.rtol, "--rtol", gt=0)
-    _opt_number(args.atol, "--atol", gt=0)
-    check_int(args.max_steps, "--max-steps", ge=1, le=MAX_STEPS_MAX, label="option")
-    check_int(args.n_save, "--n-save", ge=2, label="option")
-    check_memory(args.n_save * 12 * 8 * 4, "the saved trajectory", ["--n-save"], label="option")
-
-
 def _out_dir(args, flag: str = "--out"):
     """Create (if needed) and probe the output folder before any integration; record what was created."""
     if not str(args.out).strip():
@@ -101,120 +78,6 @@ def _load(loader, path):
         return loader(path)
     except OSError as exc:
         raise ValueError(f"cannot read config file {str(path)!r}: {exc.strerror or exc}") from None
-
-
-def _add_settings_args(p: argparse.ArgumentParser, defaults: Settings = _DEF, formulation: bool = True) -> None:
-    g = p.add_argument_group("numerics (see docs/guide.md: outcome labels)")
-    g.add_argument(
-        "--solver",
-        choices=SOLVER_NAMES,
-        default=None,
-        help=f"solver (default {defaults.solver}; with --formulation natural, kvaerno5)",
-    )
-    g.add_argument("--rtol", type=float, default=defaults.rtol, help="relative tolerance (default %(default)g)")
-    g.add_argument("--atol", type=float, default=defaults.atol, help="absolute tolerance (default %(default)g)")
-    g.add_argument("--max-steps", type=int, default=defaults.max_steps, help="solver step cap (default %(default)d)")
-    g.add_argument("--n-save", type=int, default=defaults.n_save, help="number of saved times (default %(default)d)")
-    g.add_argument(
-        "--lateral",
-        choices=LATERAL_MODES,
-        default=None,
-        help="lateral motion inside the target crossings: full, or the mirror model (docs/numerics.md section 2; "
-        f"crossing solvers only; default {defaults.lateral}, full with a diffrax --solver)",
-    )
-    if formulation:
-        g.add_argument(
-            "--formulation",
-            choices=tuple(FORMULATIONS),
-            default=defaults.formulation,
-            help="coordinates (default %(default)s)",
-        )
-    g.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="any other lbcs_jax.Settings field, e.g. --set pcoeff=0.3 --set newton_rtol=1e-5 (repeatable; applied "
-        "after the options above; VALUE as in a TOML [settings] table, 'none' for None)",
-    )
-
-
-def _settings_from(args, defaults: Settings = _DEF) -> Settings:
-    _check_settings_flags(args)
-    formulation = getattr(args, "formulation", defaults.formulation)
-    try:  # a Settings checks itself; the lateral mode is decided after every --set (_apply_set)
-        s = defaults._replace(
-            formulation=formulation,
-            rtol=args.rtol,
-            atol=args.atol,
-            max_steps=args.max_steps,
-            n_save=args.n_save,
-            lateral="full",
-        )
-        if args.solver is not None:  # otherwise the formulation's default solver
-            s = s._replace(solver=args.solver)
-    except ValueError as exc:
-        raise ValueError(f"numerics options: {exc}") from None
-    s = _apply_set(
-        s, args.set, formulation=hasattr(args, "formulation"), lateral=args.lateral, default_lateral=defaults.lateral
-    )
-    if s.n_save != args.n_save:  # --n-save itself was checked with the other flags
-        check_memory(s.n_save * 12 * 8 * 4, "the saved trajectory", ["--set n_save"], label="option")
-    return s
-
-
-def _apply_set(
-    s: Settings,
-    pairs: list,
-    *,
-    formulation: bool = True,
-    lateral: str | None = None,
-    default_lateral: str | None = None,
-) -> Settings:
-    """``--set KEY=VALUE`` pairs on top of ``s``; VALUE is read as a TOML value (a bare word as a string).
-
-    The lateral mode is decided once, after every pair, so the order of the pairs does not matter: the
-    last ``--set lateral=``, else ``lateral`` (the --lateral flag), else ``default_lateral`` where the
-    mirror model fits the final solver and formulation (crossing solver, barrier coordinates) and
-    ``"full"`` where it does not, else ``s.lateral``. An explicit choice that does not fit is a one-line
-    error.
-    """
-    import tomllib
-
-    original, chosen, by_set = s.lateral, lateral, False
-    s = s._replace(lateral="full")  # fits every solver while the pairs are applied
-    for pair in pairs:  # in order: the last --set of a key wins
-        key, eq, raw = pair.partition("=")
-        key, raw = key.strip(), raw.strip()
-        if not eq or not key or not raw:
-            raise ValueError(f"option '--set': expected KEY=VALUE, got {pair!r}")
-        if key not in Settings._fields or (key == "formulation" and not formulation):
-            raise ValueError(f"option '--set': unknown setting {key!r}; valid: {', '.join(Settings._fields)}")
-        if key == "lateral":
-            chosen, by_set = (None if raw.lower() == "none" else raw), True
-            continue
-        if raw.lower() == "none":
-            try:
-                s = s._replace(**{key: None})
-            except ValueError as exc:
-                raise ValueError(f"option '--set {key}': {exc}") from None
-            continue
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
-        s = check_settings_table({key: value}, s, key="--set", label="option", sep=" ")
-    if chosen is None and not by_set:
-        if default_lateral is None:
-            chosen = original
-        elif lateral_fits(s, default_lateral):  # the default where the final settings allow it
-            return s._replace(lateral=default_lateral)
-        else:
-            chosen = "full"
-    try:
-        return s._replace(lateral=chosen)
-    except ValueError as exc:
-        raise ValueError(f"option '{'--set lateral' if by_set else '--lateral'}': {exc}") from None
 
 
 def explain_outcome(traj, params) -> str:
@@ -252,9 +115,9 @@ def _explain_label(traj, params) -> str:
 
 
 def cmd_simulate(args) -> int:
-    _check_t1(args.t1)
+    check_t1(args.t1)
     sc = scenario(args.scenario, t1=args.t1 if args.t1 is not None else 300.0)
-    settings = _settings_from(args, SIMULATE_SETTINGS)  # lb.simulate's defaults
+    settings = settings_from(args, SIMULATE_SETTINGS)  # lb.simulate's defaults
     out = _out_dir(args)
     print(f"simulating {sc.name} over [0, {sc.t1:g}] s with {settings.solver} (rtol={settings.rtol:g}) ...")
     t_start = time.perf_counter()
@@ -307,10 +170,10 @@ def cmd_simulate(args) -> int:
 def cmd_certify(args) -> int:
     from .certify import certificate_report, certify, modes
 
-    _check_t1(args.t1)
+    check_t1(args.t1)
     if args.angle_max is not None:
         for v in args.angle_max:
-            _opt_number(v, "--angle-max", gt=0)
+            opt_number(v, "--angle-max", gt=0)
     kw = {} if args.angle_max is None else {"angle_max": tuple(args.angle_max)}
     sc = scenario(args.scenario, t1=args.t1, **kw)
     out = None if args.out is None else _out_dir(args)
@@ -341,8 +204,8 @@ def cmd_certify(args) -> int:
 def cmd_reproduce(args) -> int:
     from .reproduce import ANGLE_SETS, reproduce
 
-    _check_t1(args.t1)
-    settings = _settings_from(args, REPRODUCE_SETTINGS)
+    check_t1(args.t1)
+    settings = settings_from(args, REPRODUCE_SETTINGS)
     _out_dir(args)
     sets = ANGLE_SETS if args.angle_sets == "all" else {"default": ANGLE_SETS["default"]}
     t = time.perf_counter()
@@ -429,8 +292,8 @@ def cmd_tune(args) -> int:
     cfg = _load(load_tune_config, args.config)
     if args.steps is not None:
         check_int(args.steps, "--steps", ge=1, label="option")
-    _opt_number(args.fd_step, "--fd-step", gt=0)
-    _opt_number(args.grad_tol, "--grad-tol", ge=0)
+    opt_number(args.fd_step, "--fd-step", gt=0)
+    opt_number(args.grad_tol, "--grad-tol", ge=0)
     if args.steps is not None:
         cfg["optimizer"]["steps"] = args.steps
     _out_dir(args)
@@ -486,7 +349,7 @@ def _add_simulate(sub) -> None:
     p.add_argument("--scenario", type=int, choices=(1, 2), required=True, help="paper scenario (Table 1 or 2)")
     p.add_argument("--t1", type=float, default=None, help="horizon in s (default 300, as in the paper's figures)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
-    _add_settings_args(p, SIMULATE_SETTINGS)
+    add_settings_args(p, SIMULATE_SETTINGS)
     p.set_defaults(func=cmd_simulate)
 
 
@@ -537,7 +400,7 @@ def _add_reproduce(sub) -> None:
         help="skip the second integration at 10x tighter tolerances that checks every run (about 2.5x faster; "
         "without it a run is not labelled unresolved where it is not converged)",
     )
-    _add_settings_args(p, REPRODUCE_SETTINGS, formulation=False)
+    add_settings_args(p, REPRODUCE_SETTINGS, formulation=False)
     p.set_defaults(func=cmd_reproduce)
 
 
@@ -647,41 +510,6 @@ def _error(msg, code: int) -> int:
 def _one_line_warning(message, category, filename, lineno, file=None, line=None):
     # e.g. a damaged sweep chunk being recomputed: one line, like the errors
     print(f"lbcs: warning: {message}", file=sys.stderr if file is None else file)
-
-
-CACHE_ENV = "LBCS_CACHE_DIR"
-"""Environment variable naming the folder of JAX's persistent compilation cache for CLI runs
-(default ``$XDG_CACHE_HOME/lbcs_jax/jax``, else ``~/.cache/lbcs_jax/jax``; ``off`` disables it)."""
-
-
-def compile_cache_dir() -> Path | None:
-    """The folder of the CLI's compilation cache (:data:`CACHE_ENV`), or None when it is off."""
-    d = os.environ.get(CACHE_ENV, "").strip()
-    if d.lower() == "off":
-        return None
-    if d:
-        return Path(d).expanduser()
-    return Path(os.environ.get("XDG_CACHE_HOME") or "~/.cache").expanduser() / "lbcs_jax" / "jax"
-
-
-def enable_compile_cache() -> None:
-    """Use JAX's persistent compilation cache in :func:`compile_cache_dir` (the CLI and the studies).
-
-    A second run of a command or a study script then does not compile again.
-
-    A cache folder that cannot be created is not an error: the run compiles as without a cache."""
-    path = compile_cache_dir()
-    if path is None:
-        return
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError:
-        return
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 class Terminated(KeyboardInterrupt):

@@ -131,9 +131,8 @@ class DiffraxIntegrator(Integrator):
         return self.solver_cls(root_finder=diffrax.VeryChord(rtol=sc["newton_rtol"], atol=sc["newton_atol"]))
 
     def make_controller(self, settings) -> diffrax.PIDController:
-        """The step-size controller of ``settings``."""
-        sc = self.step_control(settings)
-        return diffrax.PIDController(rtol=settings.rtol, atol=settings.atol, pcoeff=sc["pcoeff"], icoeff=sc["icoeff"])
+        """The step-size controller of ``settings`` (:func:`make_controller`)."""
+        return make_controller(settings)
 
     def solve(self, x0, params: Params, t0, t1, settings) -> Trajectory:
         s = settings
@@ -281,8 +280,10 @@ def make_solver(settings):
 
 
 def make_controller(settings) -> diffrax.PIDController:
-    """The step-size controller of ``settings`` (a diffrax solver name)."""
-    return diffrax_integrator(settings).make_controller(settings)
+    """The diffrax step-size controller of ``settings``' tolerances and step control (:func:`step_control`),
+    whatever their solver (the crossing solver has its own step control, which does not read it)."""
+    sc = step_control(settings)
+    return diffrax.PIDController(rtol=settings.rtol, atol=settings.atol, pcoeff=sc["pcoeff"], icoeff=sc["icoeff"])
 
 
 def diffrax_integrator(settings) -> DiffraxIntegrator:

@@ -254,7 +254,9 @@ FLAG_CASES = {
 
 
 def test_set_reaches_every_settings_field():
-    from lbcs_jax.cli import _apply_set, _settings_from, build_parser
+    from lbcs_jax.cli import build_parser
+    from lbcs_jax.cli_options import apply_set as _apply_set
+    from lbcs_jax.cli_options import settings_from as _settings_from
 
     args = build_parser().parse_args(
         ["simulate", "--scenario", "1", "--out", "x", "--set", "formulation=physical", "--set", "pcoeff=0.3"]
@@ -537,7 +539,8 @@ def test_set_solver_or_formulation_without_lateral_falls_back_to_full_as_the_fla
     """The CLI's default is the mirror model (crossing solver, barrier coordinates): a diffrax solver or
     another formulation by --set gets lateral full, as --solver/--formulation do; with --lateral mirror
     the combination is refused in one line."""
-    from lbcs_jax.cli import _settings_from, build_parser
+    from lbcs_jax.cli import build_parser
+    from lbcs_jax.cli_options import settings_from as _settings_from
     from lbcs_jax.reproduce import REPRODUCE_SETTINGS
 
     def settings(*extra):

@@ -167,3 +167,13 @@ def test_every_quick_tier_name_is_a_test_of_its_file():
         assert path.is_file(), f"QUICK names {name}, which is not a test file"
         defined = set(re.findall(r"^def (test\w*)\(", path.read_text(), re.M))
         assert not set(tests or ()) - defined, f"{name}: {sorted(set(tests or ()) - defined)} are not its tests"
+
+
+def test_the_guides_layout_names_every_module_of_the_package():
+    """Catches a module added, renamed or split without the guide's "Layout and dependencies" list saying so
+    (the list is how a reader finds where a concern lives), or a module listed that no longer exists."""
+    guide = (ROOT / "docs" / "guide.md").read_text()
+    section = guide.split("## Layout and dependencies", 1)[1].split("Then `tests/`", 1)[0]
+    listed = set(re.findall(r"`([a-z_]+\.py)`", section))
+    modules = {p.name for p in (ROOT / "lbcs_jax").glob("*.py")} - {"__init__.py"}
+    assert listed == modules, f"missing: {sorted(modules - listed)}; gone: {sorted(listed - modules)}"

@@ -41,7 +41,7 @@ from lbcs_jax.certify import (
     trap_radius,
 )
 from lbcs_jax.sweep import SweepResult, question_answers, question_summary, wilson_interval
-from lbcs_jax.tune import DEFAULT_WEIGHTS, TUNE_SETTINGS, _eval_batch, pack_gains, unpack_gains
+from lbcs_jax.tune import DEFAULT_WEIGHTS, TUNE_SETTINGS, eval_batch, pack_gains, unpack_gains
 
 
 def counterexamples(check, strategy, n):
@@ -724,7 +724,7 @@ def test_batch_loss_reach_and_entry_times_against_simulate(delta, offset, want):
         "inside reach_tol, out at T": np.isnan(reach) and np.isfinite(first_in),
     }
     assert case[want], (want, entry, reach, first_in)
-    r = _eval_batch(pack_gains(p), jnp.asarray(x0[None]), p, T, TUNE_SET, DEFAULT_WEIGHTS, ("delta",))
+    r = eval_batch(pack_gains(p), jnp.asarray(x0[None]), p, T, TUNE_SET, DEFAULT_WEIGHTS, ("delta",))
     assert lb.OUTCOMES[int(r.outcome[0])] == tr.label and bool(r.trusted[0])
     np.testing.assert_array_equal(np.asarray(r.entry_time), [entry])
     np.testing.assert_array_equal(np.asarray(r.reach_time), [reach])

@@ -15,8 +15,6 @@ from lbcs_jax.tune import (
     DEFAULT_WEIGHTS,
     TUNE_SETTINGS,
     LossWeights,
-    _batch_loss_jit,
-    _loss_and_grad_jit,
     check_gradient,
     evaluate,
     make_optimizer,
@@ -25,6 +23,7 @@ from lbcs_jax.tune import (
     trajectory_loss_terms,
     unpack_gains,
 )
+from lbcs_jax.tune_loss import batch_loss_jit, loss_and_grad_jit
 
 # Smooth set-up (docs/studies/tuning.md): Table 1 with δ1 = δ2 = 1000, where every start
 # below converges without chatter.
@@ -87,14 +86,14 @@ def test_terms_against_independent_quadrature(benign):
 def test_masking_drops_untrusted_samples_exactly(benign):
     # A step cap between the samples' step counts makes one sample `max_steps`.
     x0s = starts(3, 0, benign)
-    steps = np.asarray(_batch_loss_jit(pack_gains(benign), jnp.asarray(x0s), benign, T, settings=SETTINGS).num_steps)
+    steps = np.asarray(batch_loss_jit(pack_gains(benign), jnp.asarray(x0s), benign, T, settings=SETTINGS).num_steps)
     order = np.argsort(steps)
     cap = int((steps[order[1]] + steps[order[2]]) // 2)
     s = SETTINGS._replace(max_steps=cap)
     th = pack_gains(benign)
-    r_all, g_all = _loss_and_grad_jit(th, jnp.asarray(x0s), benign, T, settings=s)
+    r_all, g_all = loss_and_grad_jit(th, jnp.asarray(x0s), benign, T, settings=s)
     keep = np.sort(order[:2])
-    r_ok, g_ok = _loss_and_grad_jit(th, jnp.asarray(x0s[keep]), benign, T, settings=s)
+    r_ok, g_ok = loss_and_grad_jit(th, jnp.asarray(x0s[keep]), benign, T, settings=s)
     assert lb.OUTCOMES[int(r_all.outcome[order[2]])] == "max_steps"
     assert int(r_all.n_trusted) == 2
     assert np.all(np.isfinite(g_all))
@@ -112,8 +111,8 @@ def test_masking_drops_non_finite_tangents(benign):
     bad[0] = np.nan
     s = SETTINGS._replace(max_steps=2000)
     th = pack_gains(benign)
-    r_all, g_all = _loss_and_grad_jit(th, jnp.asarray(np.vstack([bad, x0s])), benign, T, settings=s)
-    r_ok, g_ok = _loss_and_grad_jit(th, jnp.asarray(x0s), benign, T, settings=s)
+    r_all, g_all = loss_and_grad_jit(th, jnp.asarray(np.vstack([bad, x0s])), benign, T, settings=s)
+    r_ok, g_ok = loss_and_grad_jit(th, jnp.asarray(x0s), benign, T, settings=s)
     assert not bool(r_all.trusted[0]) and int(r_all.n_trusted) == int(r_ok.n_trusted)
     assert np.all(np.isfinite(g_all))
     np.testing.assert_allclose(g_all, g_ok, rtol=1e-12, atol=1e-15)
@@ -177,17 +176,17 @@ def test_study_config_loss_decreases_without_recompiling():
     cfg = load_tune_config(Path(__file__).parents[1] / "studies" / "configs" / "tune_delta.toml")
     cfg["train"]["n"] = cfg["heldout"]["n"] = 2
     params, tr, va = build_tune_inputs(cfg)
-    before = _loss_and_grad_jit._cache_size(), _batch_loss_jit._cache_size()
+    before = loss_and_grad_jit._cache_size(), batch_loss_jit._cache_size()
     kw = dict(settings=cfg["settings"], progress=False, optimizer=make_optimizer(learning_rate=0.1))
     res = lb.tune(params, tr, va, cfg["t1"], weights=cfg["loss"], steps=3, **kw)
     # One trace of the gradient and one of the held-out evaluation for all steps.
-    assert _loss_and_grad_jit._cache_size() - before[0] <= 1 and _batch_loss_jit._cache_size() - before[1] <= 1
+    assert loss_and_grad_jit._cache_size() - before[0] <= 1 and batch_loss_jit._cache_size() - before[1] <= 1
     losses = [r["train"]["loss"] for r in res.history]
     assert len(losses) == 4 and losses[1] < losses[0] and losses[2] < losses[0]
     # Weights are traced values, not static: new weights do not recompile either.
     lb.tune(params, tr, va, cfg["t1"], weights=cfg["loss"]._replace(tilt=5.0), steps=1, **kw)
     evaluate(params, va, cfg["t1"], settings=cfg["settings"], weights=cfg["loss"])
-    assert _loss_and_grad_jit._cache_size() - before[0] <= 1 and _batch_loss_jit._cache_size() - before[1] <= 1
+    assert loss_and_grad_jit._cache_size() - before[0] <= 1 and batch_loss_jit._cache_size() - before[1] <= 1
 
 
 def test_checkpoint_resume_is_identical(benign, tmp_path):
@@ -320,8 +319,8 @@ def test_to_entry_window_trusts_stalls_after_the_entry_and_integrates_up_to_it(s
     x0s[:, :3] = np.asarray(p.target.tau) + np.array([[0.8, -0.6, -0.9], [-1.0, 0.7, 0.5]])
     s = SETTINGS._replace(max_steps=4000)
     th = pack_gains(p)
-    full = _batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=DEFAULT_WEIGHTS)
-    win = _batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=LossWeights(to_entry=1.0))
+    full = batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=DEFAULT_WEIGHTS)
+    win = batch_loss_jit(th, jnp.asarray(x0s), p, 3.0, settings=s, weights=LossWeights(to_entry=1.0))
     assert [lb.OUTCOMES[i] for i in np.asarray(full.outcome)] == ["max_steps", "max_steps"]
     assert int(full.n_trusted) == 0 and int(win.n_trusted) == 2
     # independent quadrature of (|e|² − r²)₊ up to the first saved time inside r_τ

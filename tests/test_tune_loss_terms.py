@@ -25,6 +25,7 @@ from lbcs_jax.sweep import wilson_interval
 from lbcs_jax.tune import BatchLoss, LossWeights, batch_loss, trajectory_loss_terms, trusted
 
 tune = sys.modules["lbcs_jax.tune"]  # the package re-exports a function of the same name
+tune_loss = sys.modules["lbcs_jax.tune_loss"]
 OUT = {name: i for i, name in enumerate(lb.OUTCOMES)}
 N, T = 11, 5.0  # saved times 0, 0.5, ..., 5
 TS = np.linspace(0.0, T, N)
@@ -297,7 +298,7 @@ def run_batch(p, monkeypatch, names, w, groups=("delta",), reach_tol=None, ref=N
     assert len(names) == 7
     batch, xs, valid = make_batch(p, names, seed)
     fake = FakeSimulate(batch)
-    monkeypatch.setattr(tune, "simulate_batchable", fake)
+    monkeypatch.setattr(tune_loss, "simulate_batchable", fake)
     theta = tune.pack_gains(p, groups=groups) + 0.25
     kw = {} if reach_tol is None else {"reach_tol": reach_tol}
     r = batch_loss(
@@ -417,7 +418,7 @@ def hand_batch(to_entry_stall=True):
 
 def test_summary_of_a_hand_batch():
     """Catches a summary number over the wrong samples (trusted, resolved, reached) or under another key."""
-    s = tune._summary(hand_batch())
+    s = tune.batch_summary(hand_batch())
     # 3 converged of the 4 resolved, as roa_summary counts (the trusted stall is not resolved; evaluate's
     # docstring says 'over the trusted samples', 5 here: the code is pinned, the mismatch reported)
     lo, hi = wilson_interval(3, 4)
@@ -461,7 +462,7 @@ def test_summary_without_trusted_or_reached_samples():
         entry_time=nan6,
         max_tilt=nan6,
     )
-    s = tune._summary(b)
+    s = tune.batch_summary(b)
     assert s["loss"] is None and s["n_trusted"] == 0 and s["n_masked"] == 6
     for k in ("reach_time_median", "entry_time_median", "max_tilt_median", "max_tilt_max", "tilt_rms_median"):
         assert s[k] is None, k
@@ -478,7 +479,7 @@ def test_evaluate_passes_its_arguments_and_summarises(p, monkeypatch):
         seen.append((theta, x0s, params, t1, settings, weights, groups, reach_tol, ref_xs))
         return hand_batch()
 
-    monkeypatch.setattr(tune, "_eval_batch", fake_eval)
+    monkeypatch.setattr(tune_loss, "eval_batch", fake_eval)
     x0 = np.zeros((2, 12), np.float32)
     x0[:, :3] = np.asarray(p.target.tau)
     s = lb.Settings(n_save=21)
@@ -488,7 +489,7 @@ def test_evaluate_passes_its_arguments_and_summarises(p, monkeypatch):
     assert x0s.dtype == jnp.float64 and x0s.shape == (2, 12) and params is p
     assert t1 == 3.0 and type(t1) is float and settings == s and weights == W
     assert groups == ("delta",) and reach_tol == 0.2 and ref_xs is None
-    assert out["counts"] == tune._summary(hand_batch())["counts"]
+    assert out["counts"] == tune.batch_summary(hand_batch())["counts"]
     assert out["n_trusted"] == 5 and out["loss"] == 12.5
     tune.evaluate(p, x0, 3)
     assert seen[1][4] == tune.TUNE_SETTINGS and seen[1][5] == tune.DEFAULT_WEIGHTS and seen[1][7] == 0.05
