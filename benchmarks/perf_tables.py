@@ -3,7 +3,8 @@
 Usage: ``python benchmarks/perf_tables.py`` prints every table in the order of the page, each under
 the name of the file it comes from; paste them into docs/performance.md after a benchmark run. The
 first two are ``throughput.markdown_table`` and ``throughput.numba_table`` of ``last_run.json``
-(tests/test_docs.py checks that the first one is on the page).
+(tests/test_docs.py checks that the first one is on the page); the last is
+``sampled_throughput.markdown_table`` of ``sampled_throughput.json``.
 """
 
 import json
@@ -105,6 +106,7 @@ def roa_study_vs_rev_table(report: dict) -> str:
 
 
 def main() -> None:
+    import sampled_throughput
     import throughput
 
     last = load("last_run.json")
@@ -116,6 +118,7 @@ def main() -> None:
         ("rhs_layouts.json", rhs_layouts_table(load("rhs_layouts.json"))),
         ("roa_lanes.json", roa_lanes_table(load("roa_lanes.json"))),
         ("roa_study_vs_rev.json", roa_study_vs_rev_table(load("roa_study_vs_rev.json"))),
+        ("sampled_throughput.json", sampled_throughput.markdown_table(load("sampled_throughput.json"))),
     ]
     for name, text in tables:
         print(f"<!-- {name} -->\n{text}\n")
