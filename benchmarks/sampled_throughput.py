@@ -71,6 +71,7 @@ from lbcs_jax.sampled import (
     DEFAULT_SUBSTEPS,
     IMPLEMENTED_OUTCOMES,
     grid,
+    is_noisy,
     simulate_implemented_batchable,
 )
 
@@ -152,7 +153,13 @@ def jax_rows(params, x0s, t1, imp, *, workers: int, settings: lb.Settings | None
     """lbcs_jax's jit + vmap over ``workers`` equal chunks, one thread each (module docstring)."""
     s = lb.Settings() if settings is None else settings
     every = grid(t1, float(imp.control_rate_hz), s.n_save)
-    run = partial(simulate_implemented_batchable, settings=s, method=DEFAULT_METHOD, substeps=DEFAULT_SUBSTEPS)
+    run = partial(
+        simulate_implemented_batchable,
+        settings=s,
+        method=DEFAULT_METHOD,
+        substeps=DEFAULT_SUBSTEPS,
+        noisy=is_noisy(imp),  # as simulate_implemented and sweep_implemented set it
+    )
     f = jax.jit(jax.vmap(lambda x: run(x, params, t1, imp, every)))
     n = len(x0s)
     workers = max(1, min(workers, n))

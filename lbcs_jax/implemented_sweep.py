@@ -45,6 +45,7 @@ from .sampled import (
     NONFINITE,
     VIOLATED,
     grid,
+    is_noisy,
     simulate_implemented_batchable,
 )
 from .simulate import Settings, run_settings
@@ -100,9 +101,9 @@ def take_implementation(imp: Implementation, i: int) -> Implementation:
     return Implementation(**{k: None if v is None else np.asarray(v)[i] for k, v in imp._asdict().items()})
 
 
-def _row_of(x0, params, t1, imp, save_every, *, settings, method, substeps):
+def _row_of(x0, params, t1, imp, save_every, *, settings, method, substeps, noisy):
     run = simulate_implemented_batchable(
-        x0, params, t1, imp, save_every, settings=settings, method=method, substeps=substeps
+        x0, params, t1, imp, save_every, settings=settings, method=method, substeps=substeps, noisy=noisy
     )
     e = run.xs[:, 0:3] - params.target.tau
     inside = run.valid & (jnp.sqrt(jnp.sum(e * e, axis=-1)) <= params.target.radius)
@@ -111,12 +112,12 @@ def _row_of(x0, params, t1, imp, save_every, *, settings, method, substeps):
     return {k: (reach if k == "reach_time" else getattr(run, k)) for k in ROW_FIELDS}
 
 
-def _chunk(x0s, pb, t1, ib, every, *, settings, method, substeps):
-    row = partial(_row_of, settings=settings, method=method, substeps=substeps)
+def _chunk(x0s, pb, t1, ib, every, *, settings, method, substeps, noisy):
+    row = partial(_row_of, settings=settings, method=method, substeps=substeps, noisy=noisy)
     return jax.vmap(row, in_axes=(0, 0, None, 0, 0))(x0s, pb, t1, ib, every)
 
 
-_chunk_rows = jax.jit(_chunk, static_argnames=("settings", "method", "substeps"))
+_chunk_rows = jax.jit(_chunk, static_argnames=("settings", "method", "substeps", "noisy"))
 
 
 def _validated(x0s, params, t1, imp, settings, chunk_size, method, substeps, per_sample_seeds):
@@ -226,6 +227,7 @@ def sweep_implemented(
 
         bar = tqdm(total=n, unit="sample", desc="sweep_implemented", smoothing=0.1)
     try:
+        noisy = is_noisy(ib)  # the whole sweep's: one compilation for every chunk
         for c in range(n_chunks):
             idx = np.arange(c * cs, min(n, (c + 1) * cs))
             pad = np.concatenate([idx, np.full(cs - len(idx), idx[-1])])  # one compilation for every chunk
@@ -238,6 +240,7 @@ def sweep_implemented(
                 settings=s,
                 method=method,
                 substeps=substeps,
+                noisy=noisy,
             )
             parts.append({k: np.asarray(v)[: len(idx)] for k, v in rows.items()})
             if bar is not None:

@@ -135,6 +135,22 @@ class RobustTuneResult(NamedTuple):
         return {g: np.asarray(getattr(p.gains, g)).tolist() for g in self.groups}
 
 
+def _history_row(k: int, theta, params: Params, groups, s: dict, g: np.ndarray, wall_s: float) -> dict:
+    """One step's row of :attr:`RobustTuneResult.history`: θ, the gains, the objective's summary ``s``, the
+    gradient ``g`` (None where not finite) and the time since the start."""
+    gains = unpack_gains(theta, params, groups=groups).gains
+    return {
+        "step": k,
+        "theta": [float(v) for v in np.asarray(theta)],
+        "gains": {grp: np.asarray(getattr(gains, grp)).tolist() for grp in groups},
+        **{key: s[key] for key in ("loss", "soft_margin", "worst_margin", "n_violated", "violation_fraction")},
+        "earliest_violation_s": s["earliest_violation_s"],
+        "mean_position_m2": s["mean_position_m2"],
+        "grad": [float(v) if np.isfinite(v) else None for v in g],
+        "wall_s": wall_s,
+    }
+
+
 def tune_robust(
     params: Params,
     x0s,
@@ -199,22 +215,9 @@ def tune_robust(
     history, stopped = [], "steps"
     for k in range(steps + 1):
         r, g = call_problem(loss_and_grad_jit, theta, pr, w)
-        s = summary(r)
         g = np.asarray(g)
         finite = bool(np.all(np.isfinite(g)))
-        row = {
-            "step": k,
-            "theta": [float(v) for v in np.asarray(theta)],
-            "gains": {
-                grp: np.asarray(getattr(unpack_gains(theta, params, groups=pr.groups).gains, grp)).tolist()
-                for grp in pr.groups
-            },
-            **{key: s[key] for key in ("loss", "soft_margin", "worst_margin", "n_violated", "violation_fraction")},
-            "earliest_violation_s": s["earliest_violation_s"],
-            "mean_position_m2": s["mean_position_m2"],
-            "grad": [float(v) if np.isfinite(v) else None for v in g],
-            "wall_s": time.perf_counter() - t_start,
-        }
+        row = _history_row(k, theta, params, pr.groups, summary(r), g, time.perf_counter() - t_start)
         history.append(row)
         if bar is not None:
             bar.update(1)

@@ -209,9 +209,20 @@ def _excess(x, bounds):
     return jnp.abs(x[3:12]) - bounds
 
 
-def _sample_state(x, k, imp: Implementation, key_noise):
-    """The measured state at sample k: the true state plus seeded Gaussian noise of ``noise_std``."""
+def _sample_state(x, k, imp: Implementation, key_noise, noisy: bool = True):
+    """The measured state at sample k: the true state plus seeded Gaussian noise of ``noise_std``; the true
+    state itself when the run is known to be noise-free (``noisy`` False, static: the draw is left out of
+    the program, where it is most of a period's cost)."""
+    if not noisy:
+        return x
     return x + imp.noise_std * jax.random.normal(jax.random.fold_in(key_noise, k), (12,), jnp.float64)
+
+
+def is_noisy(implementation: Implementation) -> bool:
+    """Whether any sampled-state noise of ``implementation`` (batched or not, concrete) is nonzero: the
+    ``noisy`` switch of :func:`simulate_implemented_batchable` that :func:`simulate_implemented` and the
+    sampled-data sweeps set."""
+    return bool(np.any(np.asarray(implementation.noise_std) != 0))
 
 
 def _command(x_meas, U_last, params: Params):
@@ -246,11 +257,11 @@ class _Carry(NamedTuple):
 
 
 def _period(carry: _Carry, k, *, params, pp, imp, dt, t1, keys, gusts, omax2, kF, kM, static):
-    method, substeps, limited, use_gusts = static
+    method, substeps, limited, use_gusts, noisy = static
     t_k = k * dt
     h = jnp.clip(t1 - t_k, 0.0, dt)
     active = (h > 0) & ~carry.stopped
-    x_meas = _sample_state(carry.x, k, imp, keys[1])
+    x_meas = _sample_state(carry.x, k, imp, keys[1], noisy)
     U_cmd, held = _command(x_meas, carry.U_last, params)
     U_apply = jnp.where((imp.delay_periods == 1) & (k > 0), carry.U_prev, U_cmd)
     if limited:
@@ -304,49 +315,11 @@ def _period(carry: _Carry, k, *, params, pp, imp, dt, t1, keys, gusts, omax2, kF
     return new
 
 
-def simulate_implemented_batchable(
-    x0,
-    params: Params,
-    t1,
-    implementation: Implementation,
-    save_every,
-    *,
-    settings: Settings,
-    method: str = DEFAULT_METHOD,
-    substeps: int = DEFAULT_SUBSTEPS,
-) -> ImplementedRun:
-    """Pure core of a sampled run (:func:`simulate_implemented`): no validation; ``jit``- and
-    ``vmap``-able over ``x0``, ``params``, ``t1`` and the implementation's numeric leaves.
-
-    Args:
-        x0: initial true state (12,) inside D(L).
-        params: the controller's :class:`~lbcs_jax.Params`.
-        t1: horizon, s (may be traced).
-        implementation: :class:`~lbcs_jax.implementation.Implementation` with ``control_rate_hz`` given.
-        save_every: control periods between saved states, int (may be traced: :func:`grid`). The run
-            scans (n_save − 1)·save_every periods; those past t1 do nothing, so a batch with per-sample
-            rates or horizons takes the largest ``save_every``.
-        settings: :class:`~lbcs_jax.Settings` (static): n_save − 1 saved blocks; its ``speed_tol``,
-            ``rate_tol``, ``angle_tol_frac`` define ``converged``.
-        method: key of :data:`METHODS` (static); substeps: RK steps per period (static).
-
-    Returns:
-        :class:`ImplementedRun` with n_save saved times: n_save − 1 at multiples of ``save_every``
-        periods, then the stop.
-    """
-    imp = implementation
-    dt = 1.0 / imp.control_rate_hz
-    pp = plant_params(params, imp)
-    limited = imp.thrust_to_weight is not None
-    kF = params.physical.k_F if imp.k_F is None else imp.k_F
-    kM = params.physical.k_M if imp.k_M is None else imp.k_M
-    omax2 = omega_max_squared(imp.thrust_to_weight, pp.physical.m, pp.physical.g, kF) if limited else jnp.inf
-    keys = _keys(imp)
-    gusts = gust_parameters(imp)
-    use_gusts = True  # amplitude 0 gives a zero force; the sum is cheap against eq. (30)
+def _initial_carry(x0, t1, limited: bool) -> _Carry:
+    """The loop's state before the first sample: at ``x0``, no command yet (zeros), no violation."""
     nan = jnp.full((), jnp.nan)
     zero6 = jnp.zeros(6)
-    carry = _Carry(
+    return _Carry(
         x=jnp.asarray(x0, jnp.float64),
         U_last=zero6,
         U_prev=zero6,
@@ -361,27 +334,12 @@ def simulate_implemented_batchable(
         n_samples=jnp.zeros((), jnp.int32),
         n_held=jnp.zeros((), jnp.int32),
     )
-    step = partial(
-        _period,
-        params=params,
-        pp=pp,
-        imp=imp,
-        dt=dt,
-        t1=t1,
-        keys=keys,
-        gusts=gusts,
-        omax2=omax2,
-        kF=kF,
-        kM=kM,
-        static=(method, substeps, limited, use_gusts),
-    )
+
+
+def _labelled(final: _Carry, xs_b, params: Params, t1, dt, save_every, settings, limited: bool) -> ImplementedRun:
+    """The :class:`ImplementedRun` of a finished loop: the saved grid (the states after each block of
+    ``save_every`` periods, then the stop), L and the margins on it, and the label."""
     n_out = settings.n_save - 1
-
-    def block(c, j):
-        c2 = jax.lax.fori_loop(j * save_every, (j + 1) * save_every, lambda k, cc: step(cc, k), c)
-        return c2, c.x
-
-    final, xs_b = jax.lax.scan(block, carry, jnp.arange(n_out))
     # entry j < n_out: the state after j·save_every periods, if the run got that far; the last: the stop
     js = jnp.arange(n_out)
     reached = js * save_every <= final.n_samples
@@ -435,7 +393,77 @@ def simulate_implemented_batchable(
     )
 
 
-_core_jit = jax.jit(simulate_implemented_batchable, static_argnames=("settings", "method", "substeps"))
+def simulate_implemented_batchable(
+    x0,
+    params: Params,
+    t1,
+    implementation: Implementation,
+    save_every,
+    *,
+    settings: Settings,
+    method: str = DEFAULT_METHOD,
+    substeps: int = DEFAULT_SUBSTEPS,
+    noisy: bool = True,
+) -> ImplementedRun:
+    """Pure core of a sampled run (:func:`simulate_implemented`): no validation; ``jit``- and
+    ``vmap``-able over ``x0``, ``params``, ``t1`` and the implementation's numeric leaves.
+
+    Args:
+        x0: initial true state (12,) inside D(L).
+        params: the controller's :class:`~lbcs_jax.Params`.
+        t1: horizon, s (may be traced).
+        implementation: :class:`~lbcs_jax.implementation.Implementation` with ``control_rate_hz`` given.
+        save_every: control periods between saved states, int (may be traced: :func:`grid`). The run
+            scans (n_save − 1)·save_every periods; those past t1 do nothing, so a batch with per-sample
+            rates or horizons takes the largest ``save_every``.
+        settings: :class:`~lbcs_jax.Settings` (static): n_save − 1 saved blocks; its ``speed_tol``,
+            ``rate_tol``, ``angle_tol_frac`` define ``converged``.
+        method: key of :data:`METHODS` (static); substeps: RK steps per period (static).
+        noisy: draw the sampled-state noise (static; default True). False leaves the draw out, for an
+            implementation whose ``noise_std`` is zero (:func:`is_noisy`): the same measured states, a
+            program several times cheaper per period, results equal to rounding (XLA compiles the other
+            program's arithmetic differently).
+
+    Returns:
+        :class:`ImplementedRun` with n_save saved times: n_save − 1 at multiples of ``save_every``
+        periods, then the stop.
+    """
+    imp = implementation
+    dt = 1.0 / imp.control_rate_hz
+    pp = plant_params(params, imp)
+    limited = imp.thrust_to_weight is not None
+    kF = params.physical.k_F if imp.k_F is None else imp.k_F
+    kM = params.physical.k_M if imp.k_M is None else imp.k_M
+    omax2 = omega_max_squared(imp.thrust_to_weight, pp.physical.m, pp.physical.g, kF) if limited else jnp.inf
+    keys = _keys(imp)
+    gusts = gust_parameters(imp)
+    use_gusts = True  # amplitude 0 gives a zero force; the sum is cheap against eq. (30)
+    carry = _initial_carry(x0, t1, limited)
+    step = partial(
+        _period,
+        params=params,
+        pp=pp,
+        imp=imp,
+        dt=dt,
+        t1=t1,
+        keys=keys,
+        gusts=gusts,
+        omax2=omax2,
+        kF=kF,
+        kM=kM,
+        static=(method, substeps, limited, use_gusts, noisy),
+    )
+    n_out = settings.n_save - 1
+
+    def block(c, j):
+        c2 = jax.lax.fori_loop(j * save_every, (j + 1) * save_every, lambda k, cc: step(cc, k), c)
+        return c2, c.x
+
+    final, xs_b = jax.lax.scan(block, carry, jnp.arange(n_out))
+    return _labelled(final, xs_b, params, t1, dt, save_every, settings, limited)
+
+
+_core_jit = jax.jit(simulate_implemented_batchable, static_argnames=("settings", "method", "substeps", "noisy"))
 
 
 def grid(t1: float, rate_hz: float, n_save: int) -> int:
@@ -537,4 +565,5 @@ def simulate_implemented(
         settings=s,
         method=method,
         substeps=substeps,
+        noisy=is_noisy(implementation),
     )

@@ -223,7 +223,7 @@ def test_planted_hold_from_the_current_state_fails(monkeypatch, continuous):
     # a new function object: jax's trace cache would otherwise hand back the unpatched program
     fresh = jax.jit(
         lambda *a, **k: sampled.simulate_implemented_batchable(*a, **k),
-        static_argnames=("settings", "method", "substeps"),
+        static_argnames=("settings", "method", "substeps", "noisy"),
     )
     monkeypatch.setattr(sampled, "_core_jit", fresh)
     assert _first_order(_zoh_errors(continuous)) != []
@@ -316,6 +316,33 @@ def test_a_seeded_disturbance_reproduces_bit_for_bit():
     ts = jnp.linspace(0.0, 200.0, 20001)
     rms = np.sqrt(np.mean(np.asarray(jax.vmap(sampled.gust_force, (0, None))(ts, (amp, freq, _))) ** 2, axis=0))
     np.testing.assert_allclose(rms, 2.0, rtol=0.25)
+
+
+def test_a_noise_free_run_leaves_the_draw_out_and_gives_the_same_run():
+    """``noisy=False`` (what simulate_implemented and the sweeps set for ``noise_std`` zero) leaves the draw
+    out of the program and gives the drawing program's run to rounding. Catches: a noisy implementation
+    flown without its noise (``is_noisy`` wrong, so the switch would silently drop it), or the switch
+    changing the run beyond rounding."""
+    assert not sampled.is_noisy(Implementation(control_rate_hz=500))
+    assert sampled.is_noisy(Implementation(control_rate_hz=500, noise_std=(0.0,) * 11 + (1e-3,)))
+    batch = jax.tree.map(
+        lambda *a: np.stack(a),
+        Implementation(control_rate_hz=500),
+        Implementation(control_rate_hz=500, noise_std=(1e-3,) * 12),
+    )
+    assert sampled.is_noisy(batch)
+    imp = Implementation(control_rate_hz=500, thrust_to_weight=3.0, wind=(1.0, 0, 0))
+    every = sampled.grid(0.5, 500.0, S.n_save)
+    x0 = HOVER + np.r_[np.zeros(3), 0.01, -0.01, 0.0, np.zeros(6)]
+    runs = [
+        jax.jit(lambda x, n=n: sampled.simulate_implemented_batchable(x, P, 0.5, imp, every, settings=S, noisy=n))(x0)
+        for n in (True, False)
+    ]
+    assert runs[0].label == runs[1].label and int(runs[0].n_samples) == int(runs[1].n_samples) == 250
+    np.testing.assert_allclose(np.asarray(runs[1].xs), np.asarray(runs[0].xs), rtol=1e-9, atol=1e-12)
+    noisy = imp._replace(noise_std=(1e-3,) * 12)
+    flown = simulate_implemented(x0, P, 0.5, implementation=noisy, settings=S)
+    assert not np.allclose(np.asarray(flown.xs), np.asarray(runs[1].xs), rtol=1e-6, atol=1e-9)
 
 
 def test_vmapped_per_sample_implementations_equal_single_runs():

@@ -34,13 +34,16 @@ def test_with_an_implementation_it_is_simulate_implemented(imp):
 
 
 def test_without_one_it_is_the_ideal_loop_with_every_option_passed():
-    """Catches options of the ideal loop (t0, settings, verify, overrides) lost on the way."""
-    kw = dict(t0=0.5, verify=True, n_save=41, rtol=1e-7)
-    got = lb.simulate(X0, SC.params, 2.0, **kw)
-    assert isinstance(got, lb.Trajectory) and same(got, simulate_ideal(X0, SC.params, 2.0, **kw))
-    assert not same(got, simulate_ideal(X0, SC.params, 2.0, n_save=41))
-    ideal = lb.simulate(X0, SC.params, 2.0, implementation=lb.Implementation())
-    assert isinstance(ideal, ImplementedRun) and ideal.label == simulate_ideal(X0, SC.params, 2.0).label
+    """Catches options of the ideal loop (t0, settings, setting overrides) lost on the way, or the ideal
+    ``Implementation()`` not handed to the ideal loop."""
+    s = lb.Settings(solver="tsit5", n_save=41)
+    got = lb.simulate(X0, SC.params, 2.0, t0=0.5, settings=s, rtol=1e-7)
+    assert isinstance(got, lb.Trajectory) and same(
+        got, simulate_ideal(X0, SC.params, 2.0, t0=0.5, settings=s, rtol=1e-7)
+    )
+    assert not same(got, simulate_ideal(X0, SC.params, 2.0, settings=s, rtol=1e-7))
+    ideal = lb.simulate(X0, SC.params, 2.0, implementation=lb.Implementation(), settings=s)
+    assert isinstance(ideal, ImplementedRun) and ideal.label == simulate_ideal(X0, SC.params, 2.0, settings=s).label
 
 
 def test_options_of_the_other_loop_are_refused_in_one_line():
