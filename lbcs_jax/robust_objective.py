@@ -66,6 +66,7 @@ from .sampled import (
     METHODS,
     NONFINITE,
     VIOLATED,
+    is_noisy,
     simulate_implemented_batchable,
 )
 from .simulate import Settings
@@ -182,6 +183,7 @@ def robust_loss(
     n_save: int,
     method: str = DEFAULT_METHOD,
     substeps: int = DEFAULT_SUBSTEPS,
+    noisy: bool = True,
 ) -> RobustLoss:
     """The robust objective at gains exp(θ) over every start × implementation (pure; jit/vmap-able).
 
@@ -193,8 +195,9 @@ def robust_loss(
         implementations: a batched :class:`~lbcs_jax.Implementation` (leading axis m on every leaf,
             :func:`lbcs_jax.implemented_sweep.stack_implementations`) sharing one ``control_rate_hz``.
         weights: :class:`RobustWeights` (traced).
-        groups, n_save, method, substeps: static; ``n_save`` must be :func:`periods` + 1 so that every
-            period is saved (:func:`robust_loss_and_grad` and :func:`tune_robust` set it).
+        groups, n_save, method, substeps, noisy: static; ``n_save`` must be :func:`periods` + 1 so that every
+            period is saved (:func:`robust_loss_and_grad` and :func:`tune_robust` set it); ``noisy``: as
+            :func:`~lbcs_jax.sampled.simulate_implemented_batchable`'s (:func:`prepare_problem` sets it).
 
     Returns:
         :class:`RobustLoss`.
@@ -205,7 +208,7 @@ def robust_loss(
 
     def one(x0, imp):
         run = simulate_implemented_batchable(
-            x0, p, t1, imp, one_save, settings=settings, method=method, substeps=substeps
+            x0, p, t1, imp, one_save, settings=settings, method=method, substeps=substeps, noisy=noisy
         )
         return run_terms(run, p, t1), run.outcome, run.violation_time, run.saturation_fraction
 
@@ -241,12 +244,12 @@ def robust_loss(
     )
 
 
-_STATIC = ("groups", "n_save", "method", "substeps")
+_STATIC = ("groups", "n_save", "method", "substeps", "noisy")
 robust_loss_jit = jax.jit(robust_loss, static_argnames=_STATIC)
 """Compiled :func:`robust_loss`."""
 
 
-def _loss_and_grad(theta, x0s, params, t1, implementations, *, weights, groups, n_save, method, substeps):
+def _loss_and_grad(theta, x0s, params, t1, implementations, *, weights, groups, n_save, method, substeps, noisy):
     def f(th):
         r = robust_loss(
             th,
@@ -259,6 +262,7 @@ def _loss_and_grad(theta, x0s, params, t1, implementations, *, weights, groups, 
             n_save=n_save,
             method=method,
             substeps=substeps,
+            noisy=noisy,
         )
         return r.loss, r
 
@@ -281,6 +285,7 @@ class Problem(NamedTuple):
     n_save: int
     method: str
     substeps: int
+    noisy: bool
 
 
 def prepare_problem(params, x0s, t1, implementations, groups, method, substeps) -> Problem:
@@ -316,7 +321,8 @@ def prepare_problem(params, x0s, t1, implementations, groups, method, substeps) 
     groups = tuple(groups)
     parameter_names(groups)  # checks the groups
     n_save = periods(t1, float(rates[0])) + 1
-    return Problem(x0s, params, float(t1), implementations, groups, n_save, method, substeps)
+    noisy = is_noisy(implementations)
+    return Problem(x0s, params, float(t1), implementations, groups, n_save, method, substeps, noisy)
 
 
 def call_problem(fn, theta, pr: Problem, weights):
@@ -332,6 +338,7 @@ def call_problem(fn, theta, pr: Problem, weights):
         n_save=pr.n_save,
         method=pr.method,
         substeps=pr.substeps,
+        noisy=pr.noisy,
     )
 
 

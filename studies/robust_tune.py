@@ -1,4 +1,4 @@
-"""Tuning δ for robustness through the implemented loop (issue 36, item 6): Table 1 against the tuned gains.
+"""Tuning δ for robustness through the implemented loop: Table 1 against the tuned gains.
 
 Two cases, both at the robustness row's conditions (lbcs_jax.robustness_claim.ROBUSTNESS_CONDITIONS: 500 Hz
 zero-order hold, plant mass ±10 %, a 2 m/s side wind of 0.245 N): ``no_rotor_limits`` (unbounded virtual
@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 import lbcs_jax as lb  # noqa: E402
 from lbcs_jax.robust_tune import evaluate_robust, sample_implementations  # noqa: E402
-from lbcs_jax.store import jsonable, provenance  # noqa: E402
+from lbcs_jax.store import atomic_write_text, jsonable, provenance  # noqa: E402
 from lbcs_jax.tune import make_optimizer  # noqa: E402
 
 KEYS = ("loss", "worst_margin", "soft_margin", "n_runs", "n_violated", "violation_fraction", "earliest_violation_s")
@@ -99,7 +99,7 @@ def main(argv=None) -> dict:
     out["cases"] = cases
     out["provenance"] = provenance()
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.json).write_text(json.dumps(jsonable(out), indent=1) + "\n")
+    atomic_write_text(a.json, json.dumps(jsonable(out), indent=1) + "\n")
     return out
 
 

@@ -191,3 +191,15 @@ def test_roa_tolerances_smoke(capsys, tmp_path):
     s = roa_tolerances.lb.Settings(solver="sundman_dp5")
     with pytest.raises(SystemExit, match="partner"):  # a pair that is not a run and its partner
         roa_tolerances.pair_answers({}, 1e-6, 1e-8, None, s, t1=1.0, verify_L_rtol=1e-3)
+
+
+def test_robust_tune_study_smoke(tmp_path):
+    """studies/robust_tune.py at a tiny size writes its JSON with both gain sets evaluated on held-out runs
+    (catches a study that no longer runs against the API it documents)."""
+    import robust_tune as study
+
+    out = tmp_path / "rt.json"
+    d = study.main(["--steps", "1", "--t1", "0.05", "--n-val", "1", "--cases", "no_rotor_limits", "--json", str(out)])
+    case = d["cases"]["no_rotor_limits"]
+    assert len(case["history"]) == 2 and set(case["held_out"]) == {"table1", "tuned"}
+    assert out.exists() and "no_rotor_limits" in out.read_text()
