@@ -302,13 +302,20 @@ def cmd_tune(args) -> int:
         print(f"{'parameter':10s} {'autodiff':>14s} {'finite diff':>14s}")
         for name, g, f in zip(c["names"], c["grad"], c["fd_richardson"], strict=True):
             print(f"{name:10s} {g:+14.6e} {f:+14.6e}")
-        ok = c["n_trusted"] == c["n"] and not c["trusted_changed"] and c["rel_err"] <= args.grad_tol
+        if "implementation" in cfg:  # the robust objective: no masking, a crossing must not move under the steps
+            ok = not c["violated_changed"] and c["rel_err"] <= args.grad_tol
+            where = f"violations moved under the steps: {c['violated_changed']}"
+        else:
+            ok = c["n_trusted"] == c["n"] and not c["trusted_changed"] and c["rel_err"] <= args.grad_tol
+            where = f"trusted samples {c['n_trusted']}/{c['n']}"
         print(
             f"rel_err={_g(c['rel_err'])} (tolerance {args.grad_tol:g}), fd_consistency={_g(c['fd_consistency'])}, "
-            f"trusted samples {c['n_trusted']}/{c['n']}; wrote {args.out}/grad_check.json"
+            f"{where}; wrote {args.out}/grad_check.json"
         )
         return 0 if ok else 1
     r = run_tune_config(cfg, args.out, progress=not args.no_progress)
+    if "implementation" in cfg:
+        return _print_robust_tune(r, args.out)
     i, b = r["initial"], r["best"]
     print(f"stopped: {r['stopped']} after {r['steps']} steps in {r['wall_time_s']:.1f} s; best step {b['step']}")
     print(f"held-out loss {_g(i['heldout_loss'])} -> {_g(b['heldout_loss'])}")
@@ -319,6 +326,21 @@ def cmd_tune(args) -> int:
     for g in b["gains"]:
         print(f"{g}: {i['gains'][g]} -> {[float(f'{v:.6g}') for v in b['gains'][g]]}")
     print(f"wrote {args.out}/result.json, loss.png, gains.png, before_after.png")
+    return 0
+
+
+def _print_robust_tune(r: dict, out) -> int:
+    """What ``lbcs tune`` prints for a run through the implemented loop."""
+    i, b = r["initial"]["heldout"], r["best"]["heldout"]
+    print(
+        f"stopped: {r['stopped']} after {r['steps']} steps in {r['wall_time_s']:.1f} s; best step {r['best']['step']}"
+    )
+    print(f"held-out robust loss {_g(i['loss'])} -> {_g(b['loss'])}")
+    print(f"held-out worst robust margin {_g(i['worst_margin'])} -> {_g(b['worst_margin'])}")
+    print(f"held-out violated runs {i['n_violated']}/{i['n_runs']} -> {b['n_violated']}/{b['n_runs']}")
+    for g, v in r["best"]["gains"].items():
+        print(f"{g}: {r['initial']['gains'][g]} -> {[float(f'{x:.6g}') for x in v]}")
+    print(f"wrote {out}/result.json")
     return 0
 
 
@@ -457,7 +479,8 @@ def _add_tune(sub) -> None:
     """The ``lbcs tune`` subcommand."""
     p = sub.add_parser(
         "tune",
-        help="tune gains (default δ) by gradient descent through the ODE solve, from a TOML config",
+        help="tune gains (default δ) by gradient descent through the ODE solve, from a TOML config "
+        "(with an [implementation] table: through the implemented loop, on the robust objective)",
         description=(
             "Tune the gain groups named in CONFIG.toml (schema in lbcs_jax/tune_config.py and docs/guide.md; example "
             "studies/configs/tune_delta.toml) with optax on a batch of training starts, keeping as best the step "

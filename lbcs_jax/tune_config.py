@@ -16,6 +16,12 @@ Schema (every key optional unless marked; unknown keys are errors that name the 
     [optimizer]                  # name, learning_rate, schedule, clip, steps, patience,
                                  # min_delta, checkpoint_every
     [settings]                   # Settings fields (defaults: lbcs_jax.tune.TUNE_SETTINGS)
+    [implementation]             # optional: tune through the implemented loop (lbcs_jax.tune_robust), the
+                                 # table of lbcs sweep's (a fixed control_rate_hz required); then
+                                 # [train]/[heldout] take n_implementations (default 4 / 6, drawn with
+                                 # their seed), [loss] takes RobustWeights fields (margin, violation,
+                                 # position, sharpness), and [settings], patience, min_delta and
+                                 # checkpoint_every do not apply (no checkpoints: a run starts afresh)
 
 Types are checked strictly by the reader shared with ``lbcs sweep`` (:mod:`lbcs_jax.config_checks`):
 booleans are not numbers, integers must be integers, every number must be finite, seeds are in
@@ -39,6 +45,7 @@ from .config_checks import (
     check_settings_table,
     check_str,
     check_table,
+    fail,
     load_validated,
     need,
     prepare_out_dir,
@@ -46,9 +53,11 @@ from .config_checks import (
     show_value,
 )
 from .params import scenario
+from .robust_objective import DEFAULT_ROBUST_WEIGHTS, RobustWeights, check_robust_gradient, evaluate_robust
+from .robust_tune import tune_robust
 from .simulate import simulate
 from .store import provenance, write_json
-from .sweep_config import sample_states, validate_start_tables
+from .sweep_config import check_implementation_table, sample_implementation, sample_states, validate_start_tables
 from .tune import (
     DEFAULT_WEIGHTS,
     TUNABLE_GROUPS,
@@ -61,7 +70,21 @@ from .tune import (
     tune,
 )
 
-_TOP = {"scenario", "t1", "groups", "gradient", "params", "state", "sampler", "train", "heldout", "loss"}
+_TOP = {
+    "scenario",
+    "t1",
+    "groups",
+    "gradient",
+    "params",
+    "state",
+    "sampler",
+    "train",
+    "heldout",
+    "loss",
+    "implementation",
+}
+_ROBUST_N_IMPLEMENTATIONS = {"train": 4, "heldout": 6}
+"""Implementations drawn per part when ``n_implementations`` is not given (as lb.tune_robust's study)."""
 _TOP |= {"optimizer", "settings"}
 _OPT = {"name", "learning_rate", "schedule", "clip", "steps", "patience", "min_delta", "checkpoint_every"}
 _OPT_DEFAULTS = {
@@ -111,16 +134,22 @@ def validate_tune_config(cfg: dict) -> dict:
     out["state"], out["sampler"] = validate_start_tables(cfg)
     need(out["sampler"]["kind"] != "grid", "sampler.kind", "tuning draws random starts: grid is not supported")
 
+    robust = "implementation" in cfg
     for part, seed in (("train", 0), ("heldout", 1)):
         need(part in cfg, part, f"a [{part}] table with n is required")
         sec = check_table(cfg[part], part)
-        reject_unknown(sec, {"n", "seed"}, f"{part}.")
+        reject_unknown(sec, {"n", "seed"} | ({"n_implementations"} if robust else set()), f"{part}.")
         need("n" in sec, f"{part}.n", "must be a positive integer")
         out[part] = {
             "n": check_int(sec["n"], f"{part}.n", ge=1),
             "seed": check_seed(sec.get("seed", seed), f"{part}.seed"),
         }
+        if robust:
+            n_imp = sec.get("n_implementations", _ROBUST_N_IMPLEMENTATIONS[part])
+            out[part]["n_implementations"] = check_int(n_imp, f"{part}.n_implementations", ge=1)
     need(out["train"]["seed"] != out["heldout"]["seed"], "heldout.seed", "must differ from train.seed")
+    if robust:
+        return _validate_robust(cfg, out)
 
     loss = check_table(cfg.get("loss", {}), "loss")
     reject_unknown(loss, set(LossWeights._fields) - {"reference"}, "loss.")
@@ -159,6 +188,53 @@ def validate_tune_config(cfg: dict) -> dict:
     return out
 
 
+def _validate_robust(cfg: dict, out: dict) -> dict:
+    """The rest of a config with an ``[implementation]`` table: tuning through the implemented loop."""
+    out["implementation"] = table = check_implementation_table(cfg["implementation"])
+    need(
+        "control_rate_hz" in table["fixed"],
+        "implementation.control_rate_hz",
+        "must be given as a fixed rate (Hz): the robust objective runs one sampled loop",
+    )
+    need(
+        out["gradient"] == "forward",
+        "gradient",
+        "must be forward with [implementation] (the sampled loop is a while loop)",
+    )
+    for key in ("settings",):
+        if key in cfg:
+            fail(key, "does not apply with [implementation] (the sampled loop saves every period)")
+    loss = check_table(cfg.get("loss", {}), "loss")
+    reject_unknown(loss, set(RobustWeights._fields), "loss.")
+    loss = {k: check_number(v, f"loss.{k}", ge=0) for k, v in loss.items()}
+    need(loss.get("sharpness", 1.0) > 0, "loss.sharpness", "must be > 0")
+    out["loss"] = DEFAULT_ROBUST_WEIGHTS._replace(**loss)
+    opt = check_table(cfg.get("optimizer", {}), "optimizer")
+    reject_unknown(opt, _OPT - {"patience", "min_delta", "checkpoint_every"}, "optimizer.")
+    o = {**_OPT_DEFAULTS, **opt}
+    o["name"] = check_str(o["name"], "optimizer.name", ("adam", "sgd", "adamw"))
+    o["learning_rate"] = check_number(o["learning_rate"], "optimizer.learning_rate", gt=0)
+    try:
+        check_learning_rate(o["learning_rate"], o["name"])
+    except ValueError as exc:
+        raise ValueError(f"config key 'optimizer.learning_rate': {exc}") from None
+    o["schedule"] = check_str(o["schedule"], "optimizer.schedule", ("constant", "cosine", "exponential"))
+    if o["clip"] is not None:
+        o["clip"] = check_number(o["clip"], "optimizer.clip", gt=0)
+    o["steps"] = check_int(o["steps"], "optimizer.steps", ge=1)
+    out["optimizer"] = o
+    out["params"] = params = check_params_table(cfg.get("params", {}))
+    n_theta = sum(len(parameter_names((grp,))) for grp in out["groups"])
+    periods = int(np.ceil(out["t1"] * float(table["fixed"]["control_rate_hz"]))) + 1
+    runs = max(out[p]["n"] * out[p]["n_implementations"] for p in ("train", "heldout"))
+    check_memory(runs * periods * 12 * 8 * (1 + n_theta), "the tuning", ["train.n", "train.n_implementations", "t1"])
+    try:
+        scenario(out["scenario"], **params)
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"config key 'params': {exc}") from None
+    return out
+
+
 def build_tune_inputs(cfg: dict):
     """(params, train starts (n, 12), held-out starts (m, 12)) from a validated config."""
     sc = scenario(cfg["scenario"], **cfg["params"])
@@ -173,8 +249,63 @@ def _row_summary(row) -> dict:
     return {"gains": row["gains"], "train_loss": row["train"]["loss"], "heldout_loss": row["val"]["loss"], **row["val"]}
 
 
+def build_implementations(cfg: dict):
+    """(training, held-out) batched implementations of a validated ``[implementation]`` config: the table
+    drawn ``n_implementations`` times with each part's seed (:func:`lbcs_jax.sweep_config.sample_implementation`)."""
+    return tuple(
+        sample_implementation(cfg["implementation"], cfg[p]["n_implementations"], cfg[p]["seed"])[0]
+        for p in ("train", "heldout")
+    )
+
+
+def _optimizer_of(o: dict):
+    return make_optimizer(
+        o["name"], learning_rate=o["learning_rate"], schedule=o["schedule"], steps=o["steps"], clip=o["clip"]
+    )
+
+
+def run_robust_tune_config(cfg: dict, out_dir, *, progress: bool = True) -> dict:
+    """A validated config with ``[implementation]``: :func:`lbcs_jax.tune_robust` on the training starts ×
+    implementations, then the initial and the best gains on the held-out starts × implementations
+    (:func:`lbcs_jax.robust_tune.evaluate_robust`); writes DIR/result.json."""
+    out = prepare_out_dir(out_dir)
+    params, train, val = build_tune_inputs(cfg)
+    imps, val_imps = build_implementations(cfg)
+    o = cfg["optimizer"]
+    res = tune_robust(
+        params,
+        train,
+        cfg["t1"],
+        implementations=imps,
+        groups=tuple(cfg["groups"]),
+        weights=cfg["loss"],
+        optimizer=_optimizer_of(o),
+        steps=o["steps"],
+        progress=progress,
+    )
+    held = {
+        which: evaluate_robust(p, val, cfg["t1"], val_imps, weights=cfg["loss"])
+        for which, p in (("initial", res.initial_params), ("best", res.best_params))
+    }
+    result = {
+        "initial": {"gains": res.gains("initial"), "train": res.history[0], "heldout": held["initial"]},
+        "best": {"step": res.best_step, "gains": res.gains("best"), "heldout": held["best"]},
+        "steps": res.history[-1]["step"],
+        "stopped": res.stopped,
+        "wall_time_s": res.wall_time_s,
+        "history": res.history,
+        "provenance": provenance(),
+        "config": {**{k: v for k, v in cfg.items() if k != "loss"}, "loss": cfg["loss"]._asdict()},
+    }
+    write_json(out / "result.json", result, indent=1)
+    return result
+
+
 def run_tune_config(cfg: dict, out_dir, *, progress: bool = True) -> dict:
-    """Run a validated config; write DIR/result.json, DIR/checkpoint/ and figures."""
+    """Run a validated config; write DIR/result.json, DIR/checkpoint/ and figures (with ``[implementation]``:
+    :func:`run_robust_tune_config`)."""
+    if "implementation" in cfg:
+        return run_robust_tune_config(cfg, out_dir, progress=progress)
     out = prepare_out_dir(out_dir)
     params, train, val = build_tune_inputs(cfg)
     o = cfg["optimizer"]
@@ -187,9 +318,7 @@ def run_tune_config(cfg: dict, out_dir, *, progress: bool = True) -> dict:
         groups=tuple(cfg["groups"]),
         settings=cfg["settings"],
         weights=cfg["loss"],
-        optimizer=make_optimizer(
-            o["name"], learning_rate=o["learning_rate"], schedule=o["schedule"], steps=o["steps"], clip=o["clip"]
-        ),
+        optimizer=_optimizer_of(o),
         steps=o["steps"],
         patience=o["patience"],
         min_delta=o["min_delta"],
@@ -238,6 +367,18 @@ def run_gradient_check(cfg: dict, out_dir, *, step: float = 1e-3) -> dict:
     over the training starts; writes DIR/grad_check.json."""
     out = prepare_out_dir(out_dir)
     params, train, _ = build_tune_inputs(cfg)
+    if "implementation" in cfg:  # the robust objective's forward-mode gradient, through the implemented loop
+        c = check_robust_gradient(
+            params,
+            train,
+            cfg["t1"],
+            build_implementations(cfg)[0],
+            weights=cfg["loss"],
+            groups=tuple(cfg["groups"]),
+            step=step,
+        )
+        write_json(out / "grad_check.json", c, indent=1)
+        return c
     c = check_gradient(
         params,
         train,

@@ -8,6 +8,9 @@ rolled and pitched 0.2 rad, at rest; 1.2 s. Table 1 violates in all four runs: w
 at 0.069 s (δ3 = 1000 /s against a 2 ms hold), the others through the lateral speed bounds at 0.97–1.12 s.
 """
 
+import json
+import re
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -160,3 +163,94 @@ def test_bad_inputs_are_refused_in_one_line():
     with pytest.raises(ValueError, match="n must be"):
         sample_implementations(0)
     assert jnp.asarray(th).shape == (6,)
+
+
+# ---- lbcs tune with an [implementation] table -----------------------------------------------------
+
+ROBUST_TOML = """
+scenario = 1
+t1 = 0.05
+[sampler]
+kind = "uniform"
+coords = ["x", "z"]
+low = [-0.5, -0.5]
+high = [0.5, 0.5]
+[train]
+n = 2
+n_implementations = 2
+[heldout]
+n = 1
+n_implementations = 2
+[implementation]
+control_rate_hz = 500
+m_factor = { uniform = [0.9, 1.1] }
+wind = [0.245, 0.0, 0.0]
+[loss]
+position = 0.5
+[optimizer]
+learning_rate = 0.2
+steps = 1
+"""
+
+
+def test_cli_tune_with_an_implementation_table_is_tune_robust_on_the_configs_draws(tmp_path, capsys):
+    """``lbcs tune`` with ``[implementation]`` runs lb.tune_robust on the config's starts and implementations
+    (catches a table drawn with the wrong seed or count, weights or learning rate not passed, the held-out
+    part evaluated on the training draws), and its gradient check passes."""
+    from lbcs_jax.cli import main
+    from lbcs_jax.tune_config import build_implementations, build_tune_inputs, load_tune_config
+
+    cfg_path = tmp_path / "robust.toml"
+    cfg_path.write_text(ROBUST_TOML)
+    assert main(["tune", str(cfg_path), "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    assert "held-out worst robust margin" in capsys.readouterr().out
+    got = json.loads((tmp_path / "run" / "result.json").read_text())
+    cfg = load_tune_config(cfg_path)
+    params, train, val = build_tune_inputs(cfg)
+    imps, val_imps = build_implementations(cfg)
+    assert np.asarray(imps.m_factor).shape == (2,) and not np.array_equal(imps.m_factor, val_imps.m_factor)
+    want = lb.tune_robust(
+        params,
+        train,
+        0.05,
+        implementations=imps,
+        weights=RobustWeights(position=0.5),
+        optimizer=make_optimizer(learning_rate=0.2),
+        steps=1,
+        progress=False,
+    )
+    assert got["best"]["gains"] == want.gains("best") and got["best"]["step"] == want.best_step
+    held = evaluate_robust(want.best_params, val, 0.05, val_imps, weights=RobustWeights(position=0.5))
+    assert got["best"]["heldout"]["loss"] == pytest.approx(held["loss"], rel=1e-12)
+    assert main(["tune", str(cfg_path), "--out", str(tmp_path / "grad"), "--check-grad"]) == 0
+
+
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        (("control_rate_hz = 500\n", ""), "implementation.control_rate_hz"),
+        (("[loss]\nposition = 0.5\n", "[loss]\ntilt = 1.0\n"), "loss.tilt"),
+        (("steps = 1\n", "steps = 1\npatience = 3\n"), "optimizer.patience"),
+        (("[loss]\n", "[settings]\nn_save = 11\n[loss]\n"), "settings"),
+        (("scenario = 1\n", 'scenario = 1\ngradient = "reverse"\n'), "gradient"),
+    ],
+)
+def test_cli_tune_implementation_config_errors_name_the_key(tmp_path, change, key):
+    """What does not apply to tuning through the implemented loop is refused, naming the key, in one line."""
+    from lbcs_jax.tune_config import load_tune_config
+
+    p = tmp_path / "bad.toml"
+    p.write_text(ROBUST_TOML.replace(*change, 1))
+    with pytest.raises(ValueError, match=re.escape(f"'{key}'")) as e:
+        load_tune_config(p)
+    assert "\n" not in str(e.value)
+
+
+def test_n_implementations_needs_an_implementation_table(tmp_path):
+    from lbcs_jax.tune_config import load_tune_config
+
+    p = tmp_path / "bad.toml"
+    text = ROBUST_TOML.split("[implementation]")[0] + "[optimizer]\nsteps = 1\n"
+    p.write_text(text)
+    with pytest.raises(ValueError, match="train.n_implementations"):
+        load_tune_config(p)
