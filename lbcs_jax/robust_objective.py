@@ -71,6 +71,7 @@ from .sampled import (
 )
 from .simulate import Settings
 from .tune import pack_gains, parameter_names, unpack_gains
+from .tune_loss import richardson_differences
 
 ROBUST_TERMS = ("margin", "violation", "position")
 """Names of the per-run terms of :func:`robust_loss`, in the order of ``RobustLoss.terms``."""
@@ -493,23 +494,12 @@ def check_robust_gradient(
     w = check_weights(weights)
     theta = pack_gains(params, groups=pr.groups)
     r, g = call_problem(loss_and_grad_jit, theta, pr, w)
-    base = np.asarray(r.violated)
-    changed = False
 
-    def fd(h):
-        nonlocal changed
-        out = np.zeros(theta.shape[0])
-        for i in range(theta.shape[0]):
-            vals = []
-            for sgn in (1.0, -1.0):
-                ri = call_problem(robust_loss_jit, theta.at[i].add(sgn * h), pr, w)
-                changed |= bool(np.any(np.asarray(ri.violated) != base))
-                vals.append(float(ri.loss))
-            out[i] = (vals[0] - vals[1]) / (2 * h)
-        return out
+    def loss_at(th):
+        ri = call_problem(robust_loss_jit, th, pr, w)
+        return float(ri.loss), np.asarray(ri.violated)
 
-    f1, f2 = fd(step), fd(step / 10)
-    fr = (100.0 * f2 - f1) / 99.0
+    f1, f2, fr, changed = richardson_differences(loss_at, theta, step, np.asarray(r.violated))
     g = np.asarray(g)
     scale = max(float(np.max(np.abs(fr))), 1e-300)
     return {

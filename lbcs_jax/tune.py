@@ -36,6 +36,7 @@ from .tune_loss import loss_and_grad_jit as loss_and_grad_jit
 from .tune_loss import pack_gains as pack_gains
 from .tune_loss import parameter_names as parameter_names
 from .tune_loss import prepare_batch as prepare_batch
+from .tune_loss import richardson_differences as richardson_differences
 from .tune_loss import trajectory_loss_terms as trajectory_loss_terms
 from .tune_loss import trusted as trusted
 from .tune_loss import unpack_gains as unpack_gains

@@ -428,6 +428,38 @@ def batch_summary(r: BatchLoss) -> dict:
     }
 
 
+def richardson_differences(loss_at, theta, step: float, base_mask):
+    """Central differences of a loss in each entry of θ with steps ``step`` and ``step/10``, and their
+    Richardson extrapolation (100·fd_small − fd)/99 (error O(step⁴)): the finite-difference side of
+    :func:`check_gradient` and :func:`lbcs_jax.robust_objective.check_robust_gradient`.
+
+    Args:
+        loss_at: ``loss_at(theta) -> (loss (float), mask (array))``; the mask is what must not change under
+            the steps (the trusted samples, the violated runs).
+        theta: the point (k,); step: the larger step, > 0; base_mask: the mask at ``theta``.
+
+    Returns:
+        ``(fd, fd_small, fd_richardson, changed)``: three (k,) arrays and whether any perturbed evaluation's
+        mask differed from ``base_mask``.
+    """
+    changed = False
+
+    def fd(h):
+        nonlocal changed
+        out = np.zeros(theta.shape[0])
+        for i in range(theta.shape[0]):
+            vals = []
+            for sgn in (1.0, -1.0):
+                loss, mask = loss_at(theta.at[i].add(sgn * h))
+                changed |= bool(np.any(mask != base_mask))
+                vals.append(loss)
+            out[i] = (vals[0] - vals[1]) / (2 * h)
+        return out
+
+    f1, f2 = fd(step), fd(step / 10)
+    return f1, f2, (100.0 * f2 - f1) / 99.0, changed
+
+
 def check_gradient(
     params: Params,
     x0s,
@@ -461,23 +493,12 @@ def check_gradient(
     r, g = loss_and_grad_jit(
         theta, x0s, params, float(t1), settings=settings, weights=weights, groups=groups, gradient=gradient
     )
-    base_ok = np.asarray(r.trusted)
-    changed = False
 
-    def fd(h):
-        nonlocal changed
-        out = np.zeros(theta.shape[0])
-        for i in range(theta.shape[0]):
-            vals = []
-            for sgn in (1.0, -1.0):
-                ri = eval_batch(theta.at[i].add(sgn * h), x0s, params, float(t1), settings, weights, groups)
-                changed |= bool(np.any(np.asarray(ri.trusted) != base_ok))
-                vals.append(float(ri.loss))
-            out[i] = (vals[0] - vals[1]) / (2 * h)
-        return out
+    def loss_at(th):
+        ri = eval_batch(th, x0s, params, float(t1), settings, weights, groups)
+        return float(ri.loss), np.asarray(ri.trusted)
 
-    f1, f2 = fd(step), fd(step / 10)
-    fr = (100.0 * f2 - f1) / 99.0
+    f1, f2, fr, changed = richardson_differences(loss_at, theta, step, np.asarray(r.trusted))
     g = np.asarray(g)
     scale = max(np.max(np.abs(fr)), 1e-300)
     if int(r.n_trusted) == 0:  # nothing to differentiate: the loss is identically 0
