@@ -292,11 +292,3 @@ def diffrax_integrator(settings) -> DiffraxIntegrator:
     if not isinstance(i, DiffraxIntegrator):
         raise ValueError(f"solver {settings.solver!r} is not a diffrax solver ({', '.join(sorted(SOLVERS))})")
     return i
-
-
-def crossing_integrator(settings) -> CrossingIntegrator:
-    """The :class:`CrossingIntegrator` of ``settings``; ``ValueError`` for another family."""
-    i = integrator_of(settings)
-    if not isinstance(i, CrossingIntegrator):
-        raise ValueError(f"solver {settings.solver!r} is not a crossing solver ({', '.join(CROSSING_SOLVERS)})")
-    return i

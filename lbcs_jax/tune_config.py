@@ -53,7 +53,7 @@ from .config_checks import (
     show_value,
 )
 from .params import scenario
-from .robust_objective import DEFAULT_ROBUST_WEIGHTS, RobustWeights, check_robust_gradient, evaluate_robust
+from .robust_objective import DEFAULT_ROBUST_WEIGHTS, RobustWeights, check_robust_gradient, evaluate_robust, periods
 from .robust_tune import tune_robust
 from .simulate import simulate
 from .store import provenance, write_json
@@ -151,40 +151,16 @@ def validate_tune_config(cfg: dict) -> dict:
     if robust:
         return _validate_robust(cfg, out)
 
-    loss = check_table(cfg.get("loss", {}), "loss")
-    reject_unknown(loss, set(LossWeights._fields) - {"reference"}, "loss.")
-    loss = {k: check_number(v, f"loss.{k}", ge=0) for k, v in loss.items()}
-    need(loss.get("sharpness", 1.0) > 0, "loss.sharpness", "must be > 0")
+    loss = _check_weights(cfg, set(LossWeights._fields) - {"reference"})
     need(loss.get("to_entry", 0) in (0, 1), "loss.to_entry", "must be 0 or 1 (a switch: terms up to the first entry)")
     out["loss"] = DEFAULT_WEIGHTS._replace(**loss)
 
-    opt = check_table(cfg.get("optimizer", {}), "optimizer")
-    reject_unknown(opt, _OPT, "optimizer.")
-    o = {**_OPT_DEFAULTS, **opt}
-    o["name"] = check_str(o["name"], "optimizer.name", ("adam", "sgd", "adamw"))
-    o["learning_rate"] = check_number(o["learning_rate"], "optimizer.learning_rate", gt=0)
-    try:  # adam's step is about the learning rate in log gain: 1e300 would overflow every gain at once
-        check_learning_rate(o["learning_rate"], o["name"])
-    except ValueError as exc:
-        raise ValueError(f"config key 'optimizer.learning_rate': {exc}") from None
-    o["schedule"] = check_str(o["schedule"], "optimizer.schedule", ("constant", "cosine", "exponential"))
-    if o["clip"] is not None:
-        o["clip"] = check_number(o["clip"], "optimizer.clip", gt=0)
-    for k in ("steps", "patience", "checkpoint_every"):
-        o[k] = check_int(o[k], f"optimizer.{k}", ge=1)
-    o["min_delta"] = check_number(o["min_delta"], "optimizer.min_delta", ge=0)
-    out["optimizer"] = o
-
-    params = check_params_table(cfg.get("params", {}))
-    out["params"] = params
+    out["optimizer"] = _check_optimizer(cfg, _OPT)
     out["settings"] = check_settings_table(cfg.get("settings", {}), TUNE_SETTINGS, exclude=("adjoint",))
     n_theta = sum(len(parameter_names((grp,))) for grp in g)
     nbytes = tune_memory_bytes(out["train"]["n"] + out["heldout"]["n"], out["settings"].n_save, n_theta)
     check_memory(nbytes, "the tuning", ["train.n", "heldout.n", "settings.n_save"])
-    try:
-        scenario(out["scenario"], **params)
-    except (ValueError, TypeError) as exc:
-        raise ValueError(f"config key 'params': {exc}") from None
+    out["params"] = _check_params(cfg, out["scenario"])
     return out
 
 
@@ -201,38 +177,58 @@ def _validate_robust(cfg: dict, out: dict) -> dict:
         "gradient",
         "must be forward with [implementation] (the sampled loop is a while loop)",
     )
-    for key in ("settings",):
-        if key in cfg:
-            fail(key, "does not apply with [implementation] (the sampled loop saves every period)")
+    if "settings" in cfg:
+        fail("settings", "does not apply with [implementation] (the sampled loop saves every period)")
+    out["loss"] = DEFAULT_ROBUST_WEIGHTS._replace(**_check_weights(cfg, set(RobustWeights._fields)))
+    out["optimizer"] = _check_optimizer(cfg, _OPT - {"patience", "min_delta", "checkpoint_every"})
+    n_theta = sum(len(parameter_names((grp,))) for grp in out["groups"])
+    saved = periods(out["t1"], table["fixed"]["control_rate_hz"]) + 1  # every period is saved
+    runs = max(out[p]["n"] * out[p]["n_implementations"] for p in ("train", "heldout"))
+    check_memory(runs * saved * 12 * 8 * (1 + n_theta), "the tuning", ["train.n", "train.n_implementations", "t1"])
+    out["params"] = _check_params(cfg, out["scenario"])
+    return out
+
+
+def _check_weights(cfg: dict, fields: set) -> dict:
+    """The ``[loss]`` table: keys among ``fields``, each a number >= 0, ``sharpness`` > 0."""
     loss = check_table(cfg.get("loss", {}), "loss")
-    reject_unknown(loss, set(RobustWeights._fields), "loss.")
+    reject_unknown(loss, fields, "loss.")
     loss = {k: check_number(v, f"loss.{k}", ge=0) for k, v in loss.items()}
     need(loss.get("sharpness", 1.0) > 0, "loss.sharpness", "must be > 0")
-    out["loss"] = DEFAULT_ROBUST_WEIGHTS._replace(**loss)
+    return loss
+
+
+def _check_optimizer(cfg: dict, keys: set) -> dict:
+    """The ``[optimizer]`` table with its defaults (``_OPT_DEFAULTS``), keys among ``keys``; those of
+    ``steps``, ``patience``, ``checkpoint_every`` and ``min_delta`` that are allowed are checked."""
     opt = check_table(cfg.get("optimizer", {}), "optimizer")
-    reject_unknown(opt, _OPT - {"patience", "min_delta", "checkpoint_every"}, "optimizer.")
+    reject_unknown(opt, keys, "optimizer.")
     o = {**_OPT_DEFAULTS, **opt}
     o["name"] = check_str(o["name"], "optimizer.name", ("adam", "sgd", "adamw"))
     o["learning_rate"] = check_number(o["learning_rate"], "optimizer.learning_rate", gt=0)
-    try:
+    try:  # adam's step is about the learning rate in log gain: 1e300 would overflow every gain at once
         check_learning_rate(o["learning_rate"], o["name"])
     except ValueError as exc:
         raise ValueError(f"config key 'optimizer.learning_rate': {exc}") from None
     o["schedule"] = check_str(o["schedule"], "optimizer.schedule", ("constant", "cosine", "exponential"))
     if o["clip"] is not None:
         o["clip"] = check_number(o["clip"], "optimizer.clip", gt=0)
-    o["steps"] = check_int(o["steps"], "optimizer.steps", ge=1)
-    out["optimizer"] = o
-    out["params"] = params = check_params_table(cfg.get("params", {}))
-    n_theta = sum(len(parameter_names((grp,))) for grp in out["groups"])
-    periods = int(np.ceil(out["t1"] * float(table["fixed"]["control_rate_hz"]))) + 1
-    runs = max(out[p]["n"] * out[p]["n_implementations"] for p in ("train", "heldout"))
-    check_memory(runs * periods * 12 * 8 * (1 + n_theta), "the tuning", ["train.n", "train.n_implementations", "t1"])
+    for k in ("steps", "patience", "checkpoint_every"):
+        if k in keys:
+            o[k] = check_int(o[k], f"optimizer.{k}", ge=1)
+    if "min_delta" in keys:
+        o["min_delta"] = check_number(o["min_delta"], "optimizer.min_delta", ge=0)
+    return o
+
+
+def _check_params(cfg: dict, n_scenario: int) -> dict:
+    """The ``[params]`` table, checked by building the scenario with it."""
+    params = check_params_table(cfg.get("params", {}))
     try:
-        scenario(out["scenario"], **params)
+        scenario(n_scenario, **params)
     except (ValueError, TypeError) as exc:
         raise ValueError(f"config key 'params': {exc}") from None
-    return out
+    return params
 
 
 def build_tune_inputs(cfg: dict):
